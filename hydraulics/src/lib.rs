@@ -1,1 +1,463 @@
-//! hydraulics (placeholder).
+//! Nonsmooth quasistatic model of the swing's rotary hydraulic actuator (SPEC §3-4).
+//!
+//! * [`Actuator::gamma`]: the set-valued force model Γ(v, u) (an interval at `v = 0`),
+//! * [`Actuator::theta_s`]: its single-valued inverse Θ_s(v, f) in `u`,
+//! * [`Actuator::gamma_s`]: the implicit model Γ_s(η, v, u), the unique `f` with
+//!   `f ∈ Γ(v + η f, u)`, computed in closed form (no iteration).
+//!
+//! Everything is at the swing axis: velocities in rad/s, forces are torques in N m.
+//! The negative-velocity half of each function is the positive half of the mirrored
+//! actuator (head and rod swapped) with `v`, `u` and `f` negated, so each formula is
+//! written once. Pure math: no I/O, no allocation.
+
+mod params;
+pub mod reference;
+
+pub use params::{positive, ActuatorParams, ParamError, SYMBOLS};
+
+/// A closed interval `[lo, hi]` of forces: the value of the set-valued Γ.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Interval {
+    /// Lower end [N m].
+    pub lo: f64,
+    /// Upper end [N m].
+    pub hi: f64,
+}
+
+impl Interval {
+    /// Whether `f` lies in the interval (ends included).
+    pub fn contains(&self, f: f64) -> bool {
+        self.lo <= f && f <= self.hi
+    }
+    /// Whether the interval is a single point.
+    pub fn is_single(&self) -> bool {
+        self.lo == self.hi
+    }
+}
+
+/// Derived constants for one direction of motion (positive velocity of the actual
+/// actuator, or of its mirror image for negative velocity).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Side {
+    /// `C_tr` of SPEC §3 and its square (meter-out orifice on the driven side).
+    c_tr: f64,
+    c_tr2: f64,
+    /// `C_hr` and its square.
+    c_hr: f64,
+    c_hr2: f64,
+    /// `C_ph` and its square.
+    c_ph: f64,
+    c_ph2: f64,
+    /// Bleed-off constant `C_hb`.
+    c_hb: f64,
+    /// No-load velocity `V_h = Q/A_h`.
+    v_h: f64,
+    /// `F_hM`, `F_rM`, `F_hP`.
+    f_hm: f64,
+    f_rm: f64,
+    f_hp: f64,
+}
+
+/// The actuator model with its derived constants, built once from validated parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Actuator {
+    params: ActuatorParams,
+    pos: Side,
+    neg: Side,
+}
+
+/// `S(x) = sgn(x) x^2`.
+#[inline]
+fn s_sq(x: f64) -> f64 {
+    x * x.abs()
+}
+
+/// `R(x) = sgn(x) sqrt(|x|)`.
+#[inline]
+fn r_sqrt(x: f64) -> f64 {
+    x.abs().sqrt().copysign(x)
+}
+
+impl Side {
+    /// Builds the constants of one side. `(a_h, a_r, ...)` are the head/rod quantities as
+    /// seen from that side (swapped for the mirror), areas already multiplied by `N`;
+    /// `c_ph` is the supply orifice into the driving chamber, `c_tr` the meter-out orifice
+    /// of the other chamber, both as `C a sqrt(2/rho)`.
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        a_h: f64,
+        a_r: f64,
+        p_hm: f64,
+        p_rm: f64,
+        p_m: f64,
+        q: f64,
+        c_ph: f64,
+        c_tr: f64,
+        c_b: f64,
+        u_b: f64,
+    ) -> Self {
+        // c_* are C_* a_* sqrt(2/rho), passed in already formed.
+        let k_ph = (a_h.powi(3) / (c_ph * c_ph)).sqrt();
+        let k_tr = (a_r.powi(3) / (c_tr * c_tr)).sqrt();
+        let k_hr = (k_ph * k_ph + k_tr * k_tr).sqrt();
+        let cbu = c_b * u_b;
+        Side {
+            c_tr: k_tr,
+            c_tr2: k_tr * k_tr,
+            c_hr: k_hr,
+            c_hr2: k_hr * k_hr,
+            c_ph: k_ph,
+            c_ph2: k_ph * k_ph,
+            c_hb: a_h.powi(3) / (cbu * cbu),
+            v_h: q / a_h,
+            f_hm: a_h * p_hm,
+            f_rm: a_r * p_rm,
+            f_hp: a_h * p_m,
+        }
+    }
+
+    /// Γ+(w, u) for `w >= 0` (`w = 0` gives the one-sided limit Γ+(0+, u)).
+    #[inline]
+    fn gamma_plus(&self, w: f64, u: f64) -> f64 {
+        if !(u > 0.0) {
+            // Every g+ piece is -inf: max(min(max(-inf, F_hM-F_rM), -inf, -inf), -inf, -F_rM).
+            return -self.f_rm;
+        }
+        let r = w / u;
+        let r2 = r * r;
+        let bleed = -self.c_hb * s_sq(w - self.v_h);
+        let p0 = (self.f_hm - self.c_tr2 * r2).max(self.f_hm - self.f_rm);
+        let p1 = (bleed - self.c_hr2 * r2).max(-self.f_rm + bleed - self.c_ph2 * r2);
+        let p2 = (self.f_hp - self.c_hr2 * r2).max(self.f_hp - self.f_rm - self.c_ph2 * r2);
+        p0.min(p1).min(p2).max(-self.c_tr2 * r2).max(-self.f_rm)
+    }
+
+    /// Θ+s(v, f) for `v > 0`.
+    #[inline]
+    fn theta_plus(&self, v: f64, f: f64) -> f64 {
+        #[inline]
+        fn th(vb: f64, a: f64, f: f64) -> f64 {
+            vb / vb.max(r_sqrt(a - f))
+        }
+        let bleed = -self.c_hb * s_sq(v - self.v_h);
+        let t0b = if f >= self.f_hm - self.f_rm {
+            1.0
+        } else {
+            -1.0
+        };
+        let t0 = th(self.c_tr * v, self.f_hm, f).min(t0b);
+        let t1 = th(self.c_hr * v, bleed, f).min(th(self.c_ph * v, -self.f_rm + bleed, f));
+        let t2 = th(self.c_hr * v, self.f_hp, f).min(th(self.c_ph * v, self.f_hp - self.f_rm, f));
+        let t3b = if f > -self.f_rm { 1.0 } else { 0.0 };
+        t0.max(t1).max(t2).min(th(self.c_tr * v, 0.0, f)).min(t3b)
+    }
+
+    /// The root `w >= 0` of `w - v - η Γ+(w, u) = 0` (SPEC §4 step 3), with the force there.
+    ///
+    /// `h(w) = w - v - η Γ+(w, u)` is increasing; the root of a max of pieces is the max
+    /// of the pieces' roots, of a min the min, each clamped to `w >= 0`. Each piece also
+    /// returns its force at its root, evaluated in the better-conditioned of the two forms
+    /// `piece(w)` and `(w - v)/η`, so the result stays exact for tiny `u` (steep pieces)
+    /// and for tiny `η` alike.
+    #[inline]
+    fn root_plus(&self, eta: f64, v: f64, u: f64) -> Root {
+        if !(u > 0.0) {
+            return const_root(eta, v, -self.f_rm);
+        }
+        let iu2 = 1.0 / (u * u);
+        let (k_tr, k_hr, k_ph) = (self.c_tr2 * iu2, self.c_hr2 * iu2, self.c_ph2 * iu2);
+        let r0 = quad_root(eta, v, k_tr, self.f_hm).max(const_root(eta, v, self.f_hm - self.f_rm));
+        let r1 = self
+            .bleed_root(eta, v, k_hr, 0.0)
+            .max(self.bleed_root(eta, v, k_ph, -self.f_rm));
+        let r2 =
+            quad_root(eta, v, k_hr, self.f_hp).max(quad_root(eta, v, k_ph, self.f_hp - self.f_rm));
+        r0.min(r1)
+            .min(r2)
+            .max(quad_root(eta, v, k_tr, 0.0))
+            .max(const_root(eta, v, -self.f_rm))
+    }
+
+    /// Root of `w - v - η (a0 - C_hb S(w - V_h) - k w^2) = 0` on `w >= 0`: the bleed-off
+    /// piece, a quadratic on each side of `w = V_h`.
+    #[inline]
+    fn bleed_root(&self, eta: f64, v: f64, k: f64, a0: f64) -> Root {
+        let vh = self.v_h;
+        // h(V_h): which side of V_h the root is on.
+        let h_vh = vh - v - eta * a0 + eta * k * vh * vh;
+        let (w, slope) = if h_vh >= 0.0 {
+            // On [0, V_h]: h = η(k - C_hb) w^2 + (1 + 2 η C_hb V_h) w - (v + η a0 + η C_hb V_h^2).
+            let c = v + eta * a0 + eta * self.c_hb * vh * vh;
+            if !(c > 0.0) {
+                return Root::clamped(eta, v);
+            }
+            let a = eta * (k - self.c_hb);
+            let b = 1.0 + 2.0 * eta * self.c_hb * vh;
+            let s = (b * b + 4.0 * a * c).max(0.0).sqrt();
+            ((2.0 * c / (b + s)).min(vh), s)
+        } else {
+            // On [V_h, inf), with z = w - V_h:
+            // h = η(C_hb + k) z^2 + (1 + 2 η k V_h) z + h(V_h).
+            let c = -h_vh;
+            let a = eta * (self.c_hb + k);
+            let b = 1.0 + 2.0 * eta * k * vh;
+            let s = (b * b + 4.0 * a * c).sqrt();
+            (vh + 2.0 * c / (b + s), s)
+        };
+        // `slope` is h'(w) = 1 + η |piece'(w)| at the root.
+        let f = if slope < 2.0 {
+            a0 - self.c_hb * s_sq(w - vh) - k * w * w
+        } else {
+            (w - v) / eta
+        };
+        Root { w, f }
+    }
+}
+
+/// A root velocity `w` of one piece (or of a composition of pieces) and the force there.
+#[derive(Debug, Clone, Copy)]
+struct Root {
+    w: f64,
+    f: f64,
+}
+
+impl Root {
+    /// The root of a piece whose `h` is already nonnegative at `w = 0`.
+    #[inline]
+    fn clamped(eta: f64, v: f64) -> Self {
+        Root {
+            w: 0.0,
+            f: -v / eta,
+        }
+    }
+    /// The root of the max of two pieces: the larger root.
+    #[inline]
+    fn max(self, o: Root) -> Root {
+        if o.w > self.w {
+            o
+        } else {
+            self
+        }
+    }
+    /// The root of the min of two pieces: the smaller root.
+    #[inline]
+    fn min(self, o: Root) -> Root {
+        if o.w < self.w {
+            o
+        } else {
+            self
+        }
+    }
+}
+
+/// Root of `w - v - η a = 0` on `w >= 0` (a constant piece `a`).
+#[inline]
+fn const_root(eta: f64, v: f64, a: f64) -> Root {
+    let w = v + eta * a;
+    if w > 0.0 {
+        Root { w, f: a }
+    } else {
+        Root::clamped(eta, v)
+    }
+}
+
+/// Root of `η k w^2 + w - (v + η a) = 0` on `w >= 0` (a piece `a - k w^2`), in the form
+/// that does not cancel.
+#[inline]
+fn quad_root(eta: f64, v: f64, k: f64, a: f64) -> Root {
+    let c = v + eta * a;
+    if !(c > 0.0) {
+        return Root::clamped(eta, v);
+    }
+    // s = h'(w) = 1 + 2 η k w at the root.
+    let s = (1.0 + 4.0 * eta * k * c).sqrt();
+    let w = 2.0 * c / (1.0 + s);
+    let f = if s < 2.0 {
+        a - k * w * w
+    } else {
+        (w - v) / eta
+    };
+    Root { w, f }
+}
+
+impl Actuator {
+    /// Builds the model, validating the parameters and computing the derived constants.
+    pub fn new(params: ActuatorParams) -> Result<Self, ParamError> {
+        params.validate()?;
+        let p = &params;
+        let n = p.gear_ratio;
+        let (a_h, a_r) = (p.a_h * n, p.a_r * n);
+        let k = (2.0 / p.rho).sqrt();
+        let c_ph = p.c_ph * p.a_ph * k;
+        let c_pr = p.c_pr * p.a_pr * k;
+        let c_tr = p.c_tr * p.a_tr * k;
+        let c_th = p.c_th * p.a_th * k;
+        let c_b = p.c_b * p.a_b * k;
+        let pos = Side::new(a_h, a_r, p.p_hm, p.p_rm, p.p_m, p.q, c_ph, c_tr, c_b, p.u_b);
+        // Mirror image: head <-> rod, pump-to-head <-> pump-to-rod, rod-to-tank <-> head-to-tank.
+        let neg = Side::new(a_r, a_h, p.p_rm, p.p_hm, p.p_m, p.q, c_pr, c_th, c_b, p.u_b);
+        Ok(Self { params, pos, neg })
+    }
+
+    /// The parameters this model was built from.
+    pub fn params(&self) -> &ActuatorParams {
+        &self.params
+    }
+
+    /// Maximal head-side force `F_hM` [N m]: the upper bound of Γ.
+    pub fn f_hm(&self) -> f64 {
+        self.pos.f_hm
+    }
+
+    /// Maximal rod-side force `F_rM` [N m]: Γ is bounded below by `-F_rM`.
+    pub fn f_rm(&self) -> f64 {
+        self.pos.f_rm
+    }
+
+    /// No-load velocities `(V_h, V_r)` [rad/s].
+    pub fn no_load_velocities(&self) -> (f64, f64) {
+        (self.pos.v_h, self.neg.v_h)
+    }
+
+    /// Γ(v, u): the force interval the actuator can produce at velocity `v` and input `u`.
+    /// Single-valued for `v != 0`; at `v = 0` the interval of one-sided limits.
+    #[inline]
+    pub fn gamma(&self, v: f64, u: f64) -> Interval {
+        if v > 0.0 {
+            let f = self.pos.gamma_plus(v, u);
+            Interval { lo: f, hi: f }
+        } else if v < 0.0 {
+            let f = -self.neg.gamma_plus(-v, -u);
+            Interval { lo: f, hi: f }
+        } else {
+            self.gamma_at_rest(u)
+        }
+    }
+
+    /// Γ(0, u) = [Γ+(0+, u), Γ-(0-, u)].
+    #[inline]
+    pub fn gamma_at_rest(&self, u: f64) -> Interval {
+        Interval {
+            lo: self.pos.gamma_plus(0.0, u),
+            hi: -self.neg.gamma_plus(0.0, -u),
+        }
+    }
+
+    /// Θ_s(v, f): the input `u ∈ [-1, 1]` that makes the actuator produce `f` at `v`
+    /// (0 at `v = 0`).
+    #[inline]
+    pub fn theta_s(&self, v: f64, f: f64) -> f64 {
+        if v > 0.0 {
+            self.pos.theta_plus(v, f)
+        } else if v < 0.0 {
+            -self.neg.theta_plus(-v, -f)
+        } else {
+            0.0
+        }
+    }
+
+    /// Γ_s(η, v, u): the unique `f` with `f ∈ Γ(v + η f, u)`, for `η > 0`.
+    ///
+    /// Closed form of SPEC §4: the actuator is at rest when `-v/η` lies in Γ(0, u);
+    /// otherwise the root velocity `w` is found piece by piece and the force of the active
+    /// piece at `w` returned (`Γ(w, u)`, or `(w - v)/η` where Γ is steeper than `1/η`).
+    #[inline]
+    pub fn gamma_s(&self, eta: f64, v: f64, u: f64) -> f64 {
+        let rest = self.gamma_at_rest(u);
+        let f0 = -v / eta;
+        if f0 < rest.lo {
+            self.pos.root_plus(eta, v, u).f
+        } else if f0 > rest.hi {
+            -self.neg.root_plus(eta, -v, -u).f
+        } else {
+            f0
+        }
+    }
+
+    /// Like [`Actuator::gamma_s`] but also returns the actuator velocity `w` at the
+    /// solution (`w = v + η f` up to rounding; exactly 0 at rest).
+    #[inline]
+    pub fn gamma_s_with_velocity(&self, eta: f64, v: f64, u: f64) -> (f64, f64) {
+        let rest = self.gamma_at_rest(u);
+        let f0 = -v / eta;
+        if f0 < rest.lo {
+            let r = self.pos.root_plus(eta, v, u);
+            (r.f, r.w)
+        } else if f0 > rest.hi {
+            let r = self.neg.root_plus(eta, -v, -u);
+            (-r.f, -r.w)
+        } else {
+            (f0, 0.0)
+        }
+    }
+}
+
+impl Default for Actuator {
+    /// The Table 1 actuator.
+    fn default() -> Self {
+        // Table 1 is valid by construction; `new` cannot fail on it.
+        match Self::new(ActuatorParams::default()) {
+            Ok(a) => a,
+            Err(e) => unreachable!("Table 1 parameters are valid: {e}"),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn close(a: f64, b: f64, rel: f64) -> bool {
+        (a - b).abs() <= rel * a.abs().max(b.abs()).max(1.0)
+    }
+
+    #[test]
+    fn table1_derived_constants() {
+        let a = Actuator::default();
+        assert!(close(a.f_hm(), 77285.0, 1e-12));
+        assert!(close(a.f_rm(), 77285.0, 1e-12));
+        let (vh, vr) = a.no_load_velocities();
+        assert!((vh - 1.388).abs() < 1e-3 && (vr - 1.388).abs() < 1e-3);
+    }
+
+    #[test]
+    fn spec_test_vectors() {
+        let a = Actuator::default();
+        let g = |v, u| {
+            let i = a.gamma(v, u);
+            assert!(i.is_single());
+            i.lo
+        };
+        let cases = [
+            (g(0.5, 0.5), 68347.0471215),
+            (g(0.5, 1.0), 75050.5117804),
+            (g(1.2, 0.8), -15673.2809725),
+            (g(0.5, -0.3), -77285.0),
+            (g(0.2, 0.05), -8837.64688465),
+            (g(1.5, 1.0), -20110.3939766),
+            (a.theta_s(0.5, 30000.0), 0.217383880981),
+            (a.theta_s(0.5, -80000.0), 0.0),
+            (a.theta_s(-0.5, -30000.0), -0.217383880981),
+            (a.theta_s(0.2, 70000.0), 0.221530867393),
+            (a.gamma_s(0.01 / 3.37e4, 0.5, 1.0), 74847.5911983),
+            (a.gamma_s(0.01 / 3.37e4, 0.5, -1.0), -77285.0),
+            (a.gamma_s(0.01 / 1.34e5, 0.0, 0.5), 77283.8107709),
+            (a.gamma_s(1.0 / 3.05e5, -0.01, 0.2), 67352.9274939),
+        ];
+        for (i, (got, want)) in cases.iter().enumerate() {
+            assert!(
+                close(*got, *want, 1e-9),
+                "case {i}: got {got:.10}, want {want}"
+            );
+        }
+        assert_eq!(
+            a.gamma(0.0, 0.0),
+            Interval {
+                lo: -77285.0,
+                hi: 77285.0
+            }
+        );
+        let i = a.gamma(0.0, 0.3);
+        assert!(close(i.lo, 77285.0, 1e-12) && close(i.hi, 77285.0, 1e-12));
+    }
+}
