@@ -1,1 +1,204 @@
-//! controller (placeholder).
+//! Swing position controllers: the [`Controller`] trait, the paper's sliding-mode law with
+//! its deadtime predictor ([`Smc`], SPEC §5), and a registry of named, versioned variants.
+//!
+//! A controller is a pure function of its inputs and its state: no clocks, no I/O, no
+//! randomness, no allocation inside [`Controller::tick`]. Same inputs give the same
+//! outputs bit for bit, which is what makes open-loop replay a regression test.
+
+pub mod registry;
+mod smc;
+
+pub use registry::{build, from_identity, parse_spec, ControllerSpec, RegistryError, VERSIONS};
+pub use smc::{Smc, SmcParams};
+
+use serde::{Deserialize, Serialize};
+
+/// Fault bits carried by a tick's `fault` field. The controller itself sets
+/// [`faults::NON_FINITE_INPUT`]; the recorder's safety layer sets the others.
+pub mod faults {
+    /// `p`, `v` or `p_d` was NaN or infinite: the controller output `u = 0`.
+    pub const NON_FINITE_INPUT: u32 = 1 << 0;
+    /// The gyro sample was older than two periods.
+    pub const STALE_SENSOR: u32 = 1 << 1;
+    /// The gyro's rolling counter jumped.
+    pub const COUNTER_JUMP: u32 = 1 << 2;
+    /// The gyro frame's CRC did not match.
+    pub const BAD_CRC: u32 = 1 << 3;
+    /// A measured value was outside its allowed range.
+    pub const OUT_OF_RANGE: u32 = 1 << 4;
+    /// The operator released the enable/dead-man (not latched by itself).
+    pub const OPERATOR_RELEASE: u32 = 1 << 5;
+    /// A previous fault is latched until the operator re-enables.
+    pub const LATCHED: u32 = 1 << 6;
+
+    /// Human-readable names of the bits set in `code`, for logs and messages.
+    pub fn describe(code: u32) -> String {
+        const NAMES: [(u32, &str); 7] = [
+            (NON_FINITE_INPUT, "non-finite input"),
+            (STALE_SENSOR, "stale gyro"),
+            (COUNTER_JUMP, "counter jump"),
+            (BAD_CRC, "bad CRC"),
+            (OUT_OF_RANGE, "value out of range"),
+            (OPERATOR_RELEASE, "operator release"),
+            (LATCHED, "latched"),
+        ];
+        let parts: Vec<&str> = NAMES
+            .iter()
+            .filter(|(bit, _)| code & bit != 0)
+            .map(|(_, n)| *n)
+            .collect();
+        if parts.is_empty() {
+            "none".to_string()
+        } else {
+            parts.join(", ")
+        }
+    }
+}
+
+/// The measured inputs of one controller tick.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TickInput {
+    /// Measured swing angle `p_k` [rad].
+    pub p: f64,
+    /// Measured swing velocity `v_k` [rad/s].
+    pub v: f64,
+    /// Set-point `p_d` [rad].
+    pub p_d: f64,
+}
+
+/// Everything one tick computes: the command and every internal variable (SPEC §5).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TickOutput {
+    /// Command `u_k ∈ [-1, 1]` (0 on a fault).
+    pub u: f64,
+    /// Predicted position `p_hat` one horizon ahead [rad].
+    pub p_hat: f64,
+    /// Predicted velocity `v_hat` [rad/s].
+    pub v_hat: f64,
+    /// Free velocity `v_f` [rad/s].
+    pub v_f: f64,
+    /// Velocity the switching surface asks for, `v_s` [rad/s].
+    pub v_s: f64,
+    /// Unconstrained force `f*` [N m].
+    pub f_star: f64,
+    /// Lower force bound `f_lo` (full negative input) [N m].
+    pub f_lo: f64,
+    /// Upper force bound `f_hi` (full positive input) [N m].
+    pub f_hi: f64,
+    /// Force `f_k = clamp(f*, f_lo, f_hi)` [N m].
+    pub f: f64,
+    /// Switching function `sigma = p - p_d + H v` on the measurement [rad].
+    pub sigma: f64,
+    /// Switching function on the prediction [rad].
+    pub sigma_hat: f64,
+    /// Fault bits ([`faults`]); 0 when healthy.
+    pub fault: u32,
+}
+
+impl TickOutput {
+    /// The output of a faulted tick: `u = 0`, the fault bits, internals not defined (NaN).
+    pub fn faulted(fault: u32) -> Self {
+        Self {
+            u: 0.0,
+            p_hat: f64::NAN,
+            v_hat: f64::NAN,
+            v_f: f64::NAN,
+            v_s: f64::NAN,
+            f_star: f64::NAN,
+            f_lo: f64::NAN,
+            f_hi: f64::NAN,
+            f: f64::NAN,
+            sigma: f64::NAN,
+            sigma_hat: f64::NAN,
+            fault,
+        }
+    }
+}
+
+/// Who a controller is: name, version and a hash of its parameters. Logs carry it, and
+/// replay rebuilds the controller from it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Identity {
+    /// Registry name, e.g. `smc`.
+    pub name: String,
+    /// Version of the law under that name (a change of behaviour is a new version).
+    pub version: u32,
+    /// Hex FNV-1a 64 of the canonical JSON of the parameters.
+    pub params_hash: String,
+    /// The full parameter set, as JSON.
+    pub params: serde_json::Value,
+}
+
+impl Identity {
+    /// Builds an identity, hashing the canonical JSON form of `params`.
+    pub fn new(name: &str, version: u32, params: serde_json::Value) -> Self {
+        let canonical = params.to_string();
+        Self {
+            name: name.to_string(),
+            version,
+            params_hash: format!("{:016x}", fnv1a64(canonical.as_bytes())),
+            params,
+        }
+    }
+
+    /// `NAME@VERSION#HASH`, the short form printed in tables.
+    pub fn label(&self) -> String {
+        format!("{}@{}#{}", self.name, self.version, &self.params_hash[..8])
+    }
+}
+
+/// FNV-1a, 64 bit: a stable, dependency-free hash for parameter identities.
+pub fn fnv1a64(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in bytes {
+        h ^= u64::from(*b);
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}
+
+/// A position controller run once per sampling period.
+///
+/// Contract (as in ros2_control's `update`): [`Controller::tick`] and
+/// [`Controller::override_sent`] are called in the real-time loop and must not allocate,
+/// lock, or do I/O; construction and [`Controller::reset`] are not real-time safe.
+pub trait Controller: Send {
+    /// Name, version and parameter hash.
+    fn identity(&self) -> &Identity;
+    /// Sampling period `T` [s] the controller was designed for.
+    fn period(&self) -> f64;
+    /// Number of predictor steps `n` (0 without a predictor): `p_hat` predicts tick `k + n`.
+    fn horizon(&self) -> usize;
+    /// One tick. Real-time safe. Non-finite inputs give `u = 0` with a fault bit.
+    fn tick(&mut self, input: &TickInput) -> TickOutput;
+    /// Tells the controller that the command actually sent on the last tick was `u_sent`
+    /// (a safety override sends 0): the predictor then predicts the plant that really
+    /// received it. Real-time safe.
+    fn override_sent(&mut self, u_sent: f64);
+    /// Back to the initial state (empty predictor buffer, `u_prev = 0`).
+    fn reset(&mut self);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn describe_faults() {
+        assert_eq!(faults::describe(0), "none");
+        assert_eq!(
+            faults::describe(faults::BAD_CRC | faults::LATCHED),
+            "bad CRC, latched"
+        );
+    }
+
+    #[test]
+    fn identity_hash_is_stable_and_sensitive() {
+        let a = Identity::new("smc", 1, serde_json::json!({"h": 1.5}));
+        let b = Identity::new("smc", 1, serde_json::json!({"h": 1.5}));
+        let c = Identity::new("smc", 1, serde_json::json!({"h": 1.6}));
+        assert_eq!(a.params_hash, b.params_hash);
+        assert_ne!(a.params_hash, c.params_hash);
+        assert_eq!(a.params_hash.len(), 16);
+    }
+}

@@ -1,0 +1,378 @@
+//! The sliding-mode set-point law (33) with the model-based deadtime predictor (37),
+//! exactly as SPEC §5, and its saturated-velocity variant.
+
+use crate::{faults, Controller, Identity, TickInput, TickOutput};
+use hydraulics::{positive, Actuator, ActuatorParams, ParamError};
+use serde::{Deserialize, Serialize};
+
+/// Parameters of the sliding-mode controller. Unknown TOML keys are rejected.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SmcParams {
+    /// Sampling period `T` [s].
+    pub t: f64,
+    /// Switching-surface time constant `H` [s].
+    pub h: f64,
+    /// Controller inertia `M_c` [kg m^2].
+    pub m_c: f64,
+    /// Predictor inertia `M_p` [kg m^2].
+    pub m_p: f64,
+    /// Look-ahead `Td_hat` [s]; 0 disables the predictor.
+    pub td_hat: f64,
+    /// Estimated external force `g_hat` [N m].
+    pub g_hat: f64,
+    /// Saturation of the switching surface's velocity `|v_s| <= v_max` [rad/s]; `None`
+    /// (or absent) is the paper's law (33). Only the `smc-satvel` variant sets it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub v_max: Option<f64>,
+    /// The controller's nominal actuator model.
+    pub actuator: ActuatorParams,
+}
+
+impl Default for SmcParams {
+    /// The paper's reference scenario, Setting B in the extended pose, `Td_hat = 0.3 s`.
+    fn default() -> Self {
+        Self {
+            t: 0.01,
+            h: 1.5,
+            m_c: 3.37e4,
+            m_p: 1.34e5,
+            td_hat: 0.3,
+            g_hat: 0.0,
+            v_max: None,
+            actuator: ActuatorParams::default(),
+        }
+    }
+}
+
+impl SmcParams {
+    /// Checks every field: positive `T`, `H`, `M_c`, `M_p`, `v_max`; `Td_hat >= 0`;
+    /// finite `g_hat`; a valid actuator set.
+    pub fn validate(&self) -> Result<(), ParamError> {
+        positive("t", self.t)?;
+        positive("h", self.h)?;
+        positive("m_c", self.m_c)?;
+        positive("m_p", self.m_p)?;
+        if !self.td_hat.is_finite() || self.td_hat < 0.0 {
+            return Err(ParamError::Invalid {
+                field: "td_hat",
+                value: self.td_hat,
+                reason: "must be finite and >= 0",
+            });
+        }
+        if self.td_hat / self.t > 10_000.0 {
+            return Err(ParamError::Invalid {
+                field: "td_hat",
+                value: self.td_hat,
+                reason: "predictor horizon above 10000 periods",
+            });
+        }
+        if !self.g_hat.is_finite() {
+            return Err(ParamError::Invalid {
+                field: "g_hat",
+                value: self.g_hat,
+                reason: "must be finite",
+            });
+        }
+        if let Some(v) = self.v_max {
+            positive("v_max", v)?;
+        }
+        self.actuator.validate()
+    }
+
+    /// Number of predictor steps `n = floor(Td_hat/T + 1e-9)`.
+    pub fn horizon(&self) -> usize {
+        (self.td_hat / self.t + 1e-9).floor() as usize
+    }
+
+    /// Sets one parameter by key: a controller key (`t`, `h`, `m_c`, `m_p`, `td_hat`,
+    /// `g_hat`, `v_max`) or an actuator key (`a_h`, ..., optionally `actuator.a_h`).
+    pub fn set(&mut self, key: &str, value: f64) -> Result<(), String> {
+        let k = key.strip_prefix("actuator.").unwrap_or(key);
+        let slot: &mut f64 = match k {
+            "t" => &mut self.t,
+            "h" => &mut self.h,
+            "m_c" => &mut self.m_c,
+            "m_p" => &mut self.m_p,
+            "td_hat" => &mut self.td_hat,
+            "g_hat" => &mut self.g_hat,
+            "v_max" => {
+                self.v_max = Some(value);
+                return Ok(());
+            }
+            "gear_ratio" => &mut self.actuator.gear_ratio,
+            other => {
+                let idx = hydraulics::SYMBOLS
+                    .iter()
+                    .position(|s| *s == other)
+                    .ok_or_else(|| format!("unknown controller parameter `{key}`"))?;
+                self.actuator
+                    .symbols_mut()
+                    .into_iter()
+                    .nth(idx)
+                    .ok_or_else(|| format!("unknown controller parameter `{key}`"))?
+            }
+        };
+        *slot = value;
+        Ok(())
+    }
+}
+
+/// Largest predictor buffer kept inline; longer horizons are rejected by validation.
+const MAX_HORIZON: usize = 10_000;
+
+/// The sliding-mode controller with predictor (SPEC §5).
+#[derive(Debug, Clone)]
+pub struct Smc {
+    params: SmcParams,
+    identity: Identity,
+    model: Actuator,
+    /// Ring buffer of the last `n` commands sent; `head` is the oldest (U[n]).
+    buf: Vec<f64>,
+    head: usize,
+    u_prev: f64,
+    eta_p: f64,
+    eta_c: f64,
+}
+
+impl Smc {
+    /// Builds the paper's law (`smc@1`) or, with `v_max` set, the saturated-velocity
+    /// variant (`smc-satvel@1`).
+    pub fn new(params: SmcParams) -> Result<Self, ParamError> {
+        params.validate()?;
+        let model = Actuator::new(params.actuator)?;
+        let n = params.horizon().min(MAX_HORIZON);
+        let name = if params.v_max.is_some() {
+            "smc-satvel"
+        } else {
+            "smc"
+        };
+        let json = serde_json::to_value(params).unwrap_or(serde_json::Value::Null);
+        Ok(Self {
+            identity: Identity::new(name, 1, json),
+            model,
+            buf: vec![0.0; n],
+            head: 0,
+            u_prev: 0.0,
+            eta_p: params.t / params.m_p,
+            eta_c: params.t / params.m_c,
+            params,
+        })
+    }
+
+    /// The parameters in use.
+    pub fn params(&self) -> &SmcParams {
+        &self.params
+    }
+
+    /// The nominal actuator model the controller inverts.
+    pub fn model(&self) -> &Actuator {
+        &self.model
+    }
+}
+
+impl Controller for Smc {
+    fn identity(&self) -> &Identity {
+        &self.identity
+    }
+
+    fn period(&self) -> f64 {
+        self.params.t
+    }
+
+    fn horizon(&self) -> usize {
+        self.buf.len()
+    }
+
+    fn tick(&mut self, input: &TickInput) -> TickOutput {
+        let SmcParams {
+            t, h, m_c, g_hat, ..
+        } = self.params;
+        let n = self.buf.len();
+        // Shift U: the oldest slot becomes U[1] = u_prev.
+        if n > 0 {
+            self.buf[self.head] = self.u_prev;
+            self.head += 1;
+            if self.head == n {
+                self.head = 0;
+            }
+        }
+        if !(input.p.is_finite() && input.v.is_finite() && input.p_d.is_finite()) {
+            self.u_prev = 0.0;
+            return TickOutput::faulted(faults::NON_FINITE_INPUT);
+        }
+        // Predictor (37): from U[n] (oldest, at `head`) to U[1] (newest).
+        let (mut p, mut v) = (input.p, input.v);
+        let eta = self.eta_p;
+        let g_step = g_hat * eta;
+        let (newer, older) = self.buf.split_at(self.head);
+        for &u in older.iter().chain(newer) {
+            let f = self.model.gamma_s(eta, v + g_step, u);
+            v += (f + g_hat) * eta;
+            p += v * t;
+        }
+        let (p_hat, v_hat) = (p, v);
+        // Sliding-mode law (33).
+        let v_f = v_hat + g_hat * self.eta_c;
+        let mut v_s = (input.p_d - p_hat) / (h + t);
+        if let Some(vm) = self.params.v_max {
+            v_s = v_s.clamp(-vm, vm);
+        }
+        let f_star = (v_s - v_f) * m_c / t;
+        let f_lo = self.model.gamma_s(self.eta_c, v_f, -1.0);
+        let f_hi = self.model.gamma_s(self.eta_c, v_f, 1.0);
+        let f = f_star.clamp(f_lo, f_hi);
+        let raw = self.model.theta_s(v_f + f * self.eta_c, f);
+        // Θ_s is in [-1, 1] by construction; the guard keeps the invariant whatever happens.
+        let (u, fault) = if raw.is_finite() {
+            (raw.clamp(-1.0, 1.0), 0)
+        } else {
+            (0.0, faults::NON_FINITE_INPUT)
+        };
+        self.u_prev = u;
+        TickOutput {
+            u,
+            p_hat,
+            v_hat,
+            v_f,
+            v_s,
+            f_star,
+            f_lo,
+            f_hi,
+            f,
+            sigma: input.p - input.p_d + h * input.v,
+            sigma_hat: p_hat - input.p_d + h * v_hat,
+            fault,
+        }
+    }
+
+    fn override_sent(&mut self, u_sent: f64) {
+        self.u_prev = if u_sent.is_finite() { u_sent } else { 0.0 };
+    }
+
+    fn reset(&mut self) {
+        self.buf.iter_mut().for_each(|x| *x = 0.0);
+        self.head = 0;
+        self.u_prev = 0.0;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn horizon_uses_the_epsilon() {
+        let p = SmcParams {
+            td_hat: 0.3,
+            ..Default::default()
+        };
+        assert_eq!(p.horizon(), 30);
+        let p = SmcParams {
+            td_hat: 0.0,
+            ..Default::default()
+        };
+        assert_eq!(p.horizon(), 0);
+    }
+
+    #[test]
+    fn non_finite_input_gives_zero_and_fault() {
+        let mut c = Smc::new(SmcParams::default()).unwrap();
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            let o = c.tick(&TickInput {
+                p: bad,
+                v: 0.0,
+                p_d: 1.0,
+            });
+            assert_eq!(o.u, 0.0);
+            assert_ne!(o.fault & faults::NON_FINITE_INPUT, 0);
+            let o = c.tick(&TickInput {
+                p: 0.0,
+                v: bad,
+                p_d: 1.0,
+            });
+            assert_eq!(o.u, 0.0);
+            assert_ne!(o.fault, 0);
+        }
+        let o = c.tick(&TickInput {
+            p: 0.0,
+            v: 0.0,
+            p_d: 1.0,
+        });
+        assert_eq!(o.fault, 0);
+        assert!(o.u > 0.0 && o.u <= 1.0);
+    }
+
+    #[test]
+    fn without_predictor_p_hat_is_the_measurement() {
+        let mut c = Smc::new(SmcParams {
+            td_hat: 0.0,
+            ..Default::default()
+        })
+        .unwrap();
+        let o = c.tick(&TickInput {
+            p: 0.1,
+            v: 0.2,
+            p_d: 1.0,
+        });
+        assert_eq!(o.p_hat, 0.1);
+        assert_eq!(o.v_hat, 0.2);
+        assert!((o.sigma - (0.1 - 1.0 + 1.5 * 0.2)).abs() < 1e-15);
+    }
+
+    #[test]
+    fn predictor_buffer_holds_sent_commands() {
+        // Two controllers: one told its commands were overridden to 0. Their predictions
+        // must differ from the first tick that uses the overridden command.
+        let mut a = Smc::new(SmcParams::default()).unwrap();
+        let mut b = a.clone();
+        let inp = TickInput {
+            p: 0.0,
+            v: 0.0,
+            p_d: 1.5,
+        };
+        let oa = a.tick(&inp);
+        let ob = b.tick(&inp);
+        assert_eq!(oa, ob);
+        b.override_sent(0.0);
+        let oa = a.tick(&inp);
+        let ob = b.tick(&inp);
+        assert!(oa.p_hat > ob.p_hat, "{} vs {}", oa.p_hat, ob.p_hat);
+        // After reset both start over identically.
+        a.reset();
+        b.reset();
+        assert_eq!(a.tick(&inp), b.tick(&inp));
+    }
+
+    #[test]
+    fn set_keys() {
+        let mut p = SmcParams::default();
+        p.set("td_hat", 0.4).unwrap();
+        p.set("m_p", 5.66e4).unwrap();
+        p.set("p_m", 3e7).unwrap();
+        p.set("actuator.rho", 900.0).unwrap();
+        assert_eq!(
+            (p.td_hat, p.m_p, p.actuator.p_m, p.actuator.rho),
+            (0.4, 5.66e4, 3e7, 900.0)
+        );
+        assert!(p.set("nope", 1.0).unwrap_err().contains("nope"));
+    }
+
+    #[test]
+    fn validation_names_fields() {
+        for (key, val) in [
+            ("t", 0.0),
+            ("h", -1.0),
+            ("m_c", f64::NAN),
+            ("m_p", 0.0),
+            ("td_hat", -0.1),
+            ("v_max", 0.0),
+            ("a_h", -1.0),
+        ] {
+            let mut p = SmcParams::default();
+            p.set(key, val).unwrap();
+            let e = Smc::new(p).unwrap_err().to_string();
+            assert!(e.contains(key), "{key}: {e}");
+        }
+    }
+}
