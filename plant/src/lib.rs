@@ -1,1 +1,20 @@
-//! plant (placeholder).
+//! Built-in plants and simulated trials.
+//!
+//! * [`PaperSwing`]: the reference plant `paper-swing` of SPEC §6, bit-for-bit
+//!   reproducible for the same inputs and seed;
+//! * [`Scenario`]: a simulated trial (pose, setting, predictor, set-points, seed...);
+//! * [`run`]: closed-loop and open-loop runs producing a [`Trace`];
+//! * [`study`]: the paper's settings grid and robustness study.
+
+pub mod rng;
+pub mod run;
+mod scenario;
+pub mod study;
+mod swing;
+
+pub use run::{run_closed_loop, run_open_loop, simulate, simulate_with, TickRecord, Trace};
+pub use scenario::{Pose, Scenario, ScenarioError, SetpointStep, Setting};
+pub use swing::{PaperSwing, PlantParams, Realism, SwingState, J_CAB, J_UP_EXTENDED, J_UP_FLEXED};
+
+/// Name of the reference plant, as logs carry it.
+pub const PLANT_NAME: &str = "paper-swing";

@@ -1,0 +1,309 @@
+//! The reference plant `paper-swing` (SPEC §6): cab and lumped front attachment on a
+//! torsional spring-damper, driven through a second spring-damper by the massless rotary
+//! actuator, with valve deadtime and second-order lag; plus the realism options.
+
+use crate::rng::Rng;
+use hydraulics::{positive, Actuator, ActuatorParams, ParamError};
+use serde::{Deserialize, Serialize};
+
+/// Cab inertia `J_cab` [kg m^2].
+pub const J_CAB: f64 = 3.37e4;
+/// Whole upper body, extended pose, `J_up,ex` [kg m^2].
+pub const J_UP_EXTENDED: f64 = 1.34e5;
+/// Whole upper body, flexed pose, `J_up,fl` [kg m^2].
+pub const J_UP_FLEXED: f64 = 5.66e4;
+
+/// Options that make the simulated machine look like a real one. All off by default.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct Realism {
+    /// Standard deviation of white gyro noise [rad/s] (seeded).
+    pub gyro_noise_std: f64,
+    /// Constant gyro bias [rad/s].
+    pub gyro_bias: f64,
+    /// Gyro quantisation step [rad/s] (the CAN signal's resolution); 0 = none.
+    pub gyro_resolution: f64,
+    /// Position from integrating the gyro, `p_k = p_{k-1} + T v_k`, as on the real machine.
+    pub integrate_position: bool,
+    /// Coulomb swing friction [N m] (implicit: holds at rest).
+    pub coulomb_friction: f64,
+    /// Viscous swing friction [N m s/rad].
+    pub viscous_friction: f64,
+    /// Constant external torque `g` on the cab [N m].
+    pub external_torque: f64,
+}
+
+impl Realism {
+    /// Checks that every option is finite and nonnegative (torque and bias may be signed).
+    pub fn validate(&self) -> Result<(), ParamError> {
+        let nonneg = [
+            ("gyro_noise_std", self.gyro_noise_std),
+            ("gyro_resolution", self.gyro_resolution),
+            ("coulomb_friction", self.coulomb_friction),
+            ("viscous_friction", self.viscous_friction),
+        ];
+        for (field, value) in nonneg {
+            if !value.is_finite() || value < 0.0 {
+                return Err(ParamError::Invalid {
+                    field,
+                    value,
+                    reason: "must be finite and >= 0",
+                });
+            }
+        }
+        for (field, value) in [
+            ("gyro_bias", self.gyro_bias),
+            ("external_torque", self.external_torque),
+        ] {
+            if !value.is_finite() {
+                return Err(ParamError::Invalid {
+                    field,
+                    value,
+                    reason: "must be finite",
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Parameters of `paper-swing`. Unknown TOML keys are rejected.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlantParams {
+    /// Cab inertia `J_cab` [kg m^2].
+    pub j_cab: f64,
+    /// Whole upper body inertia `J_up` [kg m^2]; the attachment is `J_up - J_cab`.
+    pub j_up: f64,
+    /// Cab-attachment stiffness `k_l` [N m/rad].
+    pub k_l: f64,
+    /// Cab-attachment damping `d_l` [N m s/rad].
+    pub d_l: f64,
+    /// Actuator-cab stiffness `k_s` [N m/rad].
+    pub k_s: f64,
+    /// Actuator-cab damping `d_s` [N m s/rad].
+    pub d_s: f64,
+    /// Valve deadtime `T_d` [s].
+    pub td: f64,
+    /// Valve lag natural frequency `w0` [rad/s].
+    pub w0: f64,
+    /// Valve lag damping ratio `zeta` [-].
+    pub zeta: f64,
+    /// Integration step `h` [s].
+    pub step: f64,
+    /// The plant's actuator (Table 1 by default; perturbed in the robustness study).
+    pub actuator: ActuatorParams,
+    /// Realism options, all off by default.
+    pub realism: Realism,
+}
+
+impl Default for PlantParams {
+    /// SPEC §6 in the extended pose.
+    fn default() -> Self {
+        Self {
+            j_cab: J_CAB,
+            j_up: J_UP_EXTENDED,
+            k_l: 1.0e8,
+            d_l: 6.0e5,
+            k_s: 5.0e7,
+            d_s: 3.0e5,
+            td: 0.3,
+            w0: 94.2,
+            zeta: 1.0,
+            step: 1e-4,
+            actuator: ActuatorParams::default(),
+            realism: Realism::default(),
+        }
+    }
+}
+
+impl PlantParams {
+    /// Checks every field (positive inertias, stiffnesses, step...; `td >= 0`).
+    pub fn validate(&self) -> Result<(), ParamError> {
+        for (f, v) in [
+            ("j_cab", self.j_cab),
+            ("j_up", self.j_up),
+            ("k_l", self.k_l),
+            ("d_l", self.d_l),
+            ("k_s", self.k_s),
+            ("d_s", self.d_s),
+            ("w0", self.w0),
+            ("zeta", self.zeta),
+            ("step", self.step),
+        ] {
+            positive(f, v)?;
+        }
+        if !self.td.is_finite() || self.td < 0.0 {
+            return Err(ParamError::Invalid {
+                field: "td",
+                value: self.td,
+                reason: "must be finite and >= 0",
+            });
+        }
+        if self.td / self.step > 1e8 {
+            return Err(ParamError::Invalid {
+                field: "td",
+                value: self.td,
+                reason: "deadtime longer than 1e8 steps",
+            });
+        }
+        self.actuator.validate()?;
+        self.realism.validate()
+    }
+}
+
+/// The plant's state (everything starts at zero).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct SwingState {
+    /// Cab angle `x_c` [rad].
+    pub x_c: f64,
+    /// Cab velocity `w_c` [rad/s].
+    pub w_c: f64,
+    /// Attachment angle `x_l` [rad].
+    pub x_l: f64,
+    /// Attachment velocity `w_l` [rad/s].
+    pub w_l: f64,
+    /// Actuator output angle `x_a` [rad].
+    pub x_a: f64,
+    /// Actuator force of the last substep `f` [N m].
+    pub f_act: f64,
+    /// Valve lag states `y1` (position) and `y2` (rate).
+    pub y1: f64,
+    /// See `y1`.
+    pub y2: f64,
+    /// Filtered valve input `u_f = clamp(y1, -1, 1)`.
+    pub u_f: f64,
+}
+
+/// The `paper-swing` plant: state, deadtime line and sensor model.
+#[derive(Debug, Clone)]
+pub struct PaperSwing {
+    params: PlantParams,
+    act: Actuator,
+    state: SwingState,
+    /// Deadtime line of `nd` substeps; `line[pos]` is the command of `nd` substeps ago.
+    line: Vec<f64>,
+    pos: usize,
+    /// `1/J_l`, or `None` when there is no attachment (`J_l <= 0`).
+    inv_jl: Option<f64>,
+    rng: Rng,
+    /// Integrated gyro position (realism).
+    p_int: f64,
+    first_read: bool,
+}
+
+impl PaperSwing {
+    /// A plant at rest at zero, with the sensor noise seeded by `seed`.
+    pub fn new(params: PlantParams, seed: u64) -> Result<Self, ParamError> {
+        params.validate()?;
+        let act = Actuator::new(params.actuator)?;
+        let nd = (params.td / params.step).round() as usize;
+        let j_l = params.j_up - params.j_cab;
+        Ok(Self {
+            params,
+            act,
+            state: SwingState::default(),
+            line: vec![0.0; nd],
+            pos: 0,
+            inv_jl: (j_l > 0.0).then(|| 1.0 / j_l),
+            rng: Rng::new(seed),
+            p_int: 0.0,
+            first_read: true,
+        })
+    }
+
+    /// The parameters in use.
+    pub fn params(&self) -> &PlantParams {
+        &self.params
+    }
+
+    /// The current state.
+    pub fn state(&self) -> &SwingState {
+        &self.state
+    }
+
+    /// One integration substep with command `u_cmd` (SPEC §6, in its order).
+    #[inline]
+    pub fn substep(&mut self, u_cmd: f64) {
+        let p = &self.params;
+        let h = p.step;
+        let s = &mut self.state;
+        let u_d = if self.line.is_empty() {
+            u_cmd
+        } else {
+            let out = self.line[self.pos];
+            self.line[self.pos] = u_cmd;
+            self.pos += 1;
+            if self.pos == self.line.len() {
+                self.pos = 0;
+            }
+            out
+        };
+        s.y2 += h * (p.w0 * p.w0 * (u_d - s.y1) - 2.0 * p.zeta * p.w0 * s.y2);
+        s.y1 += h * s.y2;
+        s.u_f = s.y1.clamp(-1.0, 1.0);
+        let a0 = p.k_s * (s.x_a - s.x_c) - p.d_s * s.w_c;
+        let b = p.k_s * h + p.d_s;
+        let f = self.act.gamma_s(1.0 / b, -a0 / b, s.u_f);
+        s.x_a += h * (f - a0) / b;
+        s.f_act = f;
+        let tl = if self.inv_jl.is_some() {
+            p.k_l * (s.x_c - s.x_l) + p.d_l * (s.w_c - s.w_l)
+        } else {
+            0.0
+        };
+        let g = p.realism.external_torque;
+        let r = &p.realism;
+        if r.coulomb_friction == 0.0 && r.viscous_friction == 0.0 {
+            s.w_c += h * (f - tl + g) / p.j_cab;
+        } else {
+            // Implicit friction: w_new (1 + h d_v/J) + (h/J) F_c sgn(w_new) = z.
+            let z = s.w_c + h * (f - tl + g) / p.j_cab;
+            let stick = h * r.coulomb_friction / p.j_cab;
+            s.w_c = if z.abs() <= stick {
+                0.0
+            } else {
+                (z - stick.copysign(z)) / (1.0 + h * r.viscous_friction / p.j_cab)
+            };
+        }
+        s.x_c += h * s.w_c;
+        if let Some(inv_jl) = self.inv_jl {
+            s.w_l += h * tl * inv_jl;
+            s.x_l += h * s.w_l;
+        }
+    }
+
+    /// Holds `u_cmd` for one controller period `period` (rounded to whole substeps).
+    #[inline]
+    pub fn advance(&mut self, u_cmd: f64, period: f64) {
+        let n = (period / self.params.step).round() as usize;
+        for _ in 0..n {
+            self.substep(u_cmd);
+        }
+    }
+
+    /// Reads the sensors at a controller tick: `(p_k, v_k)` as the controller sees them.
+    /// Without realism, exactly `(x_c, w_c)`. `period` is used for the integrated position.
+    pub fn read_sensors(&mut self, period: f64) -> (f64, f64) {
+        let r = self.params.realism;
+        let mut v = self.state.w_c + r.gyro_bias;
+        if r.gyro_noise_std > 0.0 {
+            v += r.gyro_noise_std * self.rng.normal();
+        }
+        if r.gyro_resolution > 0.0 {
+            v = (v / r.gyro_resolution).round() * r.gyro_resolution;
+        }
+        let p = if r.integrate_position {
+            if self.first_read {
+                self.p_int = self.state.x_c;
+            } else {
+                self.p_int += period * v;
+            }
+            self.p_int
+        } else {
+            self.state.x_c
+        };
+        self.first_read = false;
+        (p, v)
+    }
+}
