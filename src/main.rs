@@ -1,1 +1,45 @@
-fn main() {}
+//! `excavlog`: run, record and replay the sliding-mode swing controller of a hydraulic
+//! excavator. This file only parses the command line and dispatches; each subcommand
+//! lives with the crate that owns it.
+//!
+//! Exit codes: 0 success; 1 a negative verdict (replay divergence, regression); 2 an
+//! error (bad input, I/O), printed once with its chain of causes.
+
+mod sim;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+/// Run, record and replay the sliding-mode swing controller of a hydraulic excavator.
+#[derive(Debug, Parser)]
+#[command(name = "excavlog", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Run a simulated trial (or a study) against the built-in plant and log it to MCAP.
+    Sim(sim::SimArgs),
+    /// Print the sliding-accuracy scores (SPEC §7) of logs.
+    Score(sim::ScoreArgs),
+}
+
+fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    match cli.cmd {
+        Cmd::Sim(a) => sim::run_sim(a),
+        Cmd::Score(a) => sim::run_score(a),
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}

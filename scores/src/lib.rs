@@ -290,3 +290,104 @@ mod tests {
         assert!(score(&bad).unwrap_err().0.contains("`u`"));
     }
 }
+
+/// Plain-text tables for terminal output (aligned columns, right-aligned numbers).
+pub mod table {
+    /// Formats `rows` under `headers` as an aligned text table.
+    pub fn render(headers: &[&str], rows: &[Vec<String>]) -> String {
+        let mut widths: Vec<usize> = headers.iter().map(|h| h.chars().count()).collect();
+        for r in rows {
+            for (i, c) in r.iter().enumerate() {
+                if i < widths.len() {
+                    widths[i] = widths[i].max(c.chars().count());
+                }
+            }
+        }
+        let mut out = String::new();
+        let line = |cells: &mut dyn Iterator<Item = &str>, out: &mut String| {
+            let mut first = true;
+            for (i, c) in cells.enumerate() {
+                if !first {
+                    out.push_str("  ");
+                }
+                first = false;
+                let w = widths.get(i).copied().unwrap_or(0);
+                let pad = w.saturating_sub(c.chars().count());
+                if i == 0 {
+                    out.push_str(c);
+                    out.push_str(&" ".repeat(pad));
+                } else {
+                    out.push_str(&" ".repeat(pad));
+                    out.push_str(c);
+                }
+            }
+            out.push('\n');
+        };
+        line(&mut headers.iter().copied(), &mut out);
+        let rule: Vec<String> = widths.iter().map(|w| "-".repeat(*w)).collect();
+        line(&mut rule.iter().map(String::as_str), &mut out);
+        for r in rows {
+            line(&mut r.iter().map(String::as_str), &mut out);
+        }
+        out
+    }
+
+    /// A number in compact scientific-or-fixed form for tables; `-` for `None`.
+    pub fn num(x: Option<f64>) -> String {
+        match x {
+            None => "-".to_string(),
+            Some(v) if v == 0.0 => "0".to_string(),
+            Some(v) if v.abs() >= 1e-3 && v.abs() < 1e5 => format!("{v:.5}"),
+            Some(v) => format!("{v:.4e}"),
+        }
+    }
+}
+
+impl SegmentScores {
+    /// The scores as a JSON-ready map with exactly the SPEC §7 keys (plus `file` and
+    /// `segment` added by the caller through `file`), `null` where undefined.
+    pub fn fields(&self) -> [(&'static str, Option<f64>); 11] {
+        [
+            ("p_d", Some(self.p_d)),
+            ("t_reach", self.t_reach),
+            ("sigma_rms", self.sigma_rms),
+            ("sigma_max", self.sigma_max),
+            ("penetration", self.penetration),
+            ("final_error", Some(self.final_error)),
+            ("settle_time", self.settle_time),
+            ("overshoot", Some(self.overshoot)),
+            ("u_tv", Some(self.u_tv)),
+            ("u_sign_changes", Some(self.u_sign_changes as f64)),
+            ("pred_rmse", self.pred_rmse),
+        ]
+    }
+
+    /// Headers of [`SegmentScores::table_row`].
+    pub const TABLE_HEADERS: [&'static str; 12] = [
+        "seg",
+        "p_d",
+        "t_reach",
+        "sigma_rms",
+        "sigma_max",
+        "penetr",
+        "final_err",
+        "settle",
+        "overshoot",
+        "u_tv",
+        "u_sc",
+        "pred_rmse",
+    ];
+
+    /// One row of a text table: the segment and the [`SegmentScores::fields`] values.
+    pub fn table_row(&self) -> Vec<String> {
+        let mut row = vec![self.segment.to_string()];
+        for (k, v) in self.fields() {
+            row.push(if k == "u_sign_changes" {
+                self.u_sign_changes.to_string()
+            } else {
+                table::num(v)
+            });
+        }
+        row
+    }
+}
