@@ -1,1 +1,52 @@
-//! recorder (placeholder).
+//! The recorder daemon's CAN layer: everything between the excavator's bus
+//! and the control loop.
+//!
+//! - [`frame`]: the [`Frame`] value (classic/FD/remote/error, inline payload).
+//! - [`bus`]: the [`Bus`] trait, [`BusError`], `scheme://` addresses
+//!   ([`BusUrl`]) and the send allow-list [`AllowedIds`].
+//! - Backends: [`socketcan_bus`] (Linux SocketCAN), [`socketcand`] (TCP
+//!   client *and* a server that behaves as a bus), [`hub`] (in-process bus
+//!   for the simulated machine).
+//! - [`dbc`]: generic signal codec driven by a parsed DBC file; the trial
+//!   machine's file is `dbc/excavator.dbc` ([`EXCAVATOR_DBC`]).
+//! - [`roles`]: which DBC signals are the gyro, spool command, operator and
+//!   heartbeat, configurable from TOML, resolved into allocation-free codecs.
+//! - [`integrity`]: CRC-8 (SAE J1850, AUTOSAR) and rolling counters.
+//! - [`candump`]: `candump -L` log lines.
+
+pub mod bus;
+pub mod candump;
+pub mod dbc;
+pub mod frame;
+pub mod hub;
+pub mod integrity;
+pub mod roles;
+#[cfg(target_os = "linux")]
+pub mod socketcan_bus;
+pub mod socketcand;
+mod sys;
+
+pub use bus::{AllowedIds, Bus, BusError, BusUrl};
+pub use dbc::{CodecError, Dbc, DbcError, MessageDef, SignalDef};
+pub use frame::{Frame, FrameError};
+pub use hub::{Hub, HubEndpoint};
+pub use roles::{RoleCodecs, Roles};
+
+/// The trial machine's DBC (`recorder/dbc/excavator.dbc`), built in.
+pub const EXCAVATOR_DBC: &str = include_str!("../dbc/excavator.dbc");
+
+/// The built-in [`EXCAVATOR_DBC`], parsed.
+pub fn excavator_dbc() -> Result<Dbc, DbcError> {
+    Dbc::parse(EXCAVATOR_DBC)
+}
+
+#[allow(dead_code)]
+fn _assert_send() {
+    fn is_send<T: Send>() {}
+    is_send::<Frame>();
+    is_send::<HubEndpoint>();
+    is_send::<socketcand::SocketcandClient>();
+    is_send::<Box<dyn Bus>>();
+    #[cfg(target_os = "linux")]
+    is_send::<socketcan_bus::SocketCanBus>();
+}

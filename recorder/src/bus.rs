@@ -1,0 +1,356 @@
+//! The [`Bus`] trait every CAN backend implements, its error type, and the
+//! `scheme://…` addresses that pick a backend.
+//!
+//! | address | backend |
+//! |---|---|
+//! | `socketcan://IFACE` | Linux SocketCAN raw socket ([`crate::socketcan_bus`]) |
+//! | `socketcand://HOST:PORT/CHANNEL` | TCP client of a socketcand server ([`crate::socketcand::SocketcandClient`]) |
+//! | `sim://NAME` | in-process bus ([`crate::hub::Hub`]); built in process, not by [`BusUrl::open`] |
+//!
+//! The recorder's real-time loop owns one `Box<dyn Bus>`; it calls
+//! [`Bus::try_recv`] / [`Bus::recv`] and [`Bus::send`] from a single thread.
+//! [`AllowedIds`] wraps any bus so that it refuses to send identifiers the
+//! configuration does not allow (SPEC §8).
+
+use std::fmt;
+use std::time::Duration;
+
+use crate::frame::{Frame, FrameError};
+
+/// Errors of a bus backend. Each variant says what failed and where.
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    /// An operating-system I/O call failed.
+    #[error("{context}: {source}")]
+    Io {
+        /// What was being done, e.g. "reading from socketcand 127.0.0.1:29536".
+        context: String,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The peer closed the connection or the bus was shut down.
+    #[error("bus closed: {0}")]
+    Closed(String),
+    /// The peer sent something that breaks the protocol.
+    #[error("protocol error: {message} (in {text:?})")]
+    Protocol {
+        /// What is wrong.
+        message: String,
+        /// The offending text (a socketcand segment, a line…).
+        text: String,
+    },
+    /// The backend cannot do this (e.g. CAN FD over socketcand, or AF_CAN
+    /// missing from the kernel).
+    #[error("unsupported: {0}")]
+    Unsupported(String),
+    /// A bus address could not be parsed.
+    #[error("invalid bus address {url:?}: {reason}")]
+    InvalidUrl {
+        /// The address as given.
+        url: String,
+        /// Why it is invalid and what the expected form is.
+        reason: String,
+    },
+    /// A frame could not be built from what was received.
+    #[error("bad frame: {0}")]
+    Frame(#[from] FrameError),
+    /// The configuration does not allow sending this identifier.
+    #[error("sending identifier 0x{id:X} is not allowed by the configuration")]
+    NotAllowed {
+        /// The refused identifier.
+        id: u32,
+    },
+}
+
+impl BusError {
+    /// Builds a [`BusError::Io`] with a context string.
+    pub fn io(context: impl Into<String>, source: std::io::Error) -> Self {
+        BusError::Io {
+            context: context.into(),
+            source,
+        }
+    }
+}
+
+/// A CAN bus endpoint: send frames, receive the frames other nodes send.
+///
+/// Implementations do not return their own sent frames from `recv` (like a
+/// SocketCAN socket without `CAN_RAW_RECV_OWN_MSGS`).
+pub trait Bus: Send {
+    /// Sends one frame. Does not block longer than the transport needs to
+    /// accept it (a full in-process queue drops instead of blocking).
+    fn send(&mut self, f: &Frame) -> Result<(), BusError>;
+
+    /// Waits up to `timeout` for one frame; `Ok(None)` when none came in time.
+    fn recv(&mut self, timeout: Duration) -> Result<Option<Frame>, BusError>;
+
+    /// Returns a frame if one is already waiting, without blocking.
+    fn try_recv(&mut self) -> Result<Option<Frame>, BusError> {
+        self.recv(Duration::ZERO)
+    }
+}
+
+impl<B: Bus + ?Sized> Bus for Box<B> {
+    fn send(&mut self, f: &Frame) -> Result<(), BusError> {
+        (**self).send(f)
+    }
+    fn recv(&mut self, timeout: Duration) -> Result<Option<Frame>, BusError> {
+        (**self).recv(timeout)
+    }
+    fn try_recv(&mut self) -> Result<Option<Frame>, BusError> {
+        (**self).try_recv()
+    }
+}
+
+/// A parsed bus address (see the module table).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum BusUrl {
+    /// `socketcan://IFACE`
+    SocketCan {
+        /// Interface name, e.g. `can0`, `vcan0`.
+        iface: String,
+    },
+    /// `socketcand://HOST:PORT/CHANNEL`
+    Socketcand {
+        /// Host name or address.
+        host: String,
+        /// TCP port.
+        port: u16,
+        /// The server-side channel (interface) to open, e.g. `can0`.
+        channel: String,
+    },
+    /// `sim://NAME`: the in-process simulated machine's bus.
+    Sim {
+        /// A name for logs; the hub itself is passed in process.
+        name: String,
+    },
+}
+
+impl BusUrl {
+    /// Parses `socketcan://IFACE`, `socketcand://HOST:PORT/CHANNEL` or `sim://NAME`.
+    pub fn parse(url: &str) -> Result<Self, BusError> {
+        let bad = |reason: &str| BusError::InvalidUrl {
+            url: url.to_string(),
+            reason: reason.to_string(),
+        };
+        let (scheme, rest) = url.split_once("://").ok_or_else(|| {
+            bad("expected socketcan://IFACE, socketcand://HOST:PORT/CHANNEL or sim://NAME")
+        })?;
+        match scheme {
+            "socketcan" => {
+                if rest.is_empty() || rest.contains('/') || rest.len() > 15 {
+                    return Err(bad(
+                        "expected socketcan://IFACE with an interface name of 1 to 15 characters",
+                    ));
+                }
+                Ok(BusUrl::SocketCan {
+                    iface: rest.to_string(),
+                })
+            }
+            "socketcand" => {
+                let (hostport, channel) = rest
+                    .split_once('/')
+                    .ok_or_else(|| bad("expected socketcand://HOST:PORT/CHANNEL"))?;
+                if channel.is_empty() || channel.contains(['/', ' ', '<', '>']) {
+                    return Err(bad("the channel must be a plain interface name, e.g. can0"));
+                }
+                let (host, port) = hostport
+                    .rsplit_once(':')
+                    .ok_or_else(|| bad("missing :PORT, expected socketcand://HOST:PORT/CHANNEL"))?;
+                let host = host.trim_start_matches('[').trim_end_matches(']');
+                if host.is_empty() {
+                    return Err(bad("missing host"));
+                }
+                let port = port
+                    .parse::<u16>()
+                    .map_err(|_| bad("the port must be a number from 0 to 65535"))?;
+                Ok(BusUrl::Socketcand {
+                    host: host.to_string(),
+                    port,
+                    channel: channel.to_string(),
+                })
+            }
+            "sim" => Ok(BusUrl::Sim {
+                name: rest.to_string(),
+            }),
+            _ => Err(bad(
+                "unknown scheme; expected socketcan://, socketcand:// or sim://",
+            )),
+        }
+    }
+
+    /// Opens the backend. `sim://` buses live in process: create them with
+    /// [`crate::hub::Hub::endpoint`], this returns [`BusError::Unsupported`].
+    pub fn open(&self) -> Result<Box<dyn Bus>, BusError> {
+        match self {
+            BusUrl::SocketCan { iface } => open_socketcan(iface),
+            BusUrl::Socketcand {
+                host,
+                port,
+                channel,
+            } => {
+                let c = crate::socketcand::SocketcandClient::connect(
+                    (host.as_str(), *port),
+                    channel,
+                    crate::socketcand::ClientConfig::default(),
+                )?;
+                Ok(Box::new(c))
+            }
+            BusUrl::Sim { name } => Err(BusError::Unsupported(format!(
+                "sim://{name} is an in-process bus: create it with Hub::endpoint()"
+            ))),
+        }
+    }
+}
+
+impl fmt::Display for BusUrl {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            BusUrl::SocketCan { iface } => write!(f, "socketcan://{iface}"),
+            BusUrl::Socketcand {
+                host,
+                port,
+                channel,
+            } => {
+                if host.contains(':') {
+                    write!(f, "socketcand://[{host}]:{port}/{channel}")
+                } else {
+                    write!(f, "socketcand://{host}:{port}/{channel}")
+                }
+            }
+            BusUrl::Sim { name } => write!(f, "sim://{name}"),
+        }
+    }
+}
+
+#[cfg(target_os = "linux")]
+fn open_socketcan(iface: &str) -> Result<Box<dyn Bus>, BusError> {
+    Ok(Box::new(crate::socketcan_bus::SocketCanBus::open(iface)?))
+}
+
+#[cfg(not(target_os = "linux"))]
+fn open_socketcan(iface: &str) -> Result<Box<dyn Bus>, BusError> {
+    Err(BusError::Unsupported(format!(
+        "socketcan://{iface}: SocketCAN exists only on Linux"
+    )))
+}
+
+/// Wraps a bus so that [`Bus::send`] refuses identifiers not in the allow list
+/// with [`BusError::NotAllowed`] (SPEC §8: the recorder sends only the IDs its
+/// config allows). Receiving is unchanged.
+pub struct AllowedIds<B> {
+    inner: B,
+    /// (identifier, extended) pairs, sorted.
+    allowed: Vec<(u32, bool)>,
+}
+
+impl<B: Bus> AllowedIds<B> {
+    /// Wraps `inner`; `allowed` lists `(identifier, extended)` pairs.
+    pub fn new(inner: B, allowed: impl IntoIterator<Item = (u32, bool)>) -> Self {
+        let mut allowed: Vec<_> = allowed.into_iter().collect();
+        allowed.sort_unstable();
+        allowed.dedup();
+        AllowedIds { inner, allowed }
+    }
+
+    /// Whether a frame with this identifier may be sent.
+    pub fn is_allowed(&self, id: u32, extended: bool) -> bool {
+        self.allowed.binary_search(&(id, extended)).is_ok()
+    }
+
+    /// The wrapped bus.
+    pub fn inner_mut(&mut self) -> &mut B {
+        &mut self.inner
+    }
+
+    /// Unwraps the bus.
+    pub fn into_inner(self) -> B {
+        self.inner
+    }
+}
+
+impl<B: Bus> Bus for AllowedIds<B> {
+    fn send(&mut self, f: &Frame) -> Result<(), BusError> {
+        if f.is_error() || !self.is_allowed(f.id(), f.is_extended()) {
+            return Err(BusError::NotAllowed { id: f.id() });
+        }
+        self.inner.send(f)
+    }
+    fn recv(&mut self, timeout: Duration) -> Result<Option<Frame>, BusError> {
+        self.inner.recv(timeout)
+    }
+    fn try_recv(&mut self) -> Result<Option<Frame>, BusError> {
+        self.inner.try_recv()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parse_urls() {
+        assert_eq!(
+            BusUrl::parse("socketcan://vcan0").unwrap(),
+            BusUrl::SocketCan {
+                iface: "vcan0".into()
+            }
+        );
+        let u = BusUrl::parse("socketcand://127.0.0.1:29536/can0").unwrap();
+        assert_eq!(
+            u,
+            BusUrl::Socketcand {
+                host: "127.0.0.1".into(),
+                port: 29536,
+                channel: "can0".into()
+            }
+        );
+        assert_eq!(u.to_string(), "socketcand://127.0.0.1:29536/can0");
+        let v6 = BusUrl::parse("socketcand://[::1]:5/can1").unwrap();
+        assert_eq!(v6.to_string(), "socketcand://[::1]:5/can1");
+        assert!(matches!(
+            BusUrl::parse("sim://machine").unwrap(),
+            BusUrl::Sim { .. }
+        ));
+        for bad in [
+            "can0",
+            "socketcan://",
+            "socketcand://host/can0",
+            "socketcand://host:99999/can0",
+            "socketcand://host:1/",
+            "socketcand://:1/can0",
+            "foo://x",
+        ] {
+            let e = BusUrl::parse(bad).unwrap_err();
+            assert!(e.to_string().contains(bad), "{e}");
+        }
+        assert!(matches!(
+            BusUrl::parse("sim://x").unwrap().open(),
+            Err(BusError::Unsupported(_))
+        ));
+    }
+
+    struct Sink(Vec<Frame>);
+    impl Bus for Sink {
+        fn send(&mut self, f: &Frame) -> Result<(), BusError> {
+            self.0.push(*f);
+            Ok(())
+        }
+        fn recv(&mut self, _: Duration) -> Result<Option<Frame>, BusError> {
+            Ok(None)
+        }
+    }
+
+    #[test]
+    fn allow_list() {
+        let mut b = AllowedIds::new(Sink(vec![]), [(0x200, false), (0x7A0, false)]);
+        b.send(&Frame::new(0x200, false, &[1]).unwrap()).unwrap();
+        assert!(matches!(
+            b.send(&Frame::new(0x201, false, &[1]).unwrap()),
+            Err(BusError::NotAllowed { id: 0x201 })
+        ));
+        assert!(b.send(&Frame::new(0x200, true, &[1]).unwrap()).is_err());
+        assert_eq!(b.into_inner().0.len(), 1);
+    }
+}

@@ -1,0 +1,396 @@
+//! `candump -L` log lines (can-utils' log file format), read and written.
+//!
+//! ```text
+//! (1700000000.123456) can0 123#DEADBEEF        classic, 11-bit id (3 hex digits)
+//! (1700000000.123457) can0 12345678#00         classic, 29-bit id (8 hex digits)
+//! (1700000000.123458) can0 123##1DEADBEEF      CAN FD: flags nibble (1 = BRS, 2 = ESI), data
+//! (1700000000.123459) can0 123#R               remote frame, DLC 0
+//! (1700000000.123460) can0 123#R4              remote frame, DLC 4
+//! (1700000000.123461) can0 20000004#0008000000000000   error frame (CAN_ERR_FLAG set)
+//! ```
+//!
+//! Data bytes may be separated by `.` when read (as `cansend` accepts); a
+//! classic 8-byte frame may carry a `_X` raw-DLC suffix, which is read and
+//! ignored. Blank lines are skipped. Errors name the line number and text.
+//! Written lines use upper-case hex and 6 fraction digits, as candump does.
+
+use std::fmt;
+use std::io::BufRead;
+
+use crate::frame::{Frame, CANFD_MAX_LEN, CAN_MAX_LEN};
+
+const CAN_ERR_FLAG: u32 = 0x2000_0000;
+const CAN_ERR_MASK: u32 = 0x1FFF_FFFF;
+
+/// One log line: interface name and frame (with its timestamp).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CandumpRecord {
+    /// Interface name, e.g. `can0`.
+    pub iface: String,
+    /// The frame; `timestamp_ns` is the line's time.
+    pub frame: Frame,
+}
+
+/// A line that is not a valid `candump -L` record.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("candump line {line_no}: {reason}: {text:?}")]
+pub struct CandumpError {
+    /// 1-based line number.
+    pub line_no: usize,
+    /// The line as read.
+    pub text: String,
+    /// What is wrong.
+    pub reason: String,
+}
+
+fn hex_nibble(b: u8) -> Option<u8> {
+    match b {
+        b'0'..=b'9' => Some(b - b'0'),
+        b'a'..=b'f' => Some(b - b'a' + 10),
+        b'A'..=b'F' => Some(b - b'A' + 10),
+        _ => None,
+    }
+}
+
+fn parse_timestamp(tok: &str) -> Result<u64, String> {
+    let inner = tok
+        .strip_prefix('(')
+        .and_then(|t| t.strip_suffix(')'))
+        .ok_or_else(|| format!("timestamp {tok:?} is not (SEC.USEC)"))?;
+    let (sec, frac) = inner.split_once('.').unwrap_or((inner, ""));
+    if sec.is_empty()
+        || !sec.bytes().all(|b| b.is_ascii_digit())
+        || !frac.bytes().all(|b| b.is_ascii_digit())
+        || frac.len() > 9
+    {
+        return Err(format!("timestamp {tok:?} is not (SEC.USEC)"));
+    }
+    let sec: u64 = sec
+        .parse()
+        .map_err(|_| format!("timestamp {tok:?} out of range"))?;
+    let mut ns = 0u64;
+    for (i, b) in frac.bytes().enumerate() {
+        ns += u64::from(b - b'0') * 10u64.pow(8 - i as u32);
+    }
+    sec.checked_mul(1_000_000_000)
+        .and_then(|s| s.checked_add(ns))
+        .ok_or_else(|| format!("timestamp {tok:?} out of range"))
+}
+
+fn parse_data(s: &str, max: usize, out: &mut [u8; CANFD_MAX_LEN]) -> Result<usize, String> {
+    let mut n = 0usize;
+    let mut hi: Option<u8> = None;
+    for b in s.bytes() {
+        if b == b'.' {
+            if hi.is_some() {
+                return Err(format!("data {s:?}: '.' splits a byte"));
+            }
+            continue;
+        }
+        let v = hex_nibble(b).ok_or_else(|| format!("data {s:?}: {:?} is not hex", b as char))?;
+        match hi.take() {
+            None => hi = Some(v),
+            Some(h) => {
+                if n >= max {
+                    return Err(format!("data {s:?}: more than {max} bytes"));
+                }
+                out[n] = (h << 4) | v;
+                n += 1;
+            }
+        }
+    }
+    if hi.is_some() {
+        return Err(format!("data {s:?}: odd number of hex digits"));
+    }
+    Ok(n)
+}
+
+/// Parses the `ID#DATA` part (no timestamp).
+pub fn parse_frame(tok: &str) -> Result<Frame, String> {
+    let (id_s, rest) = tok
+        .split_once('#')
+        .ok_or_else(|| format!("frame {tok:?} has no '#'"))?;
+    if id_s.is_empty() || !id_s.bytes().all(|b| b.is_ascii_hexdigit()) {
+        return Err(format!("identifier {id_s:?} is not hex"));
+    }
+    let raw = match id_s.len() {
+        3 | 8 => u32::from_str_radix(id_s, 16).map_err(|e| format!("identifier {id_s:?}: {e}"))?,
+        _ => {
+            return Err(format!(
+                "identifier {id_s:?} must have 3 (11-bit) or 8 (29-bit) hex digits"
+            ))
+        }
+    };
+    let extended = id_s.len() == 8;
+    let mut data = [0u8; CANFD_MAX_LEN];
+    let fe = |e: crate::frame::FrameError| e.to_string();
+    if extended && raw & CAN_ERR_FLAG != 0 {
+        if raw & !(CAN_ERR_FLAG | CAN_ERR_MASK) != 0 {
+            return Err(format!("identifier {id_s:?} mixes the error flag with others"));
+        }
+        let n = parse_data(rest, CAN_MAX_LEN, &mut data)?;
+        return Frame::new_error(raw & CAN_ERR_MASK, &data[..n]).map_err(fe);
+    }
+    if let Some(fd) = rest.strip_prefix('#') {
+        let mut chars = fd.bytes();
+        let flags = chars
+            .next()
+            .and_then(hex_nibble)
+            .ok_or_else(|| format!("CAN FD frame {tok:?} lacks its flags digit after '##'"))?;
+        let n = parse_data(&fd[1..], CANFD_MAX_LEN, &mut data)?;
+        return Frame::new_fd(raw, extended, &data[..n], flags & 1 != 0, flags & 2 != 0)
+            .map_err(fe);
+    }
+    if let Some(r) = rest.strip_prefix(['R', 'r']) {
+        let dlc = match r.len() {
+            0 => 0,
+            1 => r
+                .bytes()
+                .next()
+                .and_then(hex_nibble)
+                .map(usize::from)
+                .ok_or_else(|| format!("remote frame {tok:?}: bad DLC {r:?}"))?,
+            _ => return Err(format!("remote frame {tok:?}: bad DLC {r:?}")),
+        };
+        return Frame::new_remote(raw, extended, dlc).map_err(fe);
+    }
+    let (payload, len8) = match rest.split_once('_') {
+        Some((p, d)) => (p, Some(d)),
+        None => (rest, None),
+    };
+    let n = parse_data(payload, CAN_MAX_LEN, &mut data)?;
+    if let Some(d) = len8 {
+        let ok = d.len() == 1 && d.bytes().next().and_then(hex_nibble).is_some_and(|v| v > 8);
+        if !ok || n != 8 {
+            return Err(format!("frame {tok:?}: bad raw DLC suffix _{d}"));
+        }
+    }
+    Frame::new(raw, extended, &data[..n]).map_err(fe)
+}
+
+/// Parses one line (without the line number; see [`parse_log`]).
+pub fn parse_line(line: &str) -> Result<CandumpRecord, String> {
+    let mut t = line.split_ascii_whitespace();
+    let (Some(ts), Some(iface), Some(frame)) = (t.next(), t.next(), t.next()) else {
+        return Err("expected \"(SEC.USEC) IFACE ID#DATA\"".into());
+    };
+    if t.next().is_some() {
+        return Err("unexpected text after the frame".into());
+    }
+    let ts = parse_timestamp(ts)?;
+    let frame = parse_frame(frame)?.with_timestamp_ns(Some(ts));
+    Ok(CandumpRecord {
+        iface: iface.to_string(),
+        frame,
+    })
+}
+
+/// Parses a whole log; stops at the first bad line.
+pub fn parse_log(text: &str) -> Result<Vec<CandumpRecord>, CandumpError> {
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        out.push(parse_line(line).map_err(|reason| CandumpError {
+            line_no: i + 1,
+            text: line.to_string(),
+            reason,
+        })?);
+    }
+    Ok(out)
+}
+
+/// Reads records from a buffered reader, one per call; a bad line gives an
+/// error and reading goes on with the next line.
+pub struct CandumpReader<R> {
+    inner: R,
+    line_no: usize,
+    buf: String,
+}
+
+impl<R: BufRead> CandumpReader<R> {
+    /// Wraps a reader.
+    pub fn new(inner: R) -> Self {
+        CandumpReader {
+            inner,
+            line_no: 0,
+            buf: String::new(),
+        }
+    }
+}
+
+impl<R: BufRead> Iterator for CandumpReader<R> {
+    type Item = Result<CandumpRecord, CandumpError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        loop {
+            self.buf.clear();
+            self.line_no += 1;
+            match self.inner.read_line(&mut self.buf) {
+                Ok(0) => return None,
+                Ok(_) => {}
+                Err(e) => {
+                    return Some(Err(CandumpError {
+                        line_no: self.line_no,
+                        text: String::new(),
+                        reason: format!("read error: {e}"),
+                    }))
+                }
+            }
+            let line = self.buf.trim_end_matches(['\n', '\r']);
+            if line.trim().is_empty() {
+                continue;
+            }
+            return Some(parse_line(line).map_err(|reason| CandumpError {
+                line_no: self.line_no,
+                text: line.to_string(),
+                reason,
+            }));
+        }
+    }
+}
+
+/// Writes `ID#DATA` as candump does.
+pub fn write_frame(out: &mut impl fmt::Write, f: &Frame) -> fmt::Result {
+    if f.is_error() {
+        write!(out, "{:08X}#", f.id() | CAN_ERR_FLAG)?;
+    } else if f.is_extended() {
+        write!(out, "{:08X}#", f.id())?;
+    } else {
+        write!(out, "{:03X}#", f.id())?;
+    }
+    if f.is_remote() {
+        out.write_char('R')?;
+        if f.len() > 0 {
+            write!(out, "{:X}", f.len())?;
+        }
+        return Ok(());
+    }
+    if f.is_fd() {
+        let flags = u8::from(f.brs()) | (u8::from(f.esi()) << 1);
+        write!(out, "#{flags:X}")?;
+    }
+    for b in f.data() {
+        write!(out, "{b:02X}")?;
+    }
+    Ok(())
+}
+
+/// Writes one line `(SEC.USEC) IFACE ID#DATA` (no newline). A frame without a
+/// timestamp is written at time 0.
+pub fn write_line(out: &mut impl fmt::Write, iface: &str, f: &Frame) -> fmt::Result {
+    let ts = f.timestamp_ns().unwrap_or(0);
+    write!(
+        out,
+        "({}.{:06}) {iface} ",
+        ts / 1_000_000_000,
+        (ts % 1_000_000_000) / 1000
+    )?;
+    write_frame(out, f)
+}
+
+/// One line as a `String` (no newline).
+pub fn format_line(iface: &str, f: &Frame) -> String {
+    let mut s = String::with_capacity(48 + 2 * f.len());
+    // Writing to a String cannot fail.
+    let _ = write_line(&mut s, iface, f);
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const LOG: &str = "\
+(1700000000.123456) can0 123#DEADBEEF
+(1700000000.123457) can0 12345678#00
+(1700000000.123458) can0 123##1DEADBEEF
+(1700000000.123459) vcan1 123#R
+(1700000000.123460) can0 123#R4
+(1700000000.123461) can0 20000004#0008000000000000
+(1700000000.123462) can0 7FF#
+(1700000000.123463) can0 00000001##3
+(1700000000.123464) can0 120##0000102030405060708090A0B
+";
+
+    #[test]
+    fn parse_known_lines() {
+        let r = parse_log(LOG).unwrap();
+        assert_eq!(r.len(), 9);
+        assert_eq!(r[0].iface, "can0");
+        assert_eq!(r[0].frame, Frame::new(0x123, false, &[0xDE, 0xAD, 0xBE, 0xEF]).unwrap());
+        assert_eq!(r[0].frame.timestamp_ns(), Some(1_700_000_000_123_456_000));
+        assert_eq!(r[1].frame, Frame::new(0x1234_5678, true, &[0]).unwrap());
+        assert_eq!(
+            r[2].frame,
+            Frame::new_fd(0x123, false, &[0xDE, 0xAD, 0xBE, 0xEF], true, false).unwrap()
+        );
+        assert_eq!(r[3].iface, "vcan1");
+        assert_eq!(r[3].frame, Frame::new_remote(0x123, false, 0).unwrap());
+        assert_eq!(r[4].frame, Frame::new_remote(0x123, false, 4).unwrap());
+        assert!(r[5].frame.is_error());
+        assert_eq!(r[5].frame.id(), 4);
+        assert!(r[6].frame.data().is_empty());
+        assert!(r[7].frame.brs() && r[7].frame.esi() && r[7].frame.is_fd());
+        assert_eq!(r[8].frame.len(), 12);
+    }
+
+    #[test]
+    fn format_round_trip() {
+        for (i, line) in LOG.lines().enumerate() {
+            let rec = parse_line(line).unwrap();
+            assert_eq!(format_line(&rec.iface, &rec.frame), line, "line {}", i + 1);
+        }
+    }
+
+    #[test]
+    fn lenient_inputs() {
+        let r = parse_line("(1.5) can0 123#11.22.33").unwrap();
+        assert_eq!(r.frame.data(), &[0x11, 0x22, 0x33]);
+        assert_eq!(r.frame.timestamp_ns(), Some(1_500_000_000));
+        let r = parse_line("(2.000001) can0 123#0102030405060708_C").unwrap();
+        assert_eq!(r.frame.len(), 8);
+        let r = parse_line("(3) can0 7bc#ff").unwrap();
+        assert_eq!(r.frame.id(), 0x7BC);
+    }
+
+    #[test]
+    fn errors_name_line_and_text() {
+        let text = "(1.0) can0 123#00\n\n(x) can0 123#00\n";
+        let e = parse_log(text).unwrap_err();
+        assert_eq!(e.line_no, 3);
+        assert_eq!(e.text, "(x) can0 123#00");
+        assert!(e.to_string().contains("line 3"));
+        for bad in [
+            "(1.0) can0",
+            "(1.0) can0 123",
+            "(1.0) can0 12#00",
+            "(1.0) can0 123#0",
+            "(1.0) can0 123#GG",
+            "(1.0) can0 123#000102030405060708",
+            "(1.0) can0 123##",
+            "(1.0) can0 123##1000102030405060708090A",
+            "(1.0) can0 123#R9",
+            "(1.0) can0 123#0102_C",
+            "(1.0) can0 123#00 extra",
+            "1.0 can0 123#00",
+            "(1.0.0) can0 123#00",
+            "(1.0) can0 800#00",
+            "(1.0) can0 4FFFFFFF#00",
+        ] {
+            let e = parse_log(bad).unwrap_err();
+            assert_eq!((e.line_no, e.text.as_str()), (1, bad), "{e}");
+        }
+    }
+
+    #[test]
+    fn reader_continues_after_errors() {
+        let text = "(1.0) can0 123#00\nbad\n(2.0) can0 124#01\n";
+        let items: Vec<_> = CandumpReader::new(text.as_bytes()).collect();
+        assert_eq!(items.len(), 3);
+        assert!(items[0].is_ok());
+        assert_eq!(items[1].as_ref().unwrap_err().line_no, 2);
+        assert_eq!(items[2].as_ref().unwrap().frame.id(), 0x124);
+    }
+}

@@ -1,0 +1,1045 @@
+//! A generic CAN signal codec driven by a DBC file.
+//!
+//! The DBC text is parsed by the [`can_dbc`] crate; this module turns its
+//! syntax tree into validated, ready-to-use [`MessageDef`]s and [`SignalDef`]s
+//! and encodes/decodes payloads from them. No frame of the machine is coded by
+//! hand: another machine needs only another DBC and a [`crate::roles::Roles`]
+//! table naming its signals (SPEC §8).
+//!
+//! Supported signal layouts: Intel (`@1`, little endian: the start bit is the
+//! LSB, bits ascend through the bytes) and Motorola (`@0`, big endian: the
+//! start bit is the MSB in the DBC's sawtooth numbering), unsigned (`+`) and
+//! two's-complement signed (`-`) integers of 1..=64 bits, IEEE float32/64
+//! (`SIG_VALTYPE_` 1/2), `physical = raw * factor + offset`, `[min|max]`
+//! (no range when both are 0, as DBC editors write it), value tables (`VAL_`)
+//! and simple multiplexing (`M` / `mN`: a multiplexed signal is decoded only
+//! when the multiplexor's raw value is `N`; extended multiplexing
+//! `SG_MUL_VAL_` is not interpreted).
+//!
+//! Decoding never allocates ([`Decoded`] reads signals lazily from the
+//! payload); every layout is checked against the message size when the DBC is
+//! loaded, so decoding a frame of the right length cannot fail.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use can_dbc::{
+    ByteOrder as DbcByteOrder, MessageId, MultiplexIndicator, NumericValue,
+    SignalExtendedValueType, ValueType,
+};
+
+use crate::frame::{is_valid_fd_len, Frame, FrameError, CANFD_MAX_LEN, STANDARD_ID_MAX};
+
+/// Errors loading a DBC file.
+#[derive(Debug, thiserror::Error)]
+pub enum DbcError {
+    /// The file could not be read.
+    #[error("cannot read DBC file {path}: {source}")]
+    Io {
+        /// The path as given.
+        path: String,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The DBC parser rejected the text.
+    #[error("cannot parse DBC {origin}: {message}")]
+    Parse {
+        /// The file path, or "text" for in-memory text.
+        origin: String,
+        /// The parser's message (with line and column where it gives them).
+        message: String,
+    },
+    /// The DBC parses but describes something this codec cannot use.
+    #[error("DBC message {message}: {reason}")]
+    Invalid {
+        /// The message (and signal) concerned.
+        message: String,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+/// Errors encoding or decoding a payload.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CodecError {
+    /// No message with this name in the DBC.
+    #[error("no message named {0:?} in the DBC")]
+    UnknownMessage(String),
+    /// No signal with this name in the message.
+    #[error("message {message} has no signal named {signal:?}")]
+    UnknownSignal {
+        /// The message.
+        message: String,
+        /// The signal asked for.
+        signal: String,
+    },
+    /// The payload is shorter than the DBC's message size.
+    #[error("message {message} needs {need} data bytes, the frame has {got}")]
+    ShortFrame {
+        /// The message.
+        message: String,
+        /// Bytes the DBC declares.
+        need: usize,
+        /// Bytes received.
+        got: usize,
+    },
+    /// A value to encode is NaN or infinite.
+    #[error("signal {signal}: value {value} is not finite")]
+    NonFinite {
+        /// The signal.
+        signal: String,
+        /// The value.
+        value: f64,
+    },
+    /// A value to encode lies outside the signal's `[min|max]`.
+    #[error("signal {signal}: value {value} is outside [{min}, {max}]")]
+    OutOfRange {
+        /// The signal.
+        signal: String,
+        /// The value.
+        value: f64,
+        /// DBC minimum.
+        min: f64,
+        /// DBC maximum.
+        max: f64,
+    },
+    /// A value's raw encoding does not fit in the signal's bits.
+    #[error("signal {signal}: value {value} does not fit in {bits} bits")]
+    Overflow {
+        /// The signal.
+        signal: String,
+        /// The value.
+        value: f64,
+        /// Signal width.
+        bits: u16,
+    },
+    /// The output buffer is too small for the message.
+    #[error("message {message}: output buffer of {got} bytes, need {need}")]
+    BufferTooSmall {
+        /// The message.
+        message: String,
+        /// Bytes needed.
+        need: usize,
+        /// Bytes given.
+        got: usize,
+    },
+    /// The encoded payload could not become a frame.
+    #[error(transparent)]
+    Frame(#[from] FrameError),
+}
+
+/// Bit layout of a signal in the payload.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ByteOrder {
+    /// Intel, `@1`: start bit is the LSB, bits ascend.
+    LittleEndian,
+    /// Motorola, `@0`: start bit is the MSB (sawtooth numbering).
+    BigEndian,
+}
+
+/// How the raw bits of a signal are read as a number.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ValueKind {
+    /// Unsigned integer (`+`).
+    Unsigned,
+    /// Two's-complement signed integer (`-`).
+    Signed,
+    /// IEEE 754 binary32 (`SIG_VALTYPE_ … : 1`), 32 bits.
+    Float32,
+    /// IEEE 754 binary64 (`SIG_VALTYPE_ … : 2`), 64 bits.
+    Float64,
+}
+
+/// Multiplexing role of a signal.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Multiplex {
+    /// Always present.
+    Plain,
+    /// The multiplexor switch (`M`).
+    Multiplexor,
+    /// Present when the multiplexor's raw value equals this (`mN`).
+    Multiplexed(u64),
+}
+
+/// One signal of a message, validated against the message size.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SignalDef {
+    name: String,
+    start_bit: u16,
+    size: u16,
+    byte_order: ByteOrder,
+    kind: ValueKind,
+    factor: f64,
+    offset: f64,
+    min: f64,
+    max: f64,
+    unit: String,
+    mux: Multiplex,
+    values: Vec<(i64, String)>,
+    /// Linear position of the LSB (little endian) or the MSB (big endian,
+    /// counted MSB-first through the payload).
+    pos: u16,
+}
+
+fn numeric(v: &NumericValue) -> f64 {
+    match *v {
+        NumericValue::Uint(u) => u as f64,
+        NumericValue::Int(i) => i as f64,
+        NumericValue::Double(d) => d,
+    }
+}
+
+impl SignalDef {
+    /// Builds a signal definition by hand (tests, tools); checks that it fits
+    /// in `message_size` bytes.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        name: &str,
+        start_bit: u16,
+        size: u16,
+        byte_order: ByteOrder,
+        kind: ValueKind,
+        factor: f64,
+        offset: f64,
+        min: f64,
+        max: f64,
+        message_size: usize,
+    ) -> Result<Self, String> {
+        if !(1..=64).contains(&size) {
+            return Err(format!("signal {name}: size {size} is not 1..=64 bits"));
+        }
+        match kind {
+            ValueKind::Float32 if size != 32 => {
+                return Err(format!("signal {name}: float32 signal of {size} bits"))
+            }
+            ValueKind::Float64 if size != 64 => {
+                return Err(format!("signal {name}: float64 signal of {size} bits"))
+            }
+            _ => {}
+        }
+        if !factor.is_finite() || factor == 0.0 || !offset.is_finite() {
+            return Err(format!(
+                "signal {name}: factor {factor} / offset {offset} must be finite, factor non-zero"
+            ));
+        }
+        if !min.is_finite() || !max.is_finite() || min > max {
+            return Err(format!("signal {name}: bad range [{min}|{max}]"));
+        }
+        let total_bits = message_size * 8;
+        let pos = match byte_order {
+            ByteOrder::LittleEndian => start_bit,
+            ByteOrder::BigEndian => (start_bit / 8) * 8 + (7 - start_bit % 8),
+        };
+        if usize::from(pos) + usize::from(size) > total_bits {
+            return Err(format!(
+                "signal {name}: bits {start_bit}|{size}@{} do not fit in {message_size} bytes",
+                match byte_order {
+                    ByteOrder::LittleEndian => 1,
+                    ByteOrder::BigEndian => 0,
+                }
+            ));
+        }
+        Ok(SignalDef {
+            name: name.to_string(),
+            start_bit,
+            size,
+            byte_order,
+            kind,
+            factor,
+            offset,
+            min,
+            max,
+            unit: String::new(),
+            mux: Multiplex::Plain,
+            values: Vec::new(),
+            pos,
+        })
+    }
+
+    /// Signal name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+    /// Start bit as written in the DBC.
+    pub fn start_bit(&self) -> u16 {
+        self.start_bit
+    }
+    /// Width in bits.
+    pub fn size(&self) -> u16 {
+        self.size
+    }
+    /// Bit layout.
+    pub fn byte_order(&self) -> ByteOrder {
+        self.byte_order
+    }
+    /// Number representation of the raw bits.
+    pub fn kind(&self) -> ValueKind {
+        self.kind
+    }
+    /// Scale: `physical = raw * factor + offset`.
+    pub fn factor(&self) -> f64 {
+        self.factor
+    }
+    /// Offset: `physical = raw * factor + offset`.
+    pub fn offset(&self) -> f64 {
+        self.offset
+    }
+    /// DBC minimum (physical).
+    pub fn min(&self) -> f64 {
+        self.min
+    }
+    /// DBC maximum (physical).
+    pub fn max(&self) -> f64 {
+        self.max
+    }
+    /// Whether `[min|max]` is a real range (DBC writes `[0|0]` for "none").
+    pub fn has_range(&self) -> bool {
+        self.min != 0.0 || self.max != 0.0
+    }
+    /// Unit string.
+    pub fn unit(&self) -> &str {
+        &self.unit
+    }
+    /// Multiplexing role.
+    pub fn multiplex(&self) -> Multiplex {
+        self.mux
+    }
+    /// Value table (`VAL_`): raw value and its description.
+    pub fn value_table(&self) -> &[(i64, String)] {
+        &self.values
+    }
+    /// The description of a raw value in the value table, if any.
+    pub fn describe(&self, raw: i64) -> Option<&str> {
+        self.values
+            .iter()
+            .find(|(v, _)| *v == raw)
+            .map(|(_, s)| s.as_str())
+    }
+
+    /// The payload byte index if the signal is exactly one aligned byte
+    /// (what a CRC-8 signal must be), else `None`.
+    pub fn byte_index(&self) -> Option<usize> {
+        if self.size != 8 {
+            return None;
+        }
+        match self.byte_order {
+            ByteOrder::LittleEndian if self.start_bit % 8 == 0 => {
+                Some(usize::from(self.start_bit / 8))
+            }
+            ByteOrder::BigEndian if self.start_bit % 8 == 7 => Some(usize::from(self.start_bit / 8)),
+            _ => None,
+        }
+    }
+
+    /// Payload bytes the signal needs (`data.len()` must be at least this).
+    pub fn min_len(&self) -> usize {
+        match self.byte_order {
+            ByteOrder::LittleEndian => (usize::from(self.pos) + usize::from(self.size)).div_ceil(8),
+            ByteOrder::BigEndian => (usize::from(self.pos) + usize::from(self.size)).div_ceil(8),
+        }
+    }
+
+    /// Payload position (byte, bit-in-byte) of value bit `i` (0 = LSB).
+    #[inline]
+    fn bit_at(&self, i: u16) -> (usize, u8) {
+        match self.byte_order {
+            ByteOrder::LittleEndian => {
+                let p = usize::from(self.pos + i);
+                (p / 8, (p % 8) as u8)
+            }
+            ByteOrder::BigEndian => {
+                let p = usize::from(self.pos + (self.size - 1 - i));
+                (p / 8, 7 - (p % 8) as u8)
+            }
+        }
+    }
+
+    fn mask(&self) -> u64 {
+        if self.size >= 64 {
+            u64::MAX
+        } else {
+            (1u64 << self.size) - 1
+        }
+    }
+
+    /// The raw bits of the signal (right-aligned, not sign-extended).
+    /// `data` shorter than [`SignalDef::min_len`] reads the missing bits as 0.
+    pub fn raw_bits(&self, data: &[u8]) -> u64 {
+        let mut v = 0u64;
+        for i in 0..self.size {
+            let (byte, bit) = self.bit_at(i);
+            if let Some(b) = data.get(byte) {
+                v |= u64::from((b >> bit) & 1) << i;
+            }
+        }
+        v
+    }
+
+    /// The raw integer value: [`SignalDef::raw_bits`] sign-extended for a
+    /// signed signal (floats: the bits as an integer).
+    pub fn raw_value(&self, data: &[u8]) -> i128 {
+        let bits = self.raw_bits(data);
+        match self.kind {
+            ValueKind::Signed if self.size < 64 => {
+                let shift = 64 - self.size;
+                i128::from(((bits << shift) as i64) >> shift)
+            }
+            ValueKind::Signed => i128::from(bits as i64),
+            _ => i128::from(bits),
+        }
+    }
+
+    /// The physical value of raw bits.
+    pub fn physical(&self, bits: u64) -> f64 {
+        let raw = match self.kind {
+            ValueKind::Unsigned => bits as f64,
+            ValueKind::Signed => {
+                if self.size < 64 {
+                    let shift = 64 - self.size;
+                    (((bits << shift) as i64) >> shift) as f64
+                } else {
+                    bits as i64 as f64
+                }
+            }
+            ValueKind::Float32 => f64::from(f32::from_bits(bits as u32)),
+            ValueKind::Float64 => f64::from_bits(bits),
+        };
+        raw * self.factor + self.offset
+    }
+
+    /// Decodes the physical value from a payload.
+    pub fn decode(&self, data: &[u8]) -> f64 {
+        self.physical(self.raw_bits(data))
+    }
+
+    /// Whether a physical value lies within `[min|max]` (always true without
+    /// a range; false for NaN).
+    pub fn in_range(&self, value: f64) -> bool {
+        if value.is_nan() {
+            return false;
+        }
+        if !self.has_range() {
+            return true;
+        }
+        let eps = self.factor.abs() * 1e-6;
+        value >= self.min - eps && value <= self.max + eps
+    }
+
+    /// The resolution of the signal (one raw step), `|factor|`.
+    pub fn resolution(&self) -> f64 {
+        self.factor.abs()
+    }
+
+    /// Converts a physical value to the signal's raw bits, checking that it
+    /// is finite, within `[min|max]` and representable in the bits.
+    pub fn to_raw(&self, value: f64) -> Result<u64, CodecError> {
+        if !value.is_finite() {
+            return Err(CodecError::NonFinite {
+                signal: self.name.clone(),
+                value,
+            });
+        }
+        if !self.in_range(value) {
+            return Err(CodecError::OutOfRange {
+                signal: self.name.clone(),
+                value,
+                min: self.min,
+                max: self.max,
+            });
+        }
+        let scaled = (value - self.offset) / self.factor;
+        let overflow = || CodecError::Overflow {
+            signal: self.name.clone(),
+            value,
+            bits: self.size,
+        };
+        match self.kind {
+            ValueKind::Float32 => {
+                let f = scaled as f32;
+                if !f.is_finite() {
+                    return Err(overflow());
+                }
+                Ok(u64::from(f.to_bits()))
+            }
+            ValueKind::Float64 => Ok(scaled.to_bits()),
+            ValueKind::Unsigned => {
+                let r = scaled.round();
+                let max = if self.size >= 64 {
+                    u64::MAX as f64
+                } else {
+                    ((1u64 << self.size) - 1) as f64
+                };
+                if r < 0.0 || r > max {
+                    return Err(overflow());
+                }
+                Ok((r as u64) & self.mask())
+            }
+            ValueKind::Signed => {
+                let r = scaled.round();
+                let half = 2f64.powi(i32::from(self.size) - 1);
+                if r < -half || r > half - 1.0 {
+                    return Err(overflow());
+                }
+                Ok((r as i64 as u64) & self.mask())
+            }
+        }
+    }
+
+    /// Writes raw bits (right-aligned; extra high bits ignored) into a payload.
+    /// Bits beyond `data.len()` are not written.
+    pub fn insert_raw(&self, bits: u64, data: &mut [u8]) {
+        let bits = bits & self.mask();
+        for i in 0..self.size {
+            let (byte, bit) = self.bit_at(i);
+            if let Some(b) = data.get_mut(byte) {
+                if (bits >> i) & 1 != 0 {
+                    *b |= 1 << bit;
+                } else {
+                    *b &= !(1 << bit);
+                }
+            }
+        }
+    }
+
+    /// Encodes a physical value into a payload (see [`SignalDef::to_raw`]).
+    pub fn encode(&self, value: f64, data: &mut [u8]) -> Result<(), CodecError> {
+        let raw = self.to_raw(value)?;
+        self.insert_raw(raw, data);
+        Ok(())
+    }
+}
+
+/// One message (frame layout) of the DBC.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MessageDef {
+    name: String,
+    id: u32,
+    extended: bool,
+    size: usize,
+    transmitter: Option<String>,
+    signals: Vec<SignalDef>,
+    multiplexor: Option<usize>,
+    cycle_time_ms: Option<u32>,
+}
+
+impl MessageDef {
+    /// Message name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+    /// CAN identifier (without flag bits).
+    pub fn id(&self) -> u32 {
+        self.id
+    }
+    /// Whether the identifier is 29-bit.
+    pub fn is_extended(&self) -> bool {
+        self.extended
+    }
+    /// Payload size in bytes (a CAN FD frame when above 8).
+    pub fn size(&self) -> usize {
+        self.size
+    }
+    /// The sending node, if the DBC names one.
+    pub fn transmitter(&self) -> Option<&str> {
+        self.transmitter.as_deref()
+    }
+    /// The `GenMsgCycleTime` attribute (ms), if set.
+    pub fn cycle_time_ms(&self) -> Option<u32> {
+        self.cycle_time_ms
+    }
+    /// All signals in DBC order.
+    pub fn signals(&self) -> &[SignalDef] {
+        &self.signals
+    }
+    /// A signal by name.
+    pub fn signal(&self, name: &str) -> Option<&SignalDef> {
+        self.signals.iter().find(|s| s.name == name)
+    }
+    /// A signal by name, or [`CodecError::UnknownSignal`].
+    pub fn require_signal(&self, name: &str) -> Result<&SignalDef, CodecError> {
+        self.signal(name).ok_or_else(|| CodecError::UnknownSignal {
+            message: self.name.clone(),
+            signal: name.to_string(),
+        })
+    }
+
+    /// A view for decoding `data`, which must hold at least [`MessageDef::size`] bytes.
+    pub fn decode<'a>(&'a self, data: &'a [u8]) -> Result<Decoded<'a>, CodecError> {
+        if data.len() < self.size {
+            return Err(CodecError::ShortFrame {
+                message: self.name.clone(),
+                need: self.size,
+                got: data.len(),
+            });
+        }
+        Ok(Decoded {
+            message: self,
+            data,
+        })
+    }
+
+    /// Encodes `values` (signal name, physical value) into `out[..size]`.
+    /// Signals not listed are raw 0. Returns the payload length.
+    pub fn encode_into(&self, values: &[(&str, f64)], out: &mut [u8]) -> Result<usize, CodecError> {
+        if out.len() < self.size {
+            return Err(CodecError::BufferTooSmall {
+                message: self.name.clone(),
+                need: self.size,
+                got: out.len(),
+            });
+        }
+        let out = &mut out[..self.size];
+        out.fill(0);
+        for (name, value) in values {
+            self.require_signal(name)?.encode(*value, out)?;
+        }
+        Ok(self.size)
+    }
+
+    /// Encodes `values` into a frame with this message's identifier
+    /// (a CAN FD frame with BRS when the message is longer than 8 bytes).
+    pub fn encode(&self, values: &[(&str, f64)]) -> Result<Frame, CodecError> {
+        let mut buf = [0u8; CANFD_MAX_LEN];
+        let n = self.encode_into(values, &mut buf)?;
+        self.frame(&buf[..n])
+    }
+
+    /// Wraps a payload in a frame with this message's identifier and kind.
+    pub fn frame(&self, payload: &[u8]) -> Result<Frame, CodecError> {
+        if self.size > 8 {
+            Ok(Frame::new_fd(self.id, self.extended, payload, true, false)?)
+        } else {
+            Ok(Frame::new(self.id, self.extended, payload)?)
+        }
+    }
+
+    fn active(&self, s: &SignalDef, data: &[u8]) -> bool {
+        match s.mux {
+            Multiplex::Plain | Multiplex::Multiplexor => true,
+            Multiplex::Multiplexed(v) => self
+                .multiplexor
+                .and_then(|i| self.signals.get(i))
+                .is_some_and(|m| m.raw_bits(data) == v),
+        }
+    }
+}
+
+/// A payload viewed through its message definition. Signals are decoded on
+/// access; nothing is allocated.
+#[derive(Debug, Clone, Copy)]
+pub struct Decoded<'a> {
+    message: &'a MessageDef,
+    data: &'a [u8],
+}
+
+impl<'a> Decoded<'a> {
+    /// The message definition.
+    pub fn message(&self) -> &'a MessageDef {
+        self.message
+    }
+    /// The physical value of a signal; `None` for an unknown or inactive
+    /// (multiplexed-out) signal.
+    pub fn get(&self, name: &str) -> Option<f64> {
+        let s = self.message.signal(name)?;
+        self.message.active(s, self.data).then(|| s.decode(self.data))
+    }
+    /// All active signals with their physical values, in DBC order.
+    pub fn iter(&self) -> impl Iterator<Item = (&'a SignalDef, f64)> + 'a {
+        let m = self.message;
+        let d = self.data;
+        m.signals
+            .iter()
+            .filter(move |s| m.active(s, d))
+            .map(move |s| (s, s.decode(d)))
+    }
+}
+
+/// A loaded, validated DBC database.
+#[derive(Debug, Clone)]
+pub struct Dbc {
+    messages: Vec<MessageDef>,
+    by_id: HashMap<(u32, bool), usize>,
+    source: String,
+}
+
+impl Dbc {
+    /// Reads and parses a DBC file.
+    pub fn from_file(path: impl AsRef<Path>) -> Result<Self, DbcError> {
+        let path = path.as_ref();
+        let bytes = std::fs::read(path).map_err(|source| DbcError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        // DBC files are often CP1252; bytes that are not UTF-8 are replaced
+        // (they only occur in comments and units).
+        let text = String::from_utf8_lossy(&bytes);
+        Self::parse_with_origin(&text, &path.display().to_string())
+    }
+
+    /// Parses DBC text.
+    pub fn parse(text: &str) -> Result<Self, DbcError> {
+        Self::parse_with_origin(text, "text")
+    }
+
+    fn parse_with_origin(text: &str, origin: &str) -> Result<Self, DbcError> {
+        let ast = can_dbc::Dbc::try_from(text).map_err(|e| DbcError::Parse {
+            origin: origin.to_string(),
+            message: e.to_string(),
+        })?;
+        let mut messages = Vec::with_capacity(ast.messages.len());
+        let mut by_id = HashMap::new();
+        for m in &ast.messages {
+            let def = convert_message(&ast, m)?;
+            if by_id.insert((def.id, def.extended), messages.len()).is_some() {
+                return Err(DbcError::Invalid {
+                    message: def.name.clone(),
+                    reason: format!("identifier 0x{:X} is used by two messages", def.id),
+                });
+            }
+            messages.push(def);
+        }
+        Ok(Dbc {
+            messages,
+            by_id,
+            source: text.to_string(),
+        })
+    }
+
+    /// The DBC text it was parsed from (for log attachments).
+    pub fn source(&self) -> &str {
+        &self.source
+    }
+    /// All messages in DBC order.
+    pub fn messages(&self) -> &[MessageDef] {
+        &self.messages
+    }
+    /// A message by name.
+    pub fn message_by_name(&self, name: &str) -> Option<&MessageDef> {
+        self.messages.iter().find(|m| m.name == name)
+    }
+    /// A message by identifier.
+    pub fn message_by_id(&self, id: u32, extended: bool) -> Option<&MessageDef> {
+        self.by_id
+            .get(&(id, extended))
+            .and_then(|i| self.messages.get(*i))
+    }
+
+    /// Decodes a payload: `Ok(None)` if the DBC does not know the identifier.
+    pub fn decode<'a>(
+        &'a self,
+        id: u32,
+        extended: bool,
+        data: &'a [u8],
+    ) -> Result<Option<Decoded<'a>>, CodecError> {
+        match self.message_by_id(id, extended) {
+            None => Ok(None),
+            Some(m) => m.decode(data).map(Some),
+        }
+    }
+
+    /// Decodes a frame (remote and error frames are not decoded: `Ok(None)`).
+    pub fn decode_frame<'a>(&'a self, f: &'a Frame) -> Result<Option<Decoded<'a>>, CodecError> {
+        if f.is_remote() || f.is_error() {
+            return Ok(None);
+        }
+        self.decode(f.id(), f.is_extended(), f.data())
+    }
+
+    /// Encodes the named message from (signal, physical value) pairs.
+    pub fn encode(&self, message: &str, values: &[(&str, f64)]) -> Result<Frame, CodecError> {
+        self.message_by_name(message)
+            .ok_or_else(|| CodecError::UnknownMessage(message.to_string()))?
+            .encode(values)
+    }
+}
+
+fn convert_message(ast: &can_dbc::Dbc, m: &can_dbc::Message) -> Result<MessageDef, DbcError> {
+    let invalid = |reason: String| DbcError::Invalid {
+        message: m.name.clone(),
+        reason,
+    };
+    let (id, extended) = match m.id {
+        MessageId::Standard(id) => (u32::from(id), false),
+        MessageId::Extended(id) => (id, true),
+    };
+    if !extended && id > STANDARD_ID_MAX {
+        return Err(invalid(format!(
+            "standard identifier {id} (0x{id:X}) does not fit in 11 bits; \
+             extended identifiers are written with bit 31 set"
+        )));
+    }
+    let size = usize::try_from(m.size).unwrap_or(usize::MAX);
+    if size > CANFD_MAX_LEN || !is_valid_fd_len(size) {
+        return Err(invalid(format!(
+            "size of {size} bytes is not a CAN / CAN FD payload length"
+        )));
+    }
+    let mut signals = Vec::with_capacity(m.signals.len());
+    let mut multiplexor = None;
+    for s in &m.signals {
+        let kind = match ast.extended_value_type_for_signal(m.id, &s.name) {
+            Some(SignalExtendedValueType::IEEEfloat32Bit) => ValueKind::Float32,
+            Some(SignalExtendedValueType::IEEEdouble64bit) => ValueKind::Float64,
+            _ => match s.value_type {
+                ValueType::Signed => ValueKind::Signed,
+                ValueType::Unsigned => ValueKind::Unsigned,
+            },
+        };
+        let byte_order = match s.byte_order {
+            DbcByteOrder::LittleEndian => ByteOrder::LittleEndian,
+            DbcByteOrder::BigEndian => ByteOrder::BigEndian,
+        };
+        let start = u16::try_from(s.start_bit)
+            .map_err(|_| invalid(format!("signal {}: start bit {}", s.name, s.start_bit)))?;
+        let bits = u16::try_from(s.size)
+            .map_err(|_| invalid(format!("signal {}: size {}", s.name, s.size)))?;
+        let mut def = SignalDef::new(
+            &s.name,
+            start,
+            bits,
+            byte_order,
+            kind,
+            s.factor,
+            s.offset,
+            numeric(&s.min),
+            numeric(&s.max),
+            size,
+        )
+        .map_err(invalid)?;
+        def.unit = s.unit.clone();
+        def.mux = match s.multiplexer_indicator {
+            MultiplexIndicator::Plain => Multiplex::Plain,
+            MultiplexIndicator::Multiplexor => {
+                if multiplexor.is_some() {
+                    return Err(invalid("more than one multiplexor signal".into()));
+                }
+                multiplexor = Some(signals.len());
+                Multiplex::Multiplexor
+            }
+            MultiplexIndicator::MultiplexedSignal(v)
+            | MultiplexIndicator::MultiplexorAndMultiplexedSignal(v) => Multiplex::Multiplexed(v),
+        };
+        if let Some(vals) = ast.value_descriptions_for_signal(m.id, &s.name) {
+            def.values = vals
+                .iter()
+                .map(|v| (v.id, v.description.clone()))
+                .collect();
+        }
+        if signals.iter().any(|o: &SignalDef| o.name == def.name) {
+            return Err(invalid(format!("signal {} is defined twice", def.name)));
+        }
+        signals.push(def);
+    }
+    if signals
+        .iter()
+        .any(|s| matches!(s.mux, Multiplex::Multiplexed(_)))
+        && multiplexor.is_none()
+    {
+        return Err(invalid(
+            "multiplexed signals but no multiplexor (M) signal".into(),
+        ));
+    }
+    let cycle_time_ms = match ast.resolved_message_attribute(m.id, "GenMsgCycleTime") {
+        Some(can_dbc::AttributeValue::Uint(v)) => u32::try_from(*v).ok(),
+        Some(can_dbc::AttributeValue::Int(v)) => u32::try_from(*v).ok(),
+        Some(can_dbc::AttributeValue::Double(v)) if *v >= 0.0 && v.is_finite() => {
+            Some(v.round() as u32)
+        }
+        _ => None,
+    }
+    .filter(|v| *v > 0);
+    Ok(MessageDef {
+        name: m.name.clone(),
+        id,
+        extended,
+        size,
+        transmitter: m.transmitter.clone(),
+        signals,
+        multiplexor,
+        cycle_time_ms,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TEST_DBC: &str = r#"VERSION ""
+
+NS_ :
+
+BS_:
+
+BU_: A B
+
+BO_ 100 Mixed: 8 A
+ SG_ LeU12 : 0|12@1+ (1,0) [0|0] "" B
+ SG_ LeS12 : 12|12@1- (0.5,-1) [-1025|1024] "x" B
+ SG_ BeU16 : 31|16@0+ (1,0) [0|65535] "" B
+ SG_ BeS10 : 47|10@0- (1,0) [0|0] "" B
+ SG_ Bit : 53|1@1+ (1,0) [0|1] "" B
+
+BO_ 2147484160 Ext: 8 B
+ SG_ F32 : 0|32@1- (1,0) [0|0] "" A
+ SG_ Be32 : 39|32@0+ (1,0) [0|0] "" A
+
+BO_ 101 Muxed: 4 A
+ SG_ Sel M : 0|8@1+ (1,0) [0|0] "" B
+ SG_ ValA m0 : 8|16@1+ (1,0) [0|0] "" B
+ SG_ ValB m1 : 8|16@1- (1,0) [0|0] "" B
+
+BO_ 102 Fd: 16 A
+ SG_ Tail : 120|8@1+ (1,0) [0|0] "" B
+
+SIG_VALTYPE_ 2147484160 F32 : 1;
+"#;
+
+    fn dbc() -> Dbc {
+        Dbc::parse(TEST_DBC).unwrap()
+    }
+
+    #[test]
+    fn little_endian_known_bits() {
+        let d = dbc();
+        let m = d.message_by_name("Mixed").unwrap();
+        let mut data = [0u8; 8];
+        m.require_signal("LeU12")
+            .unwrap()
+            .encode(0xABC as f64, &mut data)
+            .unwrap();
+        assert_eq!(data[..2], [0xBC, 0x0A]);
+        // LeS12 raw -3 -> physical -3*0.5-1 = -2.5
+        m.require_signal("LeS12")
+            .unwrap()
+            .encode(-2.5, &mut data)
+            .unwrap();
+        assert_eq!(data[1] >> 4, 0xD);
+        assert_eq!(data[2], 0xFF);
+        let dec = m.decode(&data).unwrap();
+        assert_eq!(dec.get("LeU12"), Some(0xABC as f64));
+        assert_eq!(dec.get("LeS12"), Some(-2.5));
+    }
+
+    #[test]
+    fn big_endian_known_bits() {
+        let d = dbc();
+        let m = d.message_by_name("Mixed").unwrap();
+        let mut data = [0u8; 8];
+        let s = m.require_signal("BeU16").unwrap();
+        s.encode(0x1234 as f64, &mut data).unwrap();
+        // start bit 31 = MSB of byte 3: big-endian u16 in bytes 3..5.
+        assert_eq!(data[3..5], [0x12, 0x34]);
+        assert_eq!(s.decode(&data), 0x1234 as f64);
+        let s10 = m.require_signal("BeS10").unwrap();
+        s10.encode(-2.0, &mut data).unwrap();
+        // 10 bits from bit 47 (MSB of byte 5) down: byte 5 all 8 bits + top 2 of byte 6.
+        assert_eq!(data[5], 0xFF);
+        assert_eq!(data[6] & 0xC0, 0x80);
+        assert_eq!(s10.decode(&data), -2.0);
+        assert_eq!(s10.min_len(), 7);
+    }
+
+    #[test]
+    fn float_and_extended() {
+        let d = dbc();
+        let m = d.message_by_id(0x200, true).unwrap();
+        assert!(m.is_extended());
+        assert!(d.message_by_id(0x200, false).is_none());
+        let f = m.encode(&[("F32", 1.5), ("Be32", 7.0)]).unwrap();
+        assert!(f.is_extended());
+        assert_eq!(f.data()[..4], 1.5f32.to_le_bytes());
+        let dec = d.decode_frame(&f).unwrap().unwrap();
+        assert_eq!(dec.get("F32"), Some(1.5));
+        assert_eq!(dec.get("Be32"), Some(7.0));
+        assert_eq!(m.signal("F32").unwrap().kind(), ValueKind::Float32);
+    }
+
+    #[test]
+    fn multiplexing() {
+        let d = dbc();
+        let m = d.message_by_name("Muxed").unwrap();
+        let f = m.encode(&[("Sel", 1.0), ("ValB", -5.0)]).unwrap();
+        let dec = d.decode_frame(&f).unwrap().unwrap();
+        assert_eq!(dec.get("ValA"), None);
+        assert_eq!(dec.get("ValB"), Some(-5.0));
+        assert_eq!(dec.iter().count(), 2);
+    }
+
+    #[test]
+    fn fd_message() {
+        let d = dbc();
+        let f = d.encode("Fd", &[("Tail", 9.0)]).unwrap();
+        assert!(f.is_fd() && f.brs());
+        assert_eq!(f.len(), 16);
+        assert_eq!(f.data()[15], 9);
+    }
+
+    #[test]
+    fn errors() {
+        let d = dbc();
+        let m = d.message_by_name("Mixed").unwrap();
+        assert!(matches!(
+            m.encode(&[("Bit", 2.0)]),
+            Err(CodecError::OutOfRange { .. })
+        ));
+        assert!(matches!(
+            m.encode(&[("LeU12", 5000.0)]),
+            Err(CodecError::Overflow { .. })
+        ));
+        assert!(matches!(
+            m.encode(&[("LeU12", f64::NAN)]),
+            Err(CodecError::NonFinite { .. })
+        ));
+        assert!(matches!(
+            m.encode(&[("Nope", 1.0)]),
+            Err(CodecError::UnknownSignal { .. })
+        ));
+        assert!(matches!(
+            d.encode("Nope", &[]),
+            Err(CodecError::UnknownMessage(_))
+        ));
+        assert!(matches!(
+            d.decode(100, false, &[0; 7]),
+            Err(CodecError::ShortFrame {
+                need: 8,
+                got: 7,
+                ..
+            })
+        ));
+        assert!(d.decode(999, false, &[0; 8]).unwrap().is_none());
+    }
+
+    #[test]
+    fn bad_dbcs_are_errors() {
+        let bad_layout = "VERSION \"\"\n\nBU_: A\n\nBO_ 1 M: 2 A\n SG_ S : 10|8@1+ (1,0) [0|0] \"\" A\n";
+        let e = Dbc::parse(bad_layout).unwrap_err();
+        assert!(e.to_string().contains("do not fit"), "{e}");
+        let dup = "VERSION \"\"\n\nBU_: A\n\nBO_ 1 M: 2 A\n\nBO_ 1 N: 2 A\n";
+        assert!(Dbc::parse(dup).is_err());
+        let garbage = "VERSION \"\"\n\nBO_ x y z";
+        assert!(matches!(
+            Dbc::parse(garbage),
+            Err(DbcError::Parse { .. })
+        ));
+        let big = "VERSION \"\"\n\nBU_: A\n\nBO_ 4000 M: 2 A\n";
+        assert!(Dbc::parse(big).is_err());
+        assert!(matches!(
+            Dbc::from_file("/nonexistent/x.dbc"),
+            Err(DbcError::Io { .. })
+        ));
+    }
+
+    #[test]
+    fn byte_index() {
+        let s = SignalDef::new("C", 56, 8, ByteOrder::LittleEndian, ValueKind::Unsigned, 1.0, 0.0, 0.0, 0.0, 8)
+            .unwrap();
+        assert_eq!(s.byte_index(), Some(7));
+        let s = SignalDef::new("C", 63, 8, ByteOrder::BigEndian, ValueKind::Unsigned, 1.0, 0.0, 0.0, 0.0, 8)
+            .unwrap();
+        assert_eq!(s.byte_index(), Some(7));
+        let s = SignalDef::new("C", 4, 8, ByteOrder::LittleEndian, ValueKind::Unsigned, 1.0, 0.0, 0.0, 0.0, 8)
+            .unwrap();
+        assert_eq!(s.byte_index(), None);
+    }
+}

@@ -1,0 +1,318 @@
+//! Linux SocketCAN backend (`socketcan://IFACE`) on the `socketcan` crate.
+//!
+//! One `CAN_RAW` socket with `CAN_RAW_FD_FRAMES` on, so it sends and receives
+//! classic and CAN FD frames; error frames are received (all error classes
+//! enabled) but never sent. Our own frames are not received back (the
+//! kernel's default).
+//!
+//! Timestamps ([`TimestampMode`]): by default every received frame carries the
+//! kernel's receive time from `SO_TIMESTAMPNS` (wall clock, ns since the Unix
+//! epoch), delivered with the frame itself through `recvmsg` control messages
+//! (`socketcan::Socket::read_frame_with_timestamps`), so there is no second
+//! syscall and no race. `Hardware` additionally asks for
+//! `SO_TIMESTAMPING` raw hardware stamps and uses them when the driver gives
+//! them; these are in the adapter's own clock, not wall-clock time.
+//!
+//! [`Bus::recv`] waits with `poll(2)` and then reads one frame, so a timeout
+//! costs no socket-option changes.
+
+use std::os::fd::AsRawFd;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use socketcan::{
+    id::FdFlags, CanAnyFrame, CanDataFrame, CanErrorFrame, CanFdFrame, CanFdSocket,
+    CanRemoteFrame, EmbeddedFrame, ExtendedId, Id, Socket, SocketOptions, StandardId,
+};
+
+use crate::bus::{Bus, BusError};
+use crate::frame::{Frame, FrameError};
+
+/// Which receive timestamp frames get.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum TimestampMode {
+    /// No timestamp (`Frame::timestamp_ns` is `None`).
+    None,
+    /// Kernel software receive time, `SO_TIMESTAMPNS` (wall clock). Default.
+    #[default]
+    Kernel,
+    /// Raw hardware receive time (adapter clock) when the driver provides it,
+    /// else the kernel time.
+    Hardware,
+}
+
+/// Settings of a [`SocketCanBus`].
+#[derive(Debug, Clone, Copy)]
+pub struct SocketCanConfig {
+    /// Receive timestamps. Default [`TimestampMode::Kernel`].
+    pub timestamps: TimestampMode,
+    /// Receive error frames. Default `true`.
+    pub error_frames: bool,
+    /// Longest a `send` may block when the device queue is full. Default 10 ms.
+    pub write_timeout: Duration,
+}
+
+impl Default for SocketCanConfig {
+    fn default() -> Self {
+        SocketCanConfig {
+            timestamps: TimestampMode::Kernel,
+            error_frames: true,
+            write_timeout: Duration::from_millis(10),
+        }
+    }
+}
+
+/// A SocketCAN raw socket as a [`Bus`].
+pub struct SocketCanBus {
+    sock: CanFdSocket,
+    iface: String,
+    config: SocketCanConfig,
+}
+
+fn open_err(iface: &str, e: std::io::Error) -> BusError {
+    if e.raw_os_error() == Some(libc::EAFNOSUPPORT) {
+        BusError::Unsupported(format!(
+            "socketcan://{iface}: this kernel or sandbox has no AF_CAN sockets ({e})"
+        ))
+    } else if e.raw_os_error() == Some(libc::ENODEV) {
+        BusError::io(
+            format!("opening socketcan://{iface}: no such CAN interface (try `ip link`)"),
+            e,
+        )
+    } else {
+        BusError::io(format!("opening socketcan://{iface}"), e)
+    }
+}
+
+impl SocketCanBus {
+    /// Opens `iface` (e.g. `can0`, `vcan0`) with the default configuration.
+    pub fn open(iface: &str) -> Result<Self, BusError> {
+        Self::open_with(iface, SocketCanConfig::default())
+    }
+
+    /// Opens `iface` with the given configuration.
+    pub fn open_with(iface: &str, config: SocketCanConfig) -> Result<Self, BusError> {
+        let sock = CanFdSocket::open(iface).map_err(|e| open_err(iface, e))?;
+        let cfg_err = |what: &str, e| BusError::io(format!("socketcan://{iface}: {what}"), e);
+        if config.error_frames {
+            sock.set_error_filter_accept_all()
+                .map_err(|e| cfg_err("enabling error frames", e))?;
+        }
+        match config.timestamps {
+            TimestampMode::None => {}
+            TimestampMode::Kernel => sock
+                .set_recv_timestamp(true)
+                .map_err(|e| cfg_err("enabling SO_TIMESTAMPNS", e))?,
+            TimestampMode::Hardware => {
+                sock.set_recv_timestamp(true)
+                    .map_err(|e| cfg_err("enabling SO_TIMESTAMPNS", e))?;
+                use socketcan::timestamp::{
+                    SOF_TIMESTAMPING_OPT_CMSG, SOF_TIMESTAMPING_RAW_HARDWARE,
+                    SOF_TIMESTAMPING_RX_HARDWARE,
+                };
+                sock.set_timestamping(
+                    SOF_TIMESTAMPING_RX_HARDWARE
+                        | SOF_TIMESTAMPING_RAW_HARDWARE
+                        | SOF_TIMESTAMPING_OPT_CMSG,
+                )
+                .map_err(|e| cfg_err("enabling SO_TIMESTAMPING", e))?;
+            }
+        }
+        sock.set_write_timeout(config.write_timeout.max(Duration::from_millis(1)))
+            .map_err(|e| cfg_err("setting the write timeout", e))?;
+        Ok(SocketCanBus {
+            sock,
+            iface: iface.to_string(),
+            config,
+        })
+    }
+
+    /// The interface name.
+    pub fn iface(&self) -> &str {
+        &self.iface
+    }
+
+    fn read_one(&mut self) -> Result<Frame, BusError> {
+        let io = |e| BusError::io(format!("reading socketcan://{}", self.iface), e);
+        let (any, ts) = match self.config.timestamps {
+            TimestampMode::None => (self.sock.read_frame().map_err(io)?, None),
+            TimestampMode::Kernel => {
+                let (f, t) = self.sock.read_frame_with_timestamps().map_err(io)?;
+                (f, t.socket.and_then(system_time_ns))
+            }
+            TimestampMode::Hardware => {
+                let (f, t) = self.sock.read_frame_with_timestamps().map_err(io)?;
+                let hw = t.hw.map(|d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
+                (f, hw.or_else(|| t.socket.and_then(system_time_ns)))
+            }
+        };
+        Ok(from_socketcan(&any)?.with_timestamp_ns(ts))
+    }
+}
+
+fn system_time_ns(t: SystemTime) -> Option<u64> {
+    t.duration_since(UNIX_EPOCH)
+        .ok()
+        .and_then(|d| u64::try_from(d.as_nanos()).ok())
+}
+
+impl Bus for SocketCanBus {
+    fn send(&mut self, f: &Frame) -> Result<(), BusError> {
+        if f.is_error() {
+            return Err(BusError::Unsupported(format!(
+                "socketcan://{}: error frames cannot be sent",
+                self.iface
+            )));
+        }
+        let any = to_socketcan(f)?;
+        self.sock
+            .write_frame(&any)
+            .map_err(|e| BusError::io(format!("writing {f} to socketcan://{}", self.iface), e))
+    }
+
+    fn recv(&mut self, timeout: Duration) -> Result<Option<Frame>, BusError> {
+        let ready = crate::sys::wait_readable(self.sock.as_raw_fd(), timeout)
+            .map_err(|e| BusError::io(format!("waiting on socketcan://{}", self.iface), e))?;
+        if !ready {
+            return Ok(None);
+        }
+        self.read_one().map(Some)
+    }
+}
+
+fn hal_id(id: u32, extended: bool) -> Result<Id, FrameError> {
+    let bad = FrameError::IdOutOfRange { id, extended };
+    if extended {
+        ExtendedId::new(id).map(Id::Extended).ok_or(bad)
+    } else {
+        u16::try_from(id)
+            .ok()
+            .and_then(StandardId::new)
+            .map(Id::Standard)
+            .ok_or(bad)
+    }
+}
+
+fn raw_id(id: Id) -> (u32, bool) {
+    match id {
+        Id::Standard(s) => (u32::from(s.as_raw()), false),
+        Id::Extended(e) => (e.as_raw(), true),
+    }
+}
+
+/// Converts a [`Frame`] into the `socketcan` crate's frame.
+pub fn to_socketcan(f: &Frame) -> Result<CanAnyFrame, FrameError> {
+    let kind_err = |kind| FrameError::BadLength {
+        len: f.len(),
+        kind,
+    };
+    if f.is_error() {
+        return CanErrorFrame::new_error(f.id(), f.data())
+            .map(CanAnyFrame::Error)
+            .map_err(|_| kind_err("error"));
+    }
+    let id = hal_id(f.id(), f.is_extended())?;
+    if f.is_remote() {
+        return CanRemoteFrame::new_remote(id, f.len())
+            .map(CanAnyFrame::Remote)
+            .ok_or_else(|| kind_err("remote"));
+    }
+    if f.is_fd() {
+        let mut flags = FdFlags::empty();
+        if f.brs() {
+            flags |= FdFlags::BRS;
+        }
+        if f.esi() {
+            flags |= FdFlags::ESI;
+        }
+        return CanFdFrame::with_flags(id, f.data(), flags)
+            .map(CanAnyFrame::Fd)
+            .ok_or_else(|| kind_err("CAN FD"));
+    }
+    CanDataFrame::new(id, f.data())
+        .map(CanAnyFrame::Normal)
+        .ok_or_else(|| kind_err("classic"))
+}
+
+/// Converts the `socketcan` crate's frame into a [`Frame`] (no timestamp).
+pub fn from_socketcan(f: &CanAnyFrame) -> Result<Frame, FrameError> {
+    match f {
+        CanAnyFrame::Normal(d) => {
+            let (id, ext) = raw_id(d.id());
+            Frame::new(id, ext, d.data())
+        }
+        CanAnyFrame::Remote(r) => {
+            let (id, ext) = raw_id(r.id());
+            Frame::new_remote(id, ext, r.dlc())
+        }
+        CanAnyFrame::Error(e) => Frame::new_error(e.error_bits(), e.data()),
+        CanAnyFrame::Fd(fd) => {
+            let (id, ext) = raw_id(fd.id());
+            Frame::new_fd(id, ext, fd.data(), fd.is_brs(), fd.is_esi())
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use socketcan::Frame as _;
+
+    fn round_trip(f: Frame) {
+        let s = to_socketcan(&f).unwrap();
+        let back = from_socketcan(&s).unwrap();
+        assert_eq!(back, f, "{f} -> {s:?}");
+    }
+
+    #[test]
+    fn classic_frames() {
+        round_trip(Frame::new(0x123, false, &[0xDE, 0xAD, 0xBE, 0xEF]).unwrap());
+        round_trip(Frame::new(0x7FF, false, &[]).unwrap());
+        round_trip(Frame::new(0x1FFF_FFFF, true, &[1; 8]).unwrap());
+        round_trip(Frame::new(0x5, true, &[9]).unwrap());
+        let s = to_socketcan(&Frame::new(0x120, false, &[1, 2]).unwrap()).unwrap();
+        assert!(matches!(s, CanAnyFrame::Normal(_)));
+        assert_eq!(s.id_word(), 0x120);
+        let s = to_socketcan(&Frame::new(0x120, true, &[]).unwrap()).unwrap();
+        assert_eq!(s.id_word(), 0x120 | libc::CAN_EFF_FLAG);
+    }
+
+    #[test]
+    fn fd_frames() {
+        for len in [0usize, 8, 12, 32, 64] {
+            let data: Vec<u8> = (0..len as u8).collect();
+            round_trip(Frame::new_fd(0x200, false, &data, true, false).unwrap());
+            round_trip(Frame::new_fd(0x1234567, true, &data, false, true).unwrap());
+        }
+        let s = to_socketcan(&Frame::new_fd(0x200, false, &[0; 16], true, true).unwrap()).unwrap();
+        let CanAnyFrame::Fd(fd) = s else {
+            panic!("{s:?}")
+        };
+        assert!(fd.is_brs() && fd.is_esi());
+        assert_eq!(fd.data().len(), 16);
+    }
+
+    #[test]
+    fn remote_and_error_frames() {
+        round_trip(Frame::new_remote(0x300, false, 4).unwrap());
+        round_trip(Frame::new_remote(0x300, true, 0).unwrap());
+        let e = Frame::new_error(0x0000_0004, &[0, 0x08, 0, 0, 0, 0, 0, 0]).unwrap();
+        let s = to_socketcan(&e).unwrap();
+        assert!(s.is_error_frame());
+        let back = from_socketcan(&s).unwrap();
+        assert!(back.is_error());
+        assert_eq!(back.id(), 4);
+        assert_eq!(back.data(), e.data());
+    }
+
+    #[test]
+    fn open_reports_a_clear_error() {
+        // Either AF_CAN is missing (sandbox) or the interface does not exist.
+        match SocketCanBus::open("nosuchcan9") {
+            Err(e) => {
+                let msg = e.to_string();
+                assert!(msg.contains("nosuchcan9"), "{msg}");
+            }
+            Ok(_) => panic!("an interface named nosuchcan9 exists"),
+        }
+    }
+}
