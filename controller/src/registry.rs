@@ -63,12 +63,12 @@ pub enum RegistryError {
         why: String,
     },
     /// The parameters do not validate.
-    #[error("controller `{name}`: {source}")]
+    #[error("controller `{name}`: {error}")]
     Param {
         /// Controller name.
         name: String,
         /// The validation error, naming field and value.
-        source: hydraulics::ParamError,
+        error: hydraulics::ParamError,
     },
     /// A log's identity could not be turned back into a controller.
     #[error("controller identity `{label}`: {why}")]
@@ -169,9 +169,9 @@ pub fn build(spec: &ControllerSpec, base: &SmcParams) -> Result<Smc, RegistryErr
             why,
         })?;
     }
-    Smc::new(p).map_err(|source| RegistryError::Param {
+    Smc::new(p).map_err(|error| RegistryError::Param {
         name: spec.name.clone(),
-        source,
+        error,
     })
 }
 

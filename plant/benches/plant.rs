@@ -1,1 +1,53 @@
-fn main() {}
+//! Benchmarks of the reference plant: simulated seconds per wall second (one core), one
+//! closed-loop reference trial, and the 200-trial robustness study on all cores.
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use plant::{simulate, study, PaperSwing, PlantParams, Scenario};
+use rayon::prelude::*;
+use std::hint::black_box;
+
+fn bench(c: &mut Criterion) {
+    // One simulated second of the plant alone (10 000 substeps), with a moving command so
+    // the actuator is never trivially at rest.
+    c.bench_function("plant_one_simulated_second", |b| {
+        let mut plant = PaperSwing::new(PlantParams::default(), 0).expect("valid plant");
+        let mut k = 0u32;
+        b.iter(|| {
+            for _ in 0..100 {
+                k = k.wrapping_add(1);
+                let u = 0.6 * (f64::from(k % 400) / 400.0 * std::f64::consts::TAU).sin();
+                plant.advance(black_box(u), 0.01);
+            }
+            black_box(plant.state().x_c)
+        })
+    });
+
+    c.bench_function("closed_loop_reference_trial_12s", |b| {
+        let sc = Scenario::default();
+        b.iter(|| {
+            black_box(
+                simulate(black_box(&sc))
+                    .expect("valid scenario")
+                    .ticks
+                    .len(),
+            )
+        })
+    });
+
+    let mut g = c.benchmark_group("study");
+    g.sample_size(10);
+    g.bench_function("robustness_2x100_trials_20s", |b| {
+        let trials = study::robustness(100, 0);
+        b.iter(|| {
+            let n: usize = trials
+                .par_iter()
+                .map(|(sc, _)| simulate(sc).expect("valid scenario").ticks.len())
+                .sum();
+            black_box(n)
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

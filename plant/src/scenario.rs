@@ -164,10 +164,10 @@ pub enum ScenarioError {
     #[error("scenario: {0}")]
     Toml(String),
     /// A parameter is out of its domain.
-    #[error("scenario: {0}")]
+    #[error(transparent)]
     Param(#[from] ParamError),
     /// The controller spec is wrong.
-    #[error("scenario: {0}")]
+    #[error(transparent)]
     Controller(#[from] controller::RegistryError),
     /// Something else (set-point schedule, duration...).
     #[error("scenario: {0}")]
