@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# The project's whole test suite, runnable on a fresh machine: installs what the interop
+# tests need (Python packages, Debian packages), builds once in the release profile, runs
+# the Rust tests, the Python interop tests and the golden-log replay check.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+echo "== installing test dependencies"
+python3 -m pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
+if [ -f tests/apt-packages.txt ]; then
+  missing=""
+  for p in $(grep -v '^#' tests/apt-packages.txt); do
+    dpkg -s "$p" >/dev/null 2>&1 || missing="$missing $p"
+  done
+  if [ -n "$missing" ]; then
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $missing
+  fi
+fi
+
+echo "== building (release profile, once)"
+cargo build --release --workspace --all-targets
+
+echo "== Rust tests"
+cargo test --release --workspace
+
+echo "== Python interop tests"
+python3 -m pytest -q tests/python
+
+if [ -f logs/manifest.toml ] && ./target/release/excavlog replay --help >/dev/null 2>&1; then
+  echo "== golden-log replay check"
+  mkdir -p target/ci
+  ./target/release/excavlog replay ci logs/ --junit target/ci/replay.xml --markdown target/ci/replay.md
+fi
