@@ -67,9 +67,15 @@ fn tick(k: u64) -> pb::Tick {
 
 fn write(out: &std::path::Path) -> Result<PathBuf, SchemaError> {
     let meta = RunMetadata::with_kind(RunKind::Sim)
-        .with(keys::CONTROLLER, r#"{"name":"sliding-mode","version":"1","H":1.5,"T":0.01}"#)
+        .with(
+            keys::CONTROLLER,
+            r#"{"name":"sliding-mode","version":"1","H":1.5,"T":0.01}"#,
+        )
         .with(keys::PLANT, r#"{"name":"paper-swing"}"#)
-        .with(keys::SCENARIO, r#"{"name":"write_sample","p_d":1.5707963267948966}"#)
+        .with(
+            keys::SCENARIO,
+            r#"{"name":"write_sample","p_d":1.5707963267948966}"#,
+        )
         .with("sample", "write_sample");
     // Small chunks so the sample has several.
     let options = WriterOptions::default().chunk_size(4096);
@@ -185,6 +191,10 @@ fn write(out: &std::path::Path) -> Result<PathBuf, SchemaError> {
             )?;
         }
     }
-    w.attach("config.toml", "application/toml", b"[controller]\nH = 1.5\n")?;
+    w.attach(
+        "config.toml",
+        "application/toml",
+        b"[controller]\nH = 1.5\n",
+    )?;
     w.finish()
 }

@@ -118,7 +118,9 @@ pub enum SchemaError {
     },
 
     /// The `excavlog` metadata has no `schema_version` key.
-    #[error("{file}: the `excavlog` metadata has no `schema_version`; refusing to guess the format")]
+    #[error(
+        "{file}: the `excavlog` metadata has no `schema_version`; refusing to guess the format"
+    )]
     MissingSchemaVersion {
         /// The file concerned.
         file: String,
@@ -148,23 +150,16 @@ pub enum SchemaError {
     },
 
     /// A known channel is declared with another schema or encoding than the format says.
-    #[error(
-        "{file}: channel {channel} has schema `{found}` (schema encoding `{schema_encoding}`, \
-         message encoding `{message_encoding}`), expected `{expected}` in protobuf"
-    )]
+    #[error("{file}: channel {channel} is declared as {found}, expected schema `{expected}` in protobuf")]
     WrongSchema {
-        /// The channel's topic.
-        channel: String,
         /// The file concerned.
         file: String,
+        /// The channel's topic.
+        channel: String,
         /// The schema name the format defines for this channel.
         expected: &'static str,
-        /// The schema name found (empty when the channel has no schema).
+        /// What was found: schema name, schema encoding and message encoding.
         found: String,
-        /// The schema encoding found.
-        schema_encoding: String,
-        /// The message encoding found.
-        message_encoding: String,
     },
 
     /// A message's bytes are not a valid protobuf encoding of its channel's message.

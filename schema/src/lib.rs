@@ -47,9 +47,7 @@ pub mod pb {
     include!(concat!(env!("OUT_DIR"), "/excavlog.v1.rs"));
 }
 
-pub use channel::{
-    topics, Channel, LogMessage, DESCRIPTOR_SET, MESSAGE_ENCODING, SCHEMA_ENCODING,
-};
+pub use channel::{topics, Channel, LogMessage, DESCRIPTOR_SET, MESSAGE_ENCODING, SCHEMA_ENCODING};
 pub use error::SchemaError;
 pub use metadata::{keys, RunKind, RunMetadata, UnknownRunKind, METADATA_NAME};
 pub use reader::{Log, LogAttachment, Messages, TopicInfo};

@@ -84,8 +84,7 @@ pub struct Log {
 impl Log {
     /// Reads and checks the log at `path`. Not for a file still being written.
     pub fn open(path: &Path) -> Result<Log, SchemaError> {
-        let bytes = std::fs::read(path)
-            .map_err(|e| SchemaError::io(path, "reading the log", e))?;
+        let bytes = std::fs::read(path).map_err(|e| SchemaError::io(path, "reading the log", e))?;
         Self::from_bytes_named(&bytes, &path.display().to_string())
     }
 
@@ -105,8 +104,7 @@ impl Log {
     /// complete chunk is kept (as [`crate::recover`] would keep it), and the report says
     /// what was lost. The metadata must still be readable and of a known schema version.
     pub fn open_lenient(path: &Path) -> Result<(Log, RecoverReport), SchemaError> {
-        let bytes = std::fs::read(path)
-            .map_err(|e| SchemaError::io(path, "reading the log", e))?;
+        let bytes = std::fs::read(path).map_err(|e| SchemaError::io(path, "reading the log", e))?;
         Self::from_bytes_lenient(&bytes, &path.display().to_string())
     }
 
@@ -296,25 +294,24 @@ impl Visitor for LogVisitor {
         self.log.library = library.to_owned();
     }
 
-    fn channel(
-        &mut self,
-        c: &ChannelDef,
-        schema: Option<&SchemaDef>,
-    ) -> Result<(), SchemaError> {
+    fn channel(&mut self, c: &ChannelDef, schema: Option<&SchemaDef>) -> Result<(), SchemaError> {
         let known = Channel::from_topic(&c.topic);
         if let Some(ch) = known {
             let ok = c.message_encoding == MESSAGE_ENCODING
-                && schema.is_some_and(|s| {
-                    s.encoding == SCHEMA_ENCODING && s.name == ch.schema_name()
-                });
+                && schema
+                    .is_some_and(|s| s.encoding == SCHEMA_ENCODING && s.name == ch.schema_name());
             if !ok {
                 return Err(SchemaError::WrongSchema {
-                    channel: c.topic.clone(),
                     file: self.log.file.clone(),
+                    channel: c.topic.clone(),
                     expected: ch.schema_name(),
-                    found: schema.map(|s| s.name.clone()).unwrap_or_default(),
-                    schema_encoding: schema.map(|s| s.encoding.clone()).unwrap_or_default(),
-                    message_encoding: c.message_encoding.clone(),
+                    found: match schema {
+                        Some(s) => format!(
+                            "schema `{}` (schema encoding `{}`, message encoding `{}`)",
+                            s.name, s.encoding, c.message_encoding
+                        ),
+                        None => format!("no schema (message encoding `{}`)", c.message_encoding),
+                    },
                 });
             }
         }

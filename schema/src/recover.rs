@@ -107,20 +107,21 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport, SchemaError
             path: output.to_owned(),
         });
     }
-    let bytes =
-        std::fs::read(input).map_err(|e| SchemaError::io(input, "reading the log to recover", e))?;
+    let bytes = std::fs::read(input)
+        .map_err(|e| SchemaError::io(input, "reading the log to recover", e))?;
     let partial = partial_path(output);
     let file = File::create(&partial)
         .map_err(|e| SchemaError::io(&partial, "creating the recovered log", e))?;
     let name = input.display().to_string();
-    let result = recover_into(&bytes, &name, BufWriter::new(file)).and_then(|(buffered, report)| {
-        let file = buffered.into_inner().map_err(|e| {
-            SchemaError::io(&partial, "writing the recovered log", e.into_error())
-        })?;
-        file.sync_all()
-            .map_err(|e| SchemaError::io(&partial, "syncing the recovered log", e))?;
-        Ok(report)
-    });
+    let result =
+        recover_into(&bytes, &name, BufWriter::new(file)).and_then(|(buffered, report)| {
+            let file = buffered.into_inner().map_err(|e| {
+                SchemaError::io(&partial, "writing the recovered log", e.into_error())
+            })?;
+            file.sync_all()
+                .map_err(|e| SchemaError::io(&partial, "syncing the recovered log", e))?;
+            Ok(report)
+        });
     let report = match result {
         Ok(report) => report,
         Err(e) => {
@@ -151,9 +152,9 @@ fn recover_into<W: Write + Seek>(
         what: what.to_owned(),
         source,
     };
-    let options = WriterOptions::default().mcap_options().chunk_size(Some(
-        WriterOptions::DEFAULT_CHUNK_SIZE,
-    ));
+    let options = WriterOptions::default()
+        .mcap_options()
+        .chunk_size(Some(WriterOptions::DEFAULT_CHUNK_SIZE));
     let writer = options
         .create(out)
         .map_err(|e| werr("writing the MCAP header", e))?;
@@ -245,13 +246,15 @@ impl<W: Write + Seek> Visitor for RecoverVisitor<W> {
         Ok(())
     }
 
-    fn channel(
-        &mut self,
-        c: &ChannelDef,
-        _schema: Option<&SchemaDef>,
-    ) -> Result<(), SchemaError> {
+    fn channel(&mut self, c: &ChannelDef, _schema: Option<&SchemaDef>) -> Result<(), SchemaError> {
         self.writer
-            .add_channel_with_id(c.id, c.schema_id, &c.topic, &c.message_encoding, &c.metadata)
+            .add_channel_with_id(
+                c.id,
+                c.schema_id,
+                &c.topic,
+                &c.message_encoding,
+                &c.metadata,
+            )
             .map_err(|e| self.err(format!("copying channel {}", c.topic), e))?;
         Ok(())
     }

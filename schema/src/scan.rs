@@ -233,9 +233,7 @@ impl<'a> Scanner<'a> {
             match event {
                 Ok(LinearReadEvent::ReadRequest(want)) => {
                     let n = want.min(self.bytes.len() - fed);
-                    reader
-                        .insert(n)
-                        .copy_from_slice(&self.bytes[fed..fed + n]);
+                    reader.insert(n).copy_from_slice(&self.bytes[fed..fed + n]);
                     reader.notify_read(n);
                     fed += n;
                 }
@@ -246,9 +244,18 @@ impl<'a> Scanner<'a> {
                     self.out.good_end = offset;
                 }
                 Err(err) => {
+                    let cut = match err {
+                        McapError::UnexpectedEof => true,
+                        // A record claiming to run past the end of the file: the file was
+                        // cut inside it.
+                        McapError::RecordTooLarge { len, .. } => {
+                            offset.saturating_add(9).saturating_add(len) > self.out.len
+                        }
+                        _ => false,
+                    };
                     if strict {
                         return Err(match err {
-                            McapError::UnexpectedEof => SchemaError::Truncated {
+                            _ if cut => SchemaError::Truncated {
                                 file: self.file.into(),
                                 offset,
                                 len: self.out.len,
@@ -261,9 +268,9 @@ impl<'a> Scanner<'a> {
                         });
                     }
                     self.out.stop_reason = Some(match err {
-                        McapError::UnexpectedEof => format!(
-                            "the file ends in the middle of the record at byte {offset}"
-                        ),
+                        _ if cut => {
+                            format!("the file ends in the middle of the record at byte {offset}")
+                        }
                         other => format!("unreadable record at byte {offset}: {other}"),
                     });
                     break;
@@ -356,11 +363,7 @@ impl<'a> Scanner<'a> {
             Err(e) => return self.skip_or_fail(e),
         };
         match record {
-            Record::Header(h) => {
-                if first {
-                    visitor.header(&h.profile, &h.library);
-                }
-            }
+            Record::Header(h) if first => visitor.header(&h.profile, &h.library),
             Record::Footer(_) => self.out.complete = true,
             Record::Schema { header, data } => {
                 let def = SchemaDef {
@@ -523,14 +526,16 @@ impl<'a> Scanner<'a> {
         let mut channels: HashMap<u16, &ChannelDef> = HashMap::new();
         for r in &records {
             let problem = match r {
-                Inner::Schema(s) => self.check_schema(s).err().or_else(|| {
-                    match schemas.insert(s.id, s) {
-                        Some(old) if old != s => {
-                            Some(format!("schema id {} is defined twice in the chunk", s.id))
-                        }
-                        _ => None,
-                    }
-                }),
+                Inner::Schema(s) => {
+                    self.check_schema(s)
+                        .err()
+                        .or_else(|| match schemas.insert(s.id, s) {
+                            Some(old) if old != s => {
+                                Some(format!("schema id {} is defined twice in the chunk", s.id))
+                            }
+                            _ => None,
+                        })
+                }
                 Inner::Channel(c) => {
                     if c.schema_id != 0
                         && !self.schemas.contains_key(&c.schema_id)
@@ -541,7 +546,11 @@ impl<'a> Scanner<'a> {
                             c.topic, c.schema_id
                         ))
                     } else {
-                        match self.channels.get(&c.id).or_else(|| channels.get(&c.id).copied()) {
+                        match self
+                            .channels
+                            .get(&c.id)
+                            .or_else(|| channels.get(&c.id).copied())
+                        {
                             Some(old) if old != c => Some(format!(
                                 "channel id {} is defined twice, as {} and as {}",
                                 c.id, old.topic, c.topic

@@ -244,13 +244,11 @@ impl LogWriter<BufWriter<File>> {
         let target = self.file.take();
         let name = self.name.clone();
         let buffered = self.finish_into_inner()?;
-        let file = buffered
-            .into_inner()
-            .map_err(|e| SchemaError::Write {
-                file: name.clone(),
-                what: "flushing the end of the file".into(),
-                source: mcap::McapError::Io(e.into_error()),
-            })?;
+        let file = buffered.into_inner().map_err(|e| SchemaError::Write {
+            file: name.clone(),
+            what: "flushing the end of the file".into(),
+            source: mcap::McapError::Io(e.into_error()),
+        })?;
         let Some(target) = target else {
             // Unreachable: only `create` makes this type with a target. Nothing to rename.
             return Ok(PathBuf::from(name));

@@ -1,6 +1,8 @@
 //! Chunks: explicit flushes, the size bound, the log-time span bound, `flush_if_due`, and
 //! byte-for-byte determinism.
 
+#![allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
+
 mod common;
 
 use std::io::Cursor;
@@ -56,9 +58,10 @@ fn explicit_chunks_hold_what_was_written_between_flushes() {
 #[test]
 fn chunk_size_bounds_every_chunk() {
     let size = 1500;
-    let options = WriterOptions::default().chunk_size(size).max_chunk_span(None);
-    let mut w =
-        LogWriter::with_options(Cursor::new(Vec::new()), "mem", &meta(), options).unwrap();
+    let options = WriterOptions::default()
+        .chunk_size(size)
+        .max_chunk_span(None);
+    let mut w = LogWriter::with_options(Cursor::new(Vec::new()), "mem", &meta(), options).unwrap();
     let mut largest = 0;
     for k in 0..500 {
         let m = can_frame(k);
@@ -96,8 +99,7 @@ fn chunks_span_less_than_the_configured_log_time() {
 #[test]
 fn flush_if_due_closes_only_old_chunks() {
     let options = WriterOptions::default().max_chunk_span(Some(500));
-    let mut w =
-        LogWriter::with_options(Cursor::new(Vec::new()), "mem", &meta(), options).unwrap();
+    let mut w = LogWriter::with_options(Cursor::new(Vec::new()), "mem", &meta(), options).unwrap();
     assert!(!w.flush_if_due(10_000).unwrap(), "no open chunk");
     w.write_tick(1000, &tick(0)).unwrap();
     assert!(!w.flush_if_due(1499).unwrap());
@@ -105,8 +107,7 @@ fn flush_if_due_closes_only_old_chunks() {
     assert!(w.flush_if_due(1500).unwrap());
     assert!(!w.has_open_chunk());
     let options = WriterOptions::default().max_chunk_span(None);
-    let mut w =
-        LogWriter::with_options(Cursor::new(Vec::new()), "mem", &meta(), options).unwrap();
+    let mut w = LogWriter::with_options(Cursor::new(Vec::new()), "mem", &meta(), options).unwrap();
     w.write_tick(0, &tick(0)).unwrap();
     assert!(!w.flush_if_due(u64::MAX).unwrap(), "span disabled");
 }

@@ -1,6 +1,8 @@
 //! File-backed writing: the `.partial` file until `finish`, the rename, syncing, reading a
 //! file back and errors that name the file.
 
+#![allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
+
 mod common;
 
 use common::*;

@@ -1,6 +1,8 @@
 //! Round trip of every message type and of the metadata, attachments and topic summary;
 //! the schema records carry descriptor sets that define their messages.
 
+#![allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
+
 mod common;
 
 use std::io::Cursor;
@@ -8,20 +10,36 @@ use std::io::Cursor;
 use common::*;
 use prost::Message as _;
 use schema::{
-    keys, pb, topics, Channel, Log, LogWriter, RunMetadata, SchemaError, LIBRARY,
-    SCHEMA_VERSION, SOFTWARE_VERSION,
+    keys, pb, topics, Channel, Log, LogWriter, RunMetadata, SchemaError, LIBRARY, SCHEMA_VERSION,
+    SOFTWARE_VERSION,
 };
 
 #[test]
 fn every_channel_round_trips() {
     let mut w = LogWriter::new(Cursor::new(Vec::new()), "mem", &meta()).unwrap();
     let ticks: Vec<_> = (0..25).map(|k| (k * 10_000_000, tick(k))).collect();
-    let plants: Vec<_> = (0..25).map(|k| (k * 10_000_000 + 1, plant_state(k))).collect();
+    let plants: Vec<_> = (0..25)
+        .map(|k| (k * 10_000_000 + 1, plant_state(k)))
+        .collect();
     let rx: Vec<_> = (0..30).map(|k| (k * 1000, can_frame(k))).collect();
     let tx: Vec<_> = (0..20).map(|k| (k * 1000 + 7, can_frame(k + 50))).collect();
     let setpoints = vec![
-        (0, pb::Setpoint { t: 0.0, p_d: 1.5, source: "scenario".into() }),
-        (5, pb::Setpoint { t: 5.0, p_d: -0.5, source: "operator".into() }),
+        (
+            0,
+            pb::Setpoint {
+                t: 0.0,
+                p_d: 1.5,
+                source: "scenario".into(),
+            },
+        ),
+        (
+            5,
+            pb::Setpoint {
+                t: 5.0,
+                p_d: -0.5,
+                source: "operator".into(),
+            },
+        ),
     ];
     let faults = vec![(
         3,
@@ -83,8 +101,10 @@ fn every_channel_round_trips() {
     for (t, m) in &statuses {
         w.write_recorder_status(*t, m).unwrap();
     }
-    w.attach("config.toml", "application/toml", b"[a]\nb = 1\n").unwrap();
-    w.attach_at(77, "machine.dbc", "text/plain", b"VERSION \"\"").unwrap();
+    w.attach("config.toml", "application/toml", b"[a]\nb = 1\n")
+        .unwrap();
+    w.attach_at(77, "machine.dbc", "text/plain", b"VERSION \"\"")
+        .unwrap();
     let bytes = w.finish_into_inner().unwrap().into_inner();
 
     let log = Log::from_bytes(&bytes).unwrap();
@@ -135,7 +155,10 @@ fn every_channel_round_trips() {
             (topics::SETPOINT, 2, "excavlog.v1.Setpoint"),
         ]
     );
-    assert!(log.topics().iter().all(|t| t.known && t.message_encoding == "protobuf"));
+    assert!(log
+        .topics()
+        .iter()
+        .all(|t| t.known && t.message_encoding == "protobuf"));
     assert_eq!(log.message_count(), 105);
 }
 
@@ -192,6 +215,9 @@ fn channel_table() {
     assert_eq!(Channel::from_topic("/nope"), None);
     assert_eq!(Channel::Tick.topic(), "/controller/tick");
     assert_eq!(Channel::CanTx.schema_name(), "excavlog.v1.CanFrame");
-    assert_eq!("record".parse::<schema::RunKind>().unwrap(), schema::RunKind::Record);
+    assert_eq!(
+        "record".parse::<schema::RunKind>().unwrap(),
+        schema::RunKind::Record
+    );
     assert!("bogus".parse::<schema::RunKind>().is_err());
 }

@@ -1,6 +1,8 @@
 //! The reader refuses logs whose format it does not know: newer or missing schema
 //! version, no excavlog metadata, a known channel with the wrong schema.
 
+#![allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
+
 mod common;
 
 use std::{collections::BTreeMap, io::Cursor};
@@ -125,7 +127,10 @@ fn undecodable_message_names_channel_and_index() {
     let ch = w
         .add_channel(schema, "/controller/tick", "protobuf", &BTreeMap::new())
         .unwrap();
-    for (seq, data) in [tick(0).encode_to_vec(), vec![0x0f, 0xff]].iter().enumerate() {
+    for (seq, data) in [tick(0).encode_to_vec(), vec![0x0f, 0xff]]
+        .iter()
+        .enumerate()
+    {
         let header = mcap::records::MessageHeader {
             channel_id: ch,
             sequence: seq as u32,
@@ -151,7 +156,10 @@ fn undecodable_message_names_channel_and_index() {
 fn missing_schema_version_is_refused() {
     let bytes = foreign_log(Some(&[("kind", "sim")]), TICK, "protobuf");
     let err = Log::from_bytes(&bytes).unwrap_err();
-    assert!(matches!(err, SchemaError::MissingSchemaVersion { .. }), "{err}");
+    assert!(
+        matches!(err, SchemaError::MissingSchemaVersion { .. }),
+        "{err}"
+    );
 }
 
 #[test]

@@ -17,8 +17,8 @@ pub fn tick(k: u64) -> pb::Tick {
         p_d: 1.5,
         u: 0.25,
         u_ctrl: -0.5,
-        enabled: k % 2 == 0,
-        overridden: k % 3 == 0,
+        enabled: k.is_multiple_of(2),
+        overridden: k.is_multiple_of(3),
         p_hat: 1.0 + kf,
         v_hat: 2.0 + kf,
         v_f: 3.0 + kf,
@@ -78,8 +78,7 @@ pub fn chunked_ticks(n: u64, per_chunk: u64) -> (Vec<u8>, Vec<u64>) {
     let options = WriterOptions::default()
         .chunk_size(u64::MAX)
         .max_chunk_span(None);
-    let mut w =
-        LogWriter::with_options(Cursor::new(Vec::new()), "mem", &meta(), options).unwrap();
+    let mut w = LogWriter::with_options(Cursor::new(Vec::new()), "mem", &meta(), options).unwrap();
     let mut boundaries = vec![w.bytes_written()];
     for k in 0..n {
         w.write_tick(k * 10_000_000, &tick(k)).unwrap();
@@ -94,8 +93,7 @@ pub fn chunked_ticks(n: u64, per_chunk: u64) -> (Vec<u8>, Vec<u64>) {
 /// A log with every channel, an attachment, and a few chunks.
 pub fn full_log() -> Vec<u8> {
     let options = WriterOptions::default().chunk_size(2048);
-    let mut w =
-        LogWriter::with_options(Cursor::new(Vec::new()), "mem", &meta(), options).unwrap();
+    let mut w = LogWriter::with_options(Cursor::new(Vec::new()), "mem", &meta(), options).unwrap();
     for k in 0..40 {
         let lt = k * 10_000_000;
         w.write_tick(lt, &tick(k)).unwrap();
@@ -114,7 +112,8 @@ pub fn full_log() -> Vec<u8> {
             .unwrap();
         }
         if k == 20 {
-            w.attach("config.toml", "application/toml", b"a = 1\n").unwrap();
+            w.attach("config.toml", "application/toml", b"a = 1\n")
+                .unwrap();
         }
     }
     w.finish_into_inner().unwrap().into_inner()
