@@ -126,7 +126,9 @@ pub fn parse_frame(tok: &str) -> Result<Frame, String> {
     let fe = |e: crate::frame::FrameError| e.to_string();
     if extended && raw & CAN_ERR_FLAG != 0 {
         if raw & !(CAN_ERR_FLAG | CAN_ERR_MASK) != 0 {
-            return Err(format!("identifier {id_s:?} mixes the error flag with others"));
+            return Err(format!(
+                "identifier {id_s:?} mixes the error flag with others"
+            ));
         }
         let n = parse_data(rest, CAN_MAX_LEN, &mut data)?;
         return Frame::new_error(raw & CAN_ERR_MASK, &data[..n]).map_err(fe);
@@ -319,7 +321,10 @@ mod tests {
         let r = parse_log(LOG).unwrap();
         assert_eq!(r.len(), 9);
         assert_eq!(r[0].iface, "can0");
-        assert_eq!(r[0].frame, Frame::new(0x123, false, &[0xDE, 0xAD, 0xBE, 0xEF]).unwrap());
+        assert_eq!(
+            r[0].frame,
+            Frame::new(0x123, false, &[0xDE, 0xAD, 0xBE, 0xEF]).unwrap()
+        );
         assert_eq!(r[0].frame.timestamp_ns(), Some(1_700_000_000_123_456_000));
         assert_eq!(r[1].frame, Frame::new(0x1234_5678, true, &[0]).unwrap());
         assert_eq!(

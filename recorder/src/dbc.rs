@@ -327,7 +327,9 @@ impl SignalDef {
             ByteOrder::LittleEndian if self.start_bit % 8 == 0 => {
                 Some(usize::from(self.start_bit / 8))
             }
-            ByteOrder::BigEndian if self.start_bit % 8 == 7 => Some(usize::from(self.start_bit / 8)),
+            ByteOrder::BigEndian if self.start_bit % 8 == 7 => {
+                Some(usize::from(self.start_bit / 8))
+            }
             _ => None,
         }
     }
@@ -642,7 +644,9 @@ impl<'a> Decoded<'a> {
     /// (multiplexed-out) signal.
     pub fn get(&self, name: &str) -> Option<f64> {
         let s = self.message.signal(name)?;
-        self.message.active(s, self.data).then(|| s.decode(self.data))
+        self.message
+            .active(s, self.data)
+            .then(|| s.decode(self.data))
     }
     /// All active signals with their physical values, in DBC order.
     pub fn iter(&self) -> impl Iterator<Item = (&'a SignalDef, f64)> + 'a {
@@ -691,7 +695,10 @@ impl Dbc {
         let mut by_id = HashMap::new();
         for m in &ast.messages {
             let def = convert_message(&ast, m)?;
-            if by_id.insert((def.id, def.extended), messages.len()).is_some() {
+            if by_id
+                .insert((def.id, def.extended), messages.len())
+                .is_some()
+            {
                 return Err(DbcError::Invalid {
                     message: def.name.clone(),
                     reason: format!("identifier 0x{:X} is used by two messages", def.id),
@@ -821,10 +828,7 @@ fn convert_message(ast: &can_dbc::Dbc, m: &can_dbc::Message) -> Result<MessageDe
             | MultiplexIndicator::MultiplexorAndMultiplexedSignal(v) => Multiplex::Multiplexed(v),
         };
         if let Some(vals) = ast.value_descriptions_for_signal(m.id, &s.name) {
-            def.values = vals
-                .iter()
-                .map(|v| (v.id, v.description.clone()))
-                .collect();
+            def.values = vals.iter().map(|v| (v.id, v.description.clone())).collect();
         }
         if signals.iter().any(|o: &SignalDef| o.name == def.name) {
             return Err(invalid(format!("signal {} is defined twice", def.name)));
@@ -1012,16 +1016,14 @@ SIG_VALTYPE_ 2147484160 F32 : 1;
 
     #[test]
     fn bad_dbcs_are_errors() {
-        let bad_layout = "VERSION \"\"\n\nBU_: A\n\nBO_ 1 M: 2 A\n SG_ S : 10|8@1+ (1,0) [0|0] \"\" A\n";
+        let bad_layout =
+            "VERSION \"\"\n\nBU_: A\n\nBO_ 1 M: 2 A\n SG_ S : 10|8@1+ (1,0) [0|0] \"\" A\n";
         let e = Dbc::parse(bad_layout).unwrap_err();
         assert!(e.to_string().contains("do not fit"), "{e}");
         let dup = "VERSION \"\"\n\nBU_: A\n\nBO_ 1 M: 2 A\n\nBO_ 1 N: 2 A\n";
         assert!(Dbc::parse(dup).is_err());
         let garbage = "VERSION \"\"\n\nBO_ x y z";
-        assert!(matches!(
-            Dbc::parse(garbage),
-            Err(DbcError::Parse { .. })
-        ));
+        assert!(matches!(Dbc::parse(garbage), Err(DbcError::Parse { .. })));
         let big = "VERSION \"\"\n\nBU_: A\n\nBO_ 4000 M: 2 A\n";
         assert!(Dbc::parse(big).is_err());
         assert!(matches!(
@@ -1032,14 +1034,47 @@ SIG_VALTYPE_ 2147484160 F32 : 1;
 
     #[test]
     fn byte_index() {
-        let s = SignalDef::new("C", 56, 8, ByteOrder::LittleEndian, ValueKind::Unsigned, 1.0, 0.0, 0.0, 0.0, 8)
-            .unwrap();
+        let s = SignalDef::new(
+            "C",
+            56,
+            8,
+            ByteOrder::LittleEndian,
+            ValueKind::Unsigned,
+            1.0,
+            0.0,
+            0.0,
+            0.0,
+            8,
+        )
+        .unwrap();
         assert_eq!(s.byte_index(), Some(7));
-        let s = SignalDef::new("C", 63, 8, ByteOrder::BigEndian, ValueKind::Unsigned, 1.0, 0.0, 0.0, 0.0, 8)
-            .unwrap();
+        let s = SignalDef::new(
+            "C",
+            63,
+            8,
+            ByteOrder::BigEndian,
+            ValueKind::Unsigned,
+            1.0,
+            0.0,
+            0.0,
+            0.0,
+            8,
+        )
+        .unwrap();
         assert_eq!(s.byte_index(), Some(7));
-        let s = SignalDef::new("C", 4, 8, ByteOrder::LittleEndian, ValueKind::Unsigned, 1.0, 0.0, 0.0, 0.0, 8)
-            .unwrap();
+        let s = SignalDef::new(
+            "C",
+            4,
+            8,
+            ByteOrder::LittleEndian,
+            ValueKind::Unsigned,
+            1.0,
+            0.0,
+            0.0,
+            0.0,
+            8,
+        )
+        .unwrap();
         assert_eq!(s.byte_index(), None);
     }
 }

@@ -23,7 +23,11 @@ const fn crc8_table(poly: u8) -> [u8; 256] {
         let mut c = i as u8;
         let mut b = 0;
         while b < 8 {
-            c = if c & 0x80 != 0 { (c << 1) ^ poly } else { c << 1 };
+            c = if c & 0x80 != 0 {
+                (c << 1) ^ poly
+            } else {
+                c << 1
+            };
             b += 1;
         }
         table[i] = c;
@@ -166,8 +170,8 @@ impl CounterCheck {
                 } else if value == p {
                     CounterStatus::Repeated
                 } else {
-                    let skipped =
-                        ((u16::from(value) + self.modulus - u16::from(expected)) % self.modulus) as u8;
+                    let skipped = ((u16::from(value) + self.modulus - u16::from(expected))
+                        % self.modulus) as u8;
                     CounterStatus::Jump {
                         expected,
                         got: value,

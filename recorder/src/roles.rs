@@ -290,7 +290,10 @@ impl std::fmt::Display for RoleFault {
             RoleFault::WrongKind => write!(f, "remote, error or wrong-type frame"),
             RoleFault::Short { need, got } => write!(f, "{got} data bytes, need {need}"),
             RoleFault::BadCrc { computed, received } => {
-                write!(f, "CRC 0x{received:02X} in frame, computed 0x{computed:02X}")
+                write!(
+                    f,
+                    "CRC 0x{received:02X} in frame, computed 0x{computed:02X}"
+                )
             }
             RoleFault::NonFinite { signal } => write!(f, "{signal} is not finite"),
             RoleFault::OutOfRange { signal, value } => write!(f, "{signal} = {value} out of range"),
@@ -426,7 +429,9 @@ impl Resolver<'_> {
                 let s = self.signal(crc_role, &m, name)?;
                 let byte = s.byte_index().ok_or_else(|| RoleError::Resolve {
                     role: crc_role,
-                    reason: format!("CRC signal {name} must be one whole byte (8 bits, byte-aligned)"),
+                    reason: format!(
+                        "CRC signal {name} must be one whole byte (8 bits, byte-aligned)"
+                    ),
                 })?;
                 Some((s, byte, kind))
             }
@@ -558,7 +563,8 @@ impl SpoolCodec {
         let mut buf = [0u8; CANFD_MAX_LEN];
         let n = self.env.message.size();
         self.u.encode(u, &mut buf[..n])?;
-        self.enable.encode(f64::from(u8::from(enable)), &mut buf[..n])?;
+        self.enable
+            .encode(f64::from(u8::from(enable)), &mut buf[..n])?;
         self.counter.encode(f64::from(counter), &mut buf[..n])?;
         self.env.seal(&mut buf[..n]);
         self.env.message.frame(&buf[..n])
@@ -630,7 +636,8 @@ impl OperatorCodec {
         let n = self.env.message.size();
         let p = &mut buf[..n];
         self.enable.encode(f64::from(u8::from(input.enable)), p)?;
-        self.dead_man.encode(f64::from(u8::from(input.dead_man)), p)?;
+        self.dead_man
+            .encode(f64::from(u8::from(input.dead_man)), p)?;
         self.set_point.encode(input.set_point, p)?;
         if let Some(c) = &self.counter {
             c.encode(f64::from(input.counter.unwrap_or(0)), p)?;
@@ -783,7 +790,10 @@ impl RoleCodecs {
     /// command and the heartbeat (for [`crate::bus::AllowedIds`]).
     pub fn sent_ids(&self) -> [(u32, bool); 2] {
         [
-            (self.spool.message().id(), self.spool.message().is_extended()),
+            (
+                self.spool.message().id(),
+                self.spool.message().is_extended(),
+            ),
             (
                 self.status.message().id(),
                 self.status.message().is_extended(),

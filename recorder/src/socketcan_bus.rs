@@ -20,8 +20,8 @@ use std::os::fd::AsRawFd;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use socketcan::{
-    id::FdFlags, CanAnyFrame, CanDataFrame, CanErrorFrame, CanFdFrame, CanFdSocket,
-    CanRemoteFrame, EmbeddedFrame, ExtendedId, Id, Socket, SocketOptions, StandardId,
+    id::FdFlags, CanAnyFrame, CanDataFrame, CanErrorFrame, CanFdFrame, CanFdSocket, CanRemoteFrame,
+    EmbeddedFrame, ExtendedId, Id, Socket, SocketOptions, StandardId,
 };
 
 use crate::bus::{Bus, BusError};
@@ -141,7 +141,8 @@ impl SocketCanBus {
             }
             TimestampMode::Hardware => {
                 let (f, t) = self.sock.read_frame_with_timestamps().map_err(io)?;
-                let hw = t.hw.map(|d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
+                let hw =
+                    t.hw.map(|d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
                 (f, hw.or_else(|| t.socket.and_then(system_time_ns)))
             }
         };
@@ -201,10 +202,7 @@ fn raw_id(id: Id) -> (u32, bool) {
 
 /// Converts a [`Frame`] into the `socketcan` crate's frame.
 pub fn to_socketcan(f: &Frame) -> Result<CanAnyFrame, FrameError> {
-    let kind_err = |kind| FrameError::BadLength {
-        len: f.len(),
-        kind,
-    };
+    let kind_err = |kind| FrameError::BadLength { len: f.len(), kind };
     if f.is_error() {
         return CanErrorFrame::new_error(f.id(), f.data())
             .map(CanAnyFrame::Error)

@@ -47,21 +47,41 @@ fn messages_ids_and_scalings() {
         assert_eq!(m.transmitter(), Some(tx));
         assert_eq!(d.message_by_id(id, false).unwrap().name(), name);
     }
-    let yaw = d.message_by_name("SwingGyro").unwrap().signal("YawRate").unwrap();
+    let yaw = d
+        .message_by_name("SwingGyro")
+        .unwrap()
+        .signal("YawRate")
+        .unwrap();
     assert_eq!(yaw.size(), 24);
     assert_eq!(yaw.kind(), ValueKind::Signed);
     assert_eq!(yaw.byte_order(), ByteOrder::LittleEndian);
     assert_eq!(yaw.factor(), 1e-6);
     assert_eq!((yaw.min(), yaw.max()), (-4.0, 4.0));
     assert_eq!(yaw.unit(), "rad/s");
-    let u = d.message_by_name("SpoolCommand").unwrap().signal("SpoolU").unwrap();
+    let u = d
+        .message_by_name("SpoolCommand")
+        .unwrap()
+        .signal("SpoolU")
+        .unwrap();
     assert!((u.factor() - 1.0 / 32767.0).abs() < 1e-18);
     assert_eq!(u.size(), 16);
-    let sp = d.message_by_name("Operator").unwrap().signal("SetPoint").unwrap();
+    let sp = d
+        .message_by_name("Operator")
+        .unwrap()
+        .signal("SetPoint")
+        .unwrap();
     assert_eq!(sp.factor(), 1e-5);
-    let st = d.message_by_name("SwingGyro").unwrap().signal("GyroStatus").unwrap();
+    let st = d
+        .message_by_name("SwingGyro")
+        .unwrap()
+        .signal("GyroStatus")
+        .unwrap();
     assert_eq!(st.describe(0), Some("OK"));
-    let fc = d.message_by_name("RecorderStatus").unwrap().signal("FaultCode").unwrap();
+    let fc = d
+        .message_by_name("RecorderStatus")
+        .unwrap()
+        .signal("FaultCode")
+        .unwrap();
     assert_eq!(fc.describe(3), Some("GyroCrc"));
 }
 
@@ -86,7 +106,10 @@ fn roles_errors_name_the_role() {
     let mut r = Roles::default();
     r.gyro.yaw_rate = "Missing".into();
     let e = RoleCodecs::new(&dbc(), &r).unwrap_err();
-    assert!(e.to_string().contains("gyro.yaw_rate") && e.to_string().contains("Missing"), "{e}");
+    assert!(
+        e.to_string().contains("gyro.yaw_rate") && e.to_string().contains("Missing"),
+        "{e}"
+    );
     let mut r = Roles::default();
     r.spool.message = "NoSuchMessage".into();
     let e = RoleCodecs::new(&dbc(), &r).unwrap_err();
@@ -142,11 +165,17 @@ fn gyro_faults() {
     let f = Frame::new(0x120, false, &d).unwrap();
     assert!(matches!(
         c.gyro.decode(&f),
-        Err(RoleFault::OutOfRange { signal: "yaw_rate", .. })
+        Err(RoleFault::OutOfRange {
+            signal: "yaw_rate",
+            ..
+        })
     ));
     // Sensor status not OK.
     let f = c.gyro.encode(0.1, 3, 2).unwrap();
-    assert_eq!(c.gyro.decode(&f), Err(RoleFault::SensorStatus { status: 3 }));
+    assert_eq!(
+        c.gyro.decode(&f),
+        Err(RoleFault::SensorStatus { status: 3 })
+    );
     // Short, wrong id, remote.
     let f = Frame::new(0x120, false, &[0; 7]).unwrap();
     assert_eq!(c.gyro.decode(&f), Err(RoleFault::Short { need: 8, got: 7 }));
@@ -189,7 +218,11 @@ fn spool_encoding() {
     let c = codecs();
     for (u, raw) in [(1.0, 32767i16), (-1.0, -32767), (0.0, 0), (0.25, 8192)] {
         let f = c.spool.encode(u, true, 3).unwrap();
-        assert_eq!(i16::from_le_bytes([f.data()[0], f.data()[1]]), raw, "u = {u}");
+        assert_eq!(
+            i16::from_le_bytes([f.data()[0], f.data()[1]]),
+            raw,
+            "u = {u}"
+        );
         assert_eq!(f.data()[2] & 1, 1);
         assert_eq!(f.data()[7], crc8_j1850(&f.data()[..7]));
         let back = c.spool.decode(&f).unwrap();
@@ -222,7 +255,13 @@ fn status_heartbeat() {
         tick: (1u64 << 32) + 7,
         ..s
     };
-    assert_eq!(c.status.decode(&c.status.encode(&wrap).unwrap()).unwrap().tick, 7);
+    assert_eq!(
+        c.status
+            .decode(&c.status.encode(&wrap).unwrap())
+            .unwrap()
+            .tick,
+        7
+    );
 }
 
 #[test]
@@ -231,13 +270,21 @@ fn generic_decode_of_every_message() {
     let f = d
         .encode(
             "Operator",
-            &[("Enable", 1.0), ("DeadMan", 1.0), ("SetPoint", -1.5708), ("OpCounter", 9.0)],
+            &[
+                ("Enable", 1.0),
+                ("DeadMan", 1.0),
+                ("SetPoint", -1.5708),
+                ("OpCounter", 9.0),
+            ],
         )
         .unwrap();
     let dec = d.decode_frame(&f).unwrap().unwrap();
     assert_eq!(dec.message().name(), "Operator");
     let names: Vec<_> = dec.iter().map(|(s, _)| s.name().to_string()).collect();
-    assert_eq!(names, ["Enable", "DeadMan", "SetPoint", "OpCounter", "OpCrc"]);
+    assert_eq!(
+        names,
+        ["Enable", "DeadMan", "SetPoint", "OpCounter", "OpCrc"]
+    );
     assert!((dec.get("SetPoint").unwrap() + 1.5708).abs() < 1e-9);
     assert!(d.decode(0x555, false, &[0; 8]).unwrap().is_none());
 }

@@ -54,7 +54,9 @@ fn client_to_in_process_and_back() {
     assert_eq!(got, back);
     assert!(got.is_extended());
     // Timestamps survive the trip with microsecond precision.
-    let stamped = Frame::new(0x10, false, &[]).unwrap().with_timestamp_ns(Some(1_700_000_000_123_456_789));
+    let stamped = Frame::new(0x10, false, &[])
+        .unwrap()
+        .with_timestamp_ns(Some(1_700_000_000_123_456_789));
     node.send(&stamped).unwrap();
     let got = recv_id(&mut c, 0x10);
     assert_eq!(got.timestamp_ns(), Some(1_700_000_000_123_456_000));
@@ -104,7 +106,10 @@ fn try_recv_does_not_block() {
     let t0 = Instant::now();
     assert!(c.recv(Duration::from_millis(30)).unwrap().is_none());
     let dt = t0.elapsed();
-    assert!(dt >= Duration::from_millis(25) && dt < Duration::from_millis(500), "{dt:?}");
+    assert!(
+        dt >= Duration::from_millis(25) && dt < Duration::from_millis(500),
+        "{dt:?}"
+    );
 }
 
 fn read_once(s: &mut TcpStream) -> String {
@@ -177,9 +182,13 @@ fn python_can_send_format_and_split_segments() {
     );
     let e = recv_id(&mut node, 0x1AB_CDEF);
     assert!(e.is_extended() && e.data().is_empty());
-    assert_eq!(recv_id(&mut node, 0x7FF).data(), &[1, 2, 3, 4, 5, 6, 7, 0xFF]);
+    assert_eq!(
+        recv_id(&mut node, 0x7FF).data(),
+        &[1, 2, 3, 4, 5, 6, 7, 0xFF]
+    );
     // Several segments in one write.
-    t.write_all(b"< send 001 1 1 >< send 002 1 2 >< send 003 1 3 >").unwrap();
+    t.write_all(b"< send 001 1 1 >< send 002 1 2 >< send 003 1 3 >")
+        .unwrap();
     for id in 1..=3 {
         assert_eq!(recv_id(&mut node, id).data(), &[id as u8]);
     }
@@ -199,8 +208,10 @@ fn bad_input_is_counted_not_fatal() {
     assert_eq!(read_once(&mut t), "< ok >");
     t.write_all(b"< rawmode >").unwrap();
     assert_eq!(read_once(&mut t), "< ok >");
-    t.write_all(b"garbage < send XYZ 1 1 >< send 123 2 1 >< send 123 1 1 2 >< bogus >< send 456 1 7 >")
-        .unwrap();
+    t.write_all(
+        b"garbage < send XYZ 1 1 >< send 123 2 1 >< send 123 1 1 2 >< bogus >< send 456 1 7 >",
+    )
+    .unwrap();
     assert_eq!(recv_id(&mut node, 0x456).data(), &[7]);
     assert!(s.stats().protocol_errors >= 5, "{:?}", s.stats());
     // Echo still works.
@@ -303,11 +314,14 @@ fn shutdown_handle_from_another_thread() {
 fn server_on_a_shared_hub() {
     let hub = Hub::default();
     let mut machine = hub.endpoint();
-    let s = SocketcandServer::bind_with("127.0.0.1:0", ServerConfig::default(), hub.clone()).unwrap();
+    let s =
+        SocketcandServer::bind_with("127.0.0.1:0", ServerConfig::default(), hub.clone()).unwrap();
     let mut c = client(&s);
     c.send(&Frame::new(0x200, false, &[9]).unwrap()).unwrap();
     assert_eq!(recv_id(&mut machine, 0x200).data(), &[9]);
-    machine.send(&Frame::new(0x120, false, &[8]).unwrap()).unwrap();
+    machine
+        .send(&Frame::new(0x120, false, &[8]).unwrap())
+        .unwrap();
     assert_eq!(recv_id(&mut c, 0x120).data(), &[8]);
 }
 
@@ -355,7 +369,8 @@ fn client_against_a_stub_server_that_splits_everything() {
     }
     let f = c.recv(T).unwrap().unwrap();
     assert_eq!(f.id(), 0x124);
-    c.send(&Frame::new(0x321, false, &[1, 0xAB]).unwrap()).unwrap();
+    c.send(&Frame::new(0x321, false, &[1, 0xAB]).unwrap())
+        .unwrap();
     srv.join().unwrap();
     assert!(matches!(c.recv(T), Err(BusError::Closed(_))));
 }

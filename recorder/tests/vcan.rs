@@ -53,7 +53,10 @@ fn vcan0_classic_fd_and_timestamps() {
         a.send(f).unwrap();
     }
     for f in &frames {
-        let got = b.recv(Duration::from_secs(2)).unwrap().expect("frame on vcan0");
+        let got = b
+            .recv(Duration::from_secs(2))
+            .unwrap()
+            .expect("frame on vcan0");
         assert_eq!(&got, f);
         let ts = got.timestamp_ns().expect("kernel timestamp");
         let now = recorder::hub::now_ns();

@@ -89,9 +89,7 @@ impl SocketcandClient {
             .map(|a| a.to_string())
             .unwrap_or_else(|_| "?".into());
         let io = |what: &str, e| BusError::io(format!("{what} socketcand {peer}"), e);
-        stream
-            .set_nodelay(true)
-            .map_err(|e| io("configuring", e))?;
+        stream.set_nodelay(true).map_err(|e| io("configuring", e))?;
         stream
             .set_write_timeout(Some(config.write_timeout.max(Duration::from_millis(1))))
             .map_err(|e| io("configuring", e))?;
@@ -108,7 +106,9 @@ impl SocketcandClient {
         c.write_raw(format!("< open {channel} >").as_bytes())?;
         c.expect(deadline, "the answer to open", |m| matches!(m, Message::Ok))?;
         c.write_raw(b"< rawmode >")?;
-        c.expect(deadline, "the answer to rawmode", |m| matches!(m, Message::Ok))?;
+        c.expect(deadline, "the answer to rawmode", |m| {
+            matches!(m, Message::Ok)
+        })?;
         Ok(c)
     }
 
@@ -143,7 +143,10 @@ impl SocketcandClient {
                     return Ok(());
                 }
                 return Err(BusError::Protocol {
-                    message: format!("unexpected reply while waiting for {what} from {}", self.peer),
+                    message: format!(
+                        "unexpected reply while waiting for {what} from {}",
+                        self.peer
+                    ),
                     text: seg.to_string(),
                 });
             }
@@ -243,9 +246,8 @@ fn proto_err(e: proto::ProtoError) -> BusError {
 
 impl Bus for SocketcandClient {
     fn send(&mut self, f: &Frame) -> Result<(), BusError> {
-        proto::format_send(f, &mut self.line).map_err(|e| {
-            BusError::Unsupported(format!("cannot send {f} over socketcand: {e}"))
-        })?;
+        proto::format_send(f, &mut self.line)
+            .map_err(|e| BusError::Unsupported(format!("cannot send {f} over socketcand: {e}")))?;
         let Self {
             stream, line, peer, ..
         } = self;

@@ -105,10 +105,7 @@ impl Segmenter {
             let n = rest.iter().position(|b| *b == b'<').unwrap_or(rest.len());
             let text = String::from_utf8_lossy(&rest[..n]).into_owned();
             self.start += n;
-            return Some(Err(ProtoError::new(
-                "data outside < > (discarded)",
-                &text,
-            )));
+            return Some(Err(ProtoError::new("data outside < > (discarded)", &text)));
         }
         // rest[0] == '<': find the closing '>' (or a new '<' first).
         let close = rest[1..].iter().position(|b| *b == b'>' || *b == b'<');
@@ -218,7 +215,9 @@ pub fn parse(segment: &str) -> Result<Message<'_>, ProtoError> {
 
 fn parse_id(tok: &str) -> Result<(u32, bool), String> {
     if tok.is_empty() || tok.len() > 8 || !tok.bytes().all(|b| b.is_ascii_hexdigit()) {
-        return Err(format!("bad identifier {tok:?} (expected 3 or 8 hex digits)"));
+        return Err(format!(
+            "bad identifier {tok:?} (expected 3 or 8 hex digits)"
+        ));
     }
     let id = u32::from_str_radix(tok, 16).map_err(|e| format!("bad identifier {tok:?}: {e}"))?;
     let extended = tok.len() > 3;
@@ -329,7 +328,9 @@ fn parse_send<'a>(
             None
         };
         let Some(v) = v else {
-            return Err(err(format!("bad data byte {tok:?} (expected 1 or 2 hex digits)")));
+            return Err(err(format!(
+                "bad data byte {tok:?} (expected 1 or 2 hex digits)"
+            )));
         };
         if n >= dlc {
             return Err(err(format!("more data bytes than DLC {dlc}")));
@@ -609,14 +610,21 @@ mod tests {
     #[test]
     fn format_like_python_can() {
         let mut b = LineBuf::new();
-        format_send(&Frame::new(0x123, false, &[0xDE, 0x0A, 0x00]).unwrap(), &mut b).unwrap();
+        format_send(
+            &Frame::new(0x123, false, &[0xDE, 0x0A, 0x00]).unwrap(),
+            &mut b,
+        )
+        .unwrap();
         assert_eq!(b.as_str(), "< send 123 3 de a 0 >");
         format_send(&Frame::new(0x1ABCDEF, true, &[]).unwrap(), &mut b).unwrap();
         assert_eq!(b.as_str(), "< send 01ABCDEF 0  >");
         format_send(&Frame::new(0x1, false, &[0xff; 8]).unwrap(), &mut b).unwrap();
         assert_eq!(b.as_str(), "< send 001 8 ff ff ff ff ff ff ff ff >");
         assert_eq!(
-            format_send(&Frame::new_fd(1, false, &[0; 12], true, false).unwrap(), &mut b),
+            format_send(
+                &Frame::new_fd(1, false, &[0; 12], true, false).unwrap(),
+                &mut b
+            ),
             Err(FormatError::Unsupported)
         );
         format_frame(
@@ -626,14 +634,24 @@ mod tests {
         )
         .unwrap();
         assert_eq!(b.as_str(), "< frame 120 1700000000.123456 DEAD >");
-        format_frame(&Frame::new(0x12345, true, &[]).unwrap(), 5_000_001_000, &mut b).unwrap();
+        format_frame(
+            &Frame::new(0x12345, true, &[]).unwrap(),
+            5_000_001_000,
+            &mut b,
+        )
+        .unwrap();
         assert_eq!(b.as_str(), "< frame 00012345 5.000001  >");
     }
 
     #[test]
     fn format_parse_round_trip() {
         let mut b = LineBuf::new();
-        for (id, ext) in [(0u32, false), (0x7FF, false), (0, true), (0x1FFF_FFFF, true)] {
+        for (id, ext) in [
+            (0u32, false),
+            (0x7FF, false),
+            (0, true),
+            (0x1FFF_FFFF, true),
+        ] {
             for len in 0..=8usize {
                 let data: Vec<u8> = (0..len as u8).map(|i| i.wrapping_mul(37)).collect();
                 let f = Frame::new(id, ext, &data).unwrap();

@@ -137,8 +137,8 @@ impl SocketcandServer {
         config: ServerConfig,
         hub: Hub,
     ) -> Result<Self, BusError> {
-        let listener =
-            TcpListener::bind(addr).map_err(|e| BusError::io("binding the socketcand server", e))?;
+        let listener = TcpListener::bind(addr)
+            .map_err(|e| BusError::io("binding the socketcand server", e))?;
         let local = listener
             .local_addr()
             .map_err(|e| BusError::io("reading the socketcand server address", e))?;
@@ -306,8 +306,12 @@ fn serve_client(stream: TcpStream, _peer: SocketAddr, no: u64, hub: Hub, shared:
     let setup = stream
         .set_nonblocking(false)
         .and_then(|()| stream.set_nodelay(true))
-        .and_then(|()| stream.set_read_timeout(Some(cfg.poll_interval.max(Duration::from_millis(1)))))
-        .and_then(|()| stream.set_write_timeout(Some(cfg.write_timeout.max(Duration::from_millis(1)))))
+        .and_then(|()| {
+            stream.set_read_timeout(Some(cfg.poll_interval.max(Duration::from_millis(1))))
+        })
+        .and_then(|()| {
+            stream.set_write_timeout(Some(cfg.write_timeout.max(Duration::from_millis(1))))
+        })
         .and_then(|()| stream.try_clone());
     let Ok(write_half) = setup else {
         return;
@@ -371,7 +375,10 @@ fn serve_client(stream: TcpStream, _peer: SocketAddr, no: u64, hub: Hub, shared:
                             state = State::Opened(ep);
                             reply(&out, "< ok >")
                         } else {
-                            reply(&out, &format!("< error could not open bus {} >", sanitize(ch)))
+                            reply(
+                                &out,
+                                &format!("< error could not open bus {} >", sanitize(ch)),
+                            )
                         }
                     }
                     _ => reply(&out, "< error bus already open >"),
@@ -429,7 +436,13 @@ fn serve_client(stream: TcpStream, _peer: SocketAddr, no: u64, hub: Hub, shared:
 /// Keeps a reply inside one `< … >` segment.
 fn sanitize(s: &str) -> String {
     s.chars()
-        .map(|c| if c == '<' || c == '>' || c.is_control() { ' ' } else { c })
+        .map(|c| {
+            if c == '<' || c == '>' || c.is_control() {
+                ' '
+            } else {
+                c
+            }
+        })
         .take(200)
         .collect()
 }
