@@ -264,7 +264,7 @@ pub fn write_frame(out: &mut impl fmt::Write, f: &Frame) -> fmt::Result {
     }
     if f.is_remote() {
         out.write_char('R')?;
-        if f.len() > 0 {
+        if !f.is_empty() {
             write!(out, "{:X}", f.len())?;
         }
         return Ok(());

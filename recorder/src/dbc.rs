@@ -324,7 +324,7 @@ impl SignalDef {
             return None;
         }
         match self.byte_order {
-            ByteOrder::LittleEndian if self.start_bit % 8 == 0 => {
+            ByteOrder::LittleEndian if self.start_bit.is_multiple_of(8) => {
                 Some(usize::from(self.start_bit / 8))
             }
             ByteOrder::BigEndian if self.start_bit % 8 == 7 => {
@@ -336,10 +336,7 @@ impl SignalDef {
 
     /// Payload bytes the signal needs (`data.len()` must be at least this).
     pub fn min_len(&self) -> usize {
-        match self.byte_order {
-            ByteOrder::LittleEndian => (usize::from(self.pos) + usize::from(self.size)).div_ceil(8),
-            ByteOrder::BigEndian => (usize::from(self.pos) + usize::from(self.size)).div_ceil(8),
-        }
+        (usize::from(self.pos) + usize::from(self.size)).div_ceil(8)
     }
 
     /// Payload position (byte, bit-in-byte) of value bit `i` (0 = LSB).

@@ -279,7 +279,7 @@ fn parse_frame<'a>(
     let mut n = 0usize;
     for tok in tokens {
         let bytes = tok.as_bytes();
-        if bytes.len() % 2 != 0 {
+        if !bytes.len().is_multiple_of(2) {
             return Err(err(format!("odd number of hex digits in data {tok:?}")));
         }
         for pair in bytes.chunks_exact(2) {
