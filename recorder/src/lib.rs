@@ -13,18 +13,28 @@
 //!   heartbeat, configurable from TOML, resolved into allocation-free codecs.
 //! - [`integrity`]: CRC-8 (SAE J1850, AUTOSAR) and rolling counters.
 //! - [`candump`]: `candump -L` log lines.
+//! - [`machine`]: the simulated machine (the reference plant behind CAN frames).
+//! - [`trial`]: the trial configuration; [`safety`]: the safety layer;
+//!   [`daemon`]: the real-time control loop; [`logging`]: the queue and writer thread;
+//!   [`rt`]: clocks, absolute-deadline sleep, SCHED_FIFO, mlockall.
 
 pub mod bus;
 pub mod candump;
+pub mod daemon;
 pub mod dbc;
 pub mod frame;
 pub mod hub;
 pub mod integrity;
+pub mod logging;
+pub mod machine;
 pub mod roles;
+pub mod rt;
+pub mod safety;
 #[cfg(target_os = "linux")]
 pub mod socketcan_bus;
 pub mod socketcand;
 mod sys;
+pub mod trial;
 
 pub use bus::{AllowedIds, Bus, BusError, BusUrl};
 pub use dbc::{CodecError, Dbc, DbcError, MessageDef, SignalDef};

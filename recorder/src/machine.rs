@@ -1,0 +1,491 @@
+//! The simulated machine: the reference plant `paper-swing` behind the trial machine's CAN
+//! frames. It sends the swing gyro (with the DBC's quantisation, rolling counter and CRC)
+//! at its period, plays the operator panel (enable, dead-man, set-point schedule), and
+//! consumes the spool command like the valve ECU does (CRC checked, enable bit honoured,
+//! watchdog). Deadtime and valve lag are inside the plant.
+//!
+//! The machine runs on its own clock in nanoseconds from its start: [`SimMachine::advance_to`]
+//! integrates the plant substep by substep up to a time and emits the frames due on the
+//! way, so a command that arrives between two gyro frames takes effect when it arrives.
+//! The same machine runs in virtual time (in-process, deterministic, as fast as the CPU
+//! allows) or in real time behind a socketcand server ([`serve`]).
+
+use crate::bus::{Bus, BusError};
+use crate::dbc::Dbc;
+use crate::frame::Frame;
+use crate::integrity::RollingCounter;
+use crate::roles::{OperatorInput, RoleCodecs, Roles};
+use crate::socketcand::SocketcandServer;
+use plant::{PaperSwing, Scenario, SwingState};
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+/// A fault the simulated machine injects, for testing the recorder's safety layer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InjectionKind {
+    /// No gyro frames for the duration.
+    GyroDropout,
+    /// The next gyro frame carries a wrong CRC.
+    BadCrc,
+    /// The next gyro frame reports the yaw rate as not available (the signal's
+    /// most negative raw value, which the recorder reads as NaN).
+    Nan,
+    /// The next gyro frame skips one counter value.
+    CounterJump,
+    /// The operator releases the dead-man for the duration, then re-enables.
+    OperatorRelease,
+}
+
+/// One injected fault: what, when [s from the machine's start], for how long [s].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Injection {
+    /// What to inject.
+    pub kind: InjectionKind,
+    /// When it starts [s].
+    pub at: f64,
+    /// How long it lasts [s] (dropout and release; the one-shot kinds ignore it).
+    pub duration: f64,
+}
+
+impl Injection {
+    /// Parses `KIND@T[:DURATION]`, e.g. `gyro-dropout@3.0:0.1`, `bad-crc@4`, `nan@5`,
+    /// `counter-jump@6`, `operator-release@7:0.5`.
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let (kind, rest) = text
+            .split_once('@')
+            .ok_or_else(|| format!("injection `{text}`: expected KIND@T[:DURATION]"))?;
+        let kind = match kind {
+            "gyro-dropout" => InjectionKind::GyroDropout,
+            "bad-crc" => InjectionKind::BadCrc,
+            "nan" => InjectionKind::Nan,
+            "counter-jump" => InjectionKind::CounterJump,
+            "operator-release" => InjectionKind::OperatorRelease,
+            other => {
+                return Err(format!(
+                    "injection `{text}`: unknown kind `{other}` (gyro-dropout, bad-crc, nan, \
+                     counter-jump, operator-release)"
+                ))
+            }
+        };
+        let (at, duration) = match rest.split_once(':') {
+            Some((a, d)) => (a, Some(d)),
+            None => (rest, None),
+        };
+        let num = |s: &str, what: &str| -> Result<f64, String> {
+            s.parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite() && *x >= 0.0)
+                .ok_or_else(|| format!("injection `{text}`: {what} `{s}` is not a time >= 0"))
+        };
+        Ok(Self {
+            kind,
+            at: num(at, "start")?,
+            duration: match duration {
+                Some(d) => num(d, "duration")?,
+                None => 0.1,
+            },
+        })
+    }
+}
+
+/// How the simulated machine behaves.
+#[derive(Debug, Clone)]
+pub struct MachineConfig {
+    /// The plant (pose, parameters, realism, deadtime) and the operator's set-point
+    /// schedule; `seed` seeds the gyro noise.
+    pub scenario: Scenario,
+    /// Gyro frame period [s] (the gyro runs at 100 Hz or more).
+    pub gyro_period: f64,
+    /// Operator frame period [s].
+    pub operator_period: f64,
+    /// When the operator enables [s]; before that Enable = 0.
+    pub enable_at: f64,
+    /// The valve ECU closes the valve when no valid command came for this long [s].
+    pub command_timeout: f64,
+    /// Faults to inject.
+    pub injections: Vec<Injection>,
+}
+
+impl Default for MachineConfig {
+    fn default() -> Self {
+        Self {
+            scenario: Scenario::default(),
+            gyro_period: 0.01,
+            operator_period: 0.02,
+            enable_at: 0.0,
+            command_timeout: 0.05,
+            injections: Vec::new(),
+        }
+    }
+}
+
+fn ns(seconds: f64) -> u64 {
+    (seconds * 1e9).round().max(0.0) as u64
+}
+
+/// The reference plant behind CAN frames, on its own clock.
+pub struct SimMachine {
+    cfg: MachineConfig,
+    plant: PaperSwing,
+    codecs: RoleCodecs,
+    substeps: u64,
+    h_ns: u64,
+    u_cmd: f64,
+    last_cmd_ns: Option<u64>,
+    next_gyro_ns: u64,
+    next_op_ns: u64,
+    gyro_counter: RollingCounter,
+    op_counter: RollingCounter,
+    outbox: VecDeque<Frame>,
+    /// One-shot injections already done.
+    fired: Vec<bool>,
+    commands_received: u64,
+    commands_rejected: u64,
+}
+
+impl std::fmt::Debug for SimMachine {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SimMachine")
+            .field("time_ns", &self.time_ns())
+            .field("u_cmd", &self.u_cmd)
+            .finish_non_exhaustive()
+    }
+}
+
+impl SimMachine {
+    /// A machine at rest at time 0.
+    pub fn new(cfg: MachineConfig, dbc: &Dbc, roles: &Roles) -> Result<Self, String> {
+        cfg.scenario.validate().map_err(|e| e.to_string())?;
+        for (name, v) in [
+            ("gyro_period", cfg.gyro_period),
+            ("operator_period", cfg.operator_period),
+            ("command_timeout", cfg.command_timeout),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("machine: `{name}` = {v} must be a time > 0"));
+            }
+        }
+        let codecs = RoleCodecs::new(dbc, roles).map_err(|e| e.to_string())?;
+        let plant = PaperSwing::new(cfg.scenario.plant_params(), cfg.scenario.seed)
+            .map_err(|e| e.to_string())?;
+        let h_ns = ns(plant.params().step).max(1);
+        Ok(Self {
+            gyro_counter: RollingCounter::new(codecs.gyro.counter_bits()),
+            op_counter: RollingCounter::new(codecs.operator.counter_bits().unwrap_or(4)),
+            fired: vec![false; cfg.injections.len()],
+            cfg,
+            plant,
+            codecs,
+            substeps: 0,
+            h_ns,
+            u_cmd: 0.0,
+            last_cmd_ns: None,
+            next_gyro_ns: 0,
+            next_op_ns: 0,
+            outbox: VecDeque::with_capacity(64),
+            commands_received: 0,
+            commands_rejected: 0,
+        })
+    }
+
+    /// The machine's time [ns since its start].
+    pub fn time_ns(&self) -> u64 {
+        self.substeps * self.h_ns
+    }
+
+    /// The plant's true state.
+    pub fn state(&self) -> &SwingState {
+        self.plant.state()
+    }
+
+    /// The command the valve is applying now.
+    pub fn applied_command(&self) -> f64 {
+        self.u_cmd
+    }
+
+    /// Spool commands accepted and rejected (bad CRC, wrong frame) so far.
+    pub fn command_counts(&self) -> (u64, u64) {
+        (self.commands_received, self.commands_rejected)
+    }
+
+    fn active(&self, kind: InjectionKind, t: f64) -> bool {
+        self.cfg
+            .injections
+            .iter()
+            .any(|i| i.kind == kind && t >= i.at && t < i.at + i.duration)
+    }
+
+    /// Takes the one-shot injection of `kind` due at `t`, if any.
+    fn take_once(&mut self, kind: InjectionKind, t: f64) -> bool {
+        for (i, inj) in self.cfg.injections.iter().enumerate() {
+            if inj.kind == kind && !self.fired[i] && t >= inj.at {
+                self.fired[i] = true;
+                return true;
+            }
+        }
+        false
+    }
+
+    fn emit_gyro(&mut self, t_ns: u64) {
+        let t = t_ns as f64 * 1e-9;
+        if self.active(InjectionKind::GyroDropout, t) {
+            return;
+        }
+        let (_, v) = self.plant.read_sensors(self.cfg.gyro_period);
+        if self.take_once(InjectionKind::CounterJump, t) {
+            self.gyro_counter.next_value();
+        }
+        let counter = self.gyro_counter.next_value();
+        let sig = self.codecs.gyro.yaw_rate_signal().clone();
+        let v = v.clamp(sig.min(), sig.max());
+        let Ok(frame) = self.codecs.gyro.encode(v, 0, counter) else {
+            return;
+        };
+        let mut data = [0u8; 64];
+        let n = frame.len();
+        data[..n].copy_from_slice(frame.data());
+        let mut edited = false;
+        if self.take_once(InjectionKind::Nan, t) {
+            // "Not available": the most negative raw value of the signed signal.
+            let bits = 1u64 << (sig.size() - 1);
+            sig.insert_raw(bits, &mut data[..n]);
+            self.codecs.gyro.seal(&mut data[..n]);
+            edited = true;
+        }
+        if self.take_once(InjectionKind::BadCrc, t) {
+            data[n - 1] ^= 0x5A;
+            edited = true;
+        }
+        let out = if edited {
+            match Frame::new(frame.id(), frame.is_extended(), &data[..n]) {
+                Ok(f) => f,
+                Err(_) => return,
+            }
+        } else {
+            frame
+        };
+        self.outbox.push_back(out.with_timestamp_ns(Some(t_ns)));
+    }
+
+    fn emit_operator(&mut self, t_ns: u64) {
+        let t = t_ns as f64 * 1e-9;
+        let released = self.active(InjectionKind::OperatorRelease, t);
+        let enabled = t >= self.cfg.enable_at && !released;
+        let tick = (t / self.cfg.scenario.period).round() as u64;
+        let input = OperatorInput {
+            enable: enabled,
+            dead_man: enabled,
+            set_point: self.cfg.scenario.setpoint_at(tick),
+            counter: Some(self.op_counter.next_value()),
+        };
+        if let Ok(f) = self.codecs.operator.encode(&input) {
+            self.outbox.push_back(f.with_timestamp_ns(Some(t_ns)));
+        }
+    }
+
+    /// Integrates the plant up to `t_ns`, emitting the gyro and operator frames due on the
+    /// way (each stamped with its machine time).
+    pub fn advance_to(&mut self, t_ns: u64) {
+        let gyro_ns = ns(self.cfg.gyro_period).max(1);
+        let op_ns = ns(self.cfg.operator_period).max(1);
+        let timeout_ns = ns(self.cfg.command_timeout);
+        while self.time_ns() + self.h_ns <= t_ns {
+            let now = self.time_ns();
+            while self.next_op_ns <= now {
+                self.emit_operator(self.next_op_ns);
+                self.next_op_ns += op_ns;
+            }
+            while self.next_gyro_ns <= now {
+                self.emit_gyro(self.next_gyro_ns);
+                self.next_gyro_ns += gyro_ns;
+            }
+            if let Some(last) = self.last_cmd_ns {
+                if now.saturating_sub(last) > timeout_ns {
+                    self.u_cmd = 0.0;
+                }
+            }
+            self.plant.substep(self.u_cmd);
+            self.substeps += 1;
+        }
+    }
+
+    /// Takes a frame from the bus as the valve ECU would: a valid spool command sets the
+    /// valve input (0 when its enable bit is clear); anything else is ignored.
+    pub fn receive(&mut self, f: &Frame) {
+        if !self.codecs.spool.matches(f) {
+            return;
+        }
+        match self.codecs.spool.decode(f) {
+            Ok(cmd) => {
+                self.commands_received += 1;
+                let u = if cmd.enable && cmd.u.is_finite() {
+                    cmd.u.clamp(-1.0, 1.0)
+                } else {
+                    0.0
+                };
+                self.u_cmd = u;
+                self.last_cmd_ns = Some(self.time_ns());
+            }
+            Err(_) => {
+                // A corrupt command closes the valve, like the ECU's own check does.
+                self.commands_rejected += 1;
+                self.u_cmd = 0.0;
+            }
+        }
+    }
+
+    /// The next frame the machine sent, in order.
+    pub fn pop_frame(&mut self) -> Option<Frame> {
+        self.outbox.pop_front()
+    }
+}
+
+/// Runs `machine` in real time on `bus` until `stop` is set (or `duration` passes):
+/// every 1 ms it integrates to the wall-clock time and forwards its frames, and every
+/// frame from the bus reaches it as soon as it is read.
+pub fn run_realtime(
+    mut machine: SimMachine,
+    bus: &mut dyn Bus,
+    stop: &AtomicBool,
+    duration: Option<Duration>,
+) -> Result<SimMachine, BusError> {
+    let start = std::time::Instant::now();
+    let epoch = crate::hub::now_ns();
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+        let elapsed = start.elapsed();
+        if duration.is_some_and(|d| elapsed >= d) {
+            break;
+        }
+        // Frames that came in are applied at the time they are read.
+        while let Some(f) = bus.try_recv()? {
+            machine.advance_to(start.elapsed().as_nanos() as u64);
+            machine.receive(&f);
+        }
+        machine.advance_to(start.elapsed().as_nanos() as u64);
+        while let Some(f) = machine.pop_frame() {
+            let stamped = f.with_timestamp_ns(f.timestamp_ns().map(|t| epoch + t));
+            bus.send(&stamped)?;
+        }
+        if let Some(f) = bus.recv(Duration::from_micros(500))? {
+            machine.advance_to(start.elapsed().as_nanos() as u64);
+            machine.receive(&f);
+        }
+    }
+    Ok(machine)
+}
+
+/// Serves the machine over socketcand on `listen` until `stop` is set: every client sees
+/// the machine's frames and each other's (a bus).
+pub fn serve(
+    machine: SimMachine,
+    listen: &str,
+    stop: Arc<AtomicBool>,
+    duration: Option<Duration>,
+    on_bound: impl FnOnce(std::net::SocketAddr),
+) -> Result<SimMachine, BusError> {
+    let server = SocketcandServer::bind(listen)?;
+    on_bound(server.local_addr());
+    let mut ep = server.endpoint();
+    let m = run_realtime(machine, &mut ep, &stop, duration);
+    server.shutdown();
+    m
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::excavator_dbc;
+
+    fn machine(inj: Vec<Injection>) -> SimMachine {
+        let cfg = MachineConfig {
+            injections: inj,
+            ..MachineConfig::default()
+        };
+        SimMachine::new(cfg, &excavator_dbc().unwrap(), &Roles::default()).unwrap()
+    }
+
+    #[test]
+    fn parses_injections() {
+        let i = Injection::parse("gyro-dropout@3.0:0.25").unwrap();
+        assert_eq!(i.kind, InjectionKind::GyroDropout);
+        assert_eq!((i.at, i.duration), (3.0, 0.25));
+        assert_eq!(Injection::parse("nan@5").unwrap().kind, InjectionKind::Nan);
+        assert!(Injection::parse("smoke@1").unwrap_err().contains("smoke"));
+        assert!(Injection::parse("nan@-1").is_err());
+        assert!(Injection::parse("nan").is_err());
+    }
+
+    #[test]
+    fn emits_gyro_and_operator_frames_at_their_periods() {
+        let mut m = machine(vec![]);
+        m.advance_to(100_000_000); // 100 ms
+        let codecs = RoleCodecs::new(&excavator_dbc().unwrap(), &Roles::default()).unwrap();
+        let (mut gyro, mut op) = (0, 0);
+        while let Some(f) = m.pop_frame() {
+            if codecs.gyro.matches(&f) {
+                codecs.gyro.decode(&f).unwrap();
+                gyro += 1;
+            } else if codecs.operator.matches(&f) {
+                let o = codecs.operator.decode(&f).unwrap();
+                assert!(o.enable && o.dead_man);
+                assert!((o.set_point - std::f64::consts::FRAC_PI_2).abs() < 1e-5);
+                op += 1;
+            }
+        }
+        assert_eq!(gyro, 10);
+        assert_eq!(op, 5);
+    }
+
+    #[test]
+    fn consumes_commands_and_moves() {
+        let mut m = machine(vec![]);
+        let codecs = RoleCodecs::new(&excavator_dbc().unwrap(), &Roles::default()).unwrap();
+        let mut c = RollingCounter::new(4);
+        for k in 0..100u64 {
+            let f = codecs.spool.encode(0.5, true, c.next_value()).unwrap();
+            m.receive(&f);
+            m.advance_to((k + 1) * 10_000_000);
+        }
+        assert!(m.state().w_c > 0.05, "{:?}", m.state());
+        // The enable bit clear closes the valve.
+        let f = codecs.spool.encode(0.5, false, c.next_value()).unwrap();
+        m.receive(&f);
+        assert_eq!(m.applied_command(), 0.0);
+    }
+
+    #[test]
+    fn injections_show_on_the_wire() {
+        let mut m = machine(vec![
+            Injection::parse("bad-crc@0.05").unwrap(),
+            Injection::parse("nan@0.1").unwrap(),
+            Injection::parse("gyro-dropout@0.2:0.05").unwrap(),
+        ]);
+        m.advance_to(300_000_000);
+        let codecs = RoleCodecs::new(&excavator_dbc().unwrap(), &Roles::default()).unwrap();
+        let mut gyro_times = Vec::new();
+        let mut bad = 0;
+        let mut out_of_range = 0;
+        while let Some(f) = m.pop_frame() {
+            if !codecs.gyro.matches(&f) {
+                continue;
+            }
+            gyro_times.push(f.timestamp_ns().unwrap());
+            match codecs.gyro.decode(&f) {
+                Err(crate::roles::RoleFault::BadCrc { .. }) => bad += 1,
+                Err(crate::roles::RoleFault::OutOfRange { .. }) => out_of_range += 1,
+                Err(e) => panic!("{e}"),
+                Ok(_) => {}
+            }
+        }
+        assert_eq!(bad, 1);
+        assert_eq!(out_of_range, 1);
+        // 30 periods minus the 5 of the dropout.
+        assert_eq!(gyro_times.len(), 25);
+        assert!(!gyro_times.contains(&200_000_000));
+    }
+}
