@@ -286,6 +286,7 @@ impl<B: Bus> Bus for AllowedIds<B> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
 mod tests {
     use super::*;
 

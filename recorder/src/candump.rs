@@ -301,6 +301,7 @@ pub fn format_line(iface: &str, f: &Frame) -> String {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
 mod tests {
     use super::*;
 

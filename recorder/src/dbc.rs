@@ -863,6 +863,7 @@ fn convert_message(ast: &can_dbc::Dbc, m: &can_dbc::Message) -> Result<MessageDe
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
 mod tests {
     use super::*;
 

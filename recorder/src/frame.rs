@@ -342,6 +342,7 @@ pub fn dlc_to_fd_len(dlc: u8) -> Option<usize> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
 mod tests {
     use super::*;
 

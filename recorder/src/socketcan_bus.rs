@@ -251,6 +251,7 @@ pub fn from_socketcan(f: &CanAnyFrame) -> Result<Frame, FrameError> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
 mod tests {
     use super::*;
     use socketcan::Frame as _;

@@ -1,6 +1,8 @@
 //! The shipped DBC and role table: layout, scalings, encode/decode round trips
 //! of every role signal within its resolution, CRC and fault detection.
 
+#![allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
+
 use std::path::PathBuf;
 
 use proptest::prelude::*;
@@ -273,7 +275,7 @@ fn generic_decode_of_every_message() {
             &[
                 ("Enable", 1.0),
                 ("DeadMan", 1.0),
-                ("SetPoint", -1.5708),
+                ("SetPoint", -1.25),
                 ("OpCounter", 9.0),
             ],
         )
@@ -285,7 +287,7 @@ fn generic_decode_of_every_message() {
         names,
         ["Enable", "DeadMan", "SetPoint", "OpCounter", "OpCrc"]
     );
-    assert!((dec.get("SetPoint").unwrap() + 1.5708).abs() < 1e-9);
+    assert!((dec.get("SetPoint").unwrap() + 1.25).abs() < 1e-9);
     assert!(d.decode(0x555, false, &[0; 8]).unwrap().is_none());
 }
 

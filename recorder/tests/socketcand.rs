@@ -2,6 +2,8 @@
 //! clients, in-process injection, python-can's exact handshake reads, split
 //! segments, bad input, limits and shutdown.
 
+#![allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
+
 use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::time::{Duration, Instant};

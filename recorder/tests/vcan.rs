@@ -2,6 +2,7 @@
 //! (`ip link add dev vcan0 type vcan && ip link set up vcan0`); elsewhere it
 //! prints why it skipped and passes.
 
+#![allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
 #![cfg(target_os = "linux")]
 
 use std::io::Write as _;

@@ -462,6 +462,7 @@ pub fn format_frame(f: &Frame, timestamp_ns: u64, out: &mut LineBuf) -> Result<(
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
 mod tests {
     use super::*;
 
