@@ -376,3 +376,33 @@ fn client_against_a_stub_server_that_splits_everything() {
     srv.join().unwrap();
     assert!(matches!(c.recv(T), Err(BusError::Closed(_))));
 }
+
+#[test]
+fn idle_connections_are_dropped_after_the_handshake_timeout() {
+    let cfg = ServerConfig {
+        handshake_timeout: Duration::from_millis(100),
+        ..ServerConfig::default()
+    };
+    let s = SocketcandServer::bind_with("127.0.0.1:0", cfg, Hub::default()).unwrap();
+    let mut t = TcpStream::connect(s.local_addr()).unwrap();
+    t.set_read_timeout(Some(T)).unwrap();
+    assert_eq!(read_once(&mut t), "< hi >");
+    assert_eq!(read_once(&mut t), "< error handshake timeout >");
+    let mut rest = Vec::new();
+    assert_eq!(t.read_to_end(&mut rest).unwrap(), 0, "connection closed");
+}
+
+#[test]
+fn huge_timeouts_and_bad_channels_do_not_panic() {
+    let s = server();
+    let mut node = s.endpoint();
+    let mut c = client(&s);
+    node.send(&Frame::new(0x42, false, &[1]).unwrap()).unwrap();
+    assert_eq!(c.recv(Duration::MAX).unwrap().unwrap().id(), 0x42);
+    for bad in ["", "can 0", "can0>", "<x"] {
+        assert!(matches!(
+            SocketcandClient::connect(s.local_addr(), bad, ClientConfig::default()),
+            Err(BusError::InvalidUrl { .. })
+        ));
+    }
+}

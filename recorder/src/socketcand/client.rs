@@ -61,6 +61,17 @@ impl SocketcandClient {
         channel: &str,
         config: ClientConfig,
     ) -> Result<Self, BusError> {
+        if channel.is_empty()
+            || channel.len() > 64
+            || channel
+                .bytes()
+                .any(|b| b.is_ascii_whitespace() || b == b'<' || b == b'>' || !b.is_ascii_graphic())
+        {
+            return Err(BusError::InvalidUrl {
+                url: channel.to_string(),
+                reason: "a socketcand channel is a plain interface name, e.g. can0".into(),
+            });
+        }
         let addrs: Vec<SocketAddr> = addr
             .to_socket_addrs()
             .map_err(|e| BusError::io("resolving the socketcand address", e))?
@@ -101,7 +112,7 @@ impl SocketcandClient {
             read_buf: Box::new([0; 4096]),
             ignored: 0,
         };
-        let deadline = Instant::now() + config.handshake_timeout;
+        let deadline = deadline_after(config.handshake_timeout);
         c.expect(deadline, "the greeting", |m| matches!(m, Message::Hi))?;
         c.write_raw(format!("< open {channel} >").as_bytes())?;
         c.expect(deadline, "the answer to open", |m| matches!(m, Message::Ok))?;
@@ -237,6 +248,14 @@ impl SocketcandClient {
     }
 }
 
+/// `now + timeout`, saturating (a huge timeout means about a century).
+fn deadline_after(timeout: Duration) -> Instant {
+    let now = Instant::now();
+    now.checked_add(timeout)
+        .or_else(|| now.checked_add(Duration::from_secs(100 * 365 * 86_400)))
+        .unwrap_or(now)
+}
+
 fn proto_err(e: proto::ProtoError) -> BusError {
     BusError::Protocol {
         message: e.reason,
@@ -257,7 +276,7 @@ impl Bus for SocketcandClient {
     }
 
     fn recv(&mut self, timeout: Duration) -> Result<Option<Frame>, BusError> {
-        let deadline = Instant::now() + timeout;
+        let deadline = deadline_after(timeout);
         loop {
             if let Some(f) = self.next_buffered()? {
                 return Ok(Some(f));

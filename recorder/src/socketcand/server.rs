@@ -48,6 +48,9 @@ pub struct ServerConfig {
     pub poll_interval: Duration,
     /// A client that does not take data for this long is dropped. Default 1 s.
     pub write_timeout: Duration,
+    /// A client that has not opened a channel this long after connecting is
+    /// dropped (it would hold a client slot for nothing). Default 10 s.
+    pub handshake_timeout: Duration,
 }
 
 impl Default for ServerConfig {
@@ -58,6 +61,7 @@ impl Default for ServerConfig {
             stream_delay: Duration::from_millis(50),
             poll_interval: Duration::from_millis(10),
             write_timeout: Duration::from_secs(1),
+            handshake_timeout: Duration::from_secs(10),
         }
     }
 }
@@ -204,8 +208,8 @@ impl SocketcandServer {
     /// Waits until at least `n` clients are connected (handshake not
     /// necessarily done) or `timeout` passes; `true` if reached.
     pub fn wait_for_clients(&self, n: usize, timeout: Duration) -> bool {
-        let end = Instant::now() + timeout;
-        while Instant::now() < end {
+        let start = Instant::now();
+        while start.elapsed() < timeout {
             if self.shared.counters.active.load(Ordering::Relaxed) >= n {
                 return true;
             }
@@ -327,8 +331,13 @@ fn serve_client(stream: TcpStream, _peer: SocketAddr, no: u64, hub: Hub, shared:
     let mut writer: Option<JoinHandle<()>> = None;
     let mut seg = Segmenter::new();
     let mut buf = [0u8; 4096];
+    let connected = Instant::now();
 
     'conn: while !shared.stop.is_shutdown() && !closed.load(Ordering::SeqCst) {
+        if matches!(state, State::Greeted) && connected.elapsed() > cfg.handshake_timeout {
+            let _ = reply(&out, "< error handshake timeout >");
+            break;
+        }
         match stream.read(&mut buf) {
             Ok(0) => break,
             Ok(n) => seg.push(&buf[..n]),
