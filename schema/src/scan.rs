@@ -223,8 +223,10 @@ impl<'a> Scanner<'a> {
             .with_emit_chunks(true)
             .with_skip_end_magic(!strict)
             .with_check_finishes_after_end_magic(strict)
-            .with_validate_data_section_crc(true)
-            .with_validate_summary_section_crc(true)
+            // Lenient: chunks still have their CRCs; the section CRCs would only end the
+            // scan at the end of a section already read.
+            .with_validate_data_section_crc(strict)
+            .with_validate_summary_section_crc(strict)
             .with_record_length_limit(self.bytes.len());
         let mut reader = LinearReader::new_with_options(options);
         let mut fed = 0usize;

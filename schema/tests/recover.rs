@@ -87,6 +87,10 @@ fn a_corrupt_chunk_in_the_middle_is_dropped_alone() {
     assert_eq!(report.chunks_dropped, 1, "{report:?}");
     assert_eq!(report.messages, 90);
     assert_eq!(report.problems.len(), 1);
+    // The rest of the file, summary and footer included, was read.
+    assert!(report.input_complete);
+    assert_eq!(report.bytes_lost, 0);
+    assert!(report.lost_anything());
     let ticks: Vec<u64> = Log::from_bytes(&repaired)
         .unwrap()
         .ticks()

@@ -48,16 +48,30 @@ fn read_all_ways(bytes: &[u8], what: &str) -> bool {
 
 #[test]
 fn every_truncation_is_refused_without_panic() {
-    let bytes = full_log();
+    let bytes = small_log();
     assert!(Log::from_bytes(&bytes).is_ok());
-    for cut in 0..bytes.len() {
+    // Every byte through the header, metadata and definitions, and through the end of
+    // the summary (where most record kinds are); every 7th byte in between.
+    let dense = 2048.min(bytes.len());
+    let tail = bytes.len().saturating_sub(1024).max(dense);
+    let cuts = (0..dense)
+        .chain((dense..tail).step_by(7))
+        .chain(tail..bytes.len());
+    let mut tried = 0;
+    for cut in cuts {
         let ok = read_all_ways(&bytes[..cut], &format!("cut at {cut}"));
         assert!(
             !ok,
             "a log cut at byte {cut} of {} was accepted",
             bytes.len()
         );
+        tried += 1;
     }
+    assert!(
+        tried > 2048 + 1024 + 500,
+        "{tried} cuts of {} bytes",
+        bytes.len()
+    );
 }
 
 #[test]

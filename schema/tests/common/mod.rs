@@ -92,9 +92,18 @@ pub fn chunked_ticks(n: u64, per_chunk: u64) -> (Vec<u8>, Vec<u64>) {
 
 /// A log with every channel, an attachment, and a few chunks.
 pub fn full_log() -> Vec<u8> {
-    let options = WriterOptions::default().chunk_size(2048);
+    log_with(40, 2048)
+}
+
+/// Like [`full_log`], smaller: for tests that read it thousands of times.
+pub fn small_log() -> Vec<u8> {
+    log_with(12, 1024)
+}
+
+fn log_with(ticks: u64, chunk_size: u64) -> Vec<u8> {
+    let options = WriterOptions::default().chunk_size(chunk_size);
     let mut w = LogWriter::with_options(Cursor::new(Vec::new()), "mem", &meta(), options).unwrap();
-    for k in 0..40 {
+    for k in 0..ticks {
         let lt = k * 10_000_000;
         w.write_tick(lt, &tick(k)).unwrap();
         w.write_plant_state(lt, &plant_state(k)).unwrap();
@@ -111,7 +120,7 @@ pub fn full_log() -> Vec<u8> {
             )
             .unwrap();
         }
-        if k == 20 {
+        if k == ticks / 2 {
             w.attach("config.toml", "application/toml", b"a = 1\n")
                 .unwrap();
         }
