@@ -1,0 +1,1189 @@
+//! `excavlog replay ci DIR`: the regression gate on the golden logs.
+//!
+//! For every log of `DIR/manifest.toml` ([`Manifest`]) it runs
+//!
+//! 1. the **open-loop check** with the controller that ran (bit-exact unless the entry sets
+//!    `open_loop_tol`): a divergence means a compiled-in version changed behaviour, which a
+//!    new version number should have announced; it cannot be blessed away;
+//! 2. the **recorded scores** (SPEC §7 of the log as recorded) against the expectations;
+//! 3. the **closed-loop scores** of the baseline on the built-in plant against the
+//!    expectations, and the **plant fidelity**;
+//! 4. optionally, **candidate** controllers (`--controller`), scored on the baseline's
+//!    window, against the baseline's expectations: a candidate fails where it is worse.
+//!
+//! A score *regresses* when it is worse (all SPEC §7 scores are lower-is-better) than
+//! expected by more than `max(abs, rel*|expected|)`; a better score passes with a note
+//! (bless to record it). A score that was defined and is no longer (the run stops
+//! reaching the band) regresses; a changed set-point or segment count fails.
+//!
+//! `--bless` rewrites the expectations from what the logs give now and prints every
+//! change; logs in `DIR` missing from the manifest are added. Outputs: a summary table,
+//! JUnit XML and a markdown report, each written whole (via a temporary file).
+//! Exit: 0 all pass, 1 a divergence or regression, 2 an error (unreadable log, manifest).
+
+use crate::check::{self, CheckReport};
+use crate::closed::{self, Fidelity, PlantSetup};
+use crate::counterfactual::baseline_controller;
+use crate::error::{ReplayError, Result};
+use crate::recording::Recording;
+use crate::variants::Variant;
+use crate::window::Columns;
+use rayon::prelude::*;
+use scores::SegmentScores;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Name of the manifest in a golden-log directory.
+pub const MANIFEST: &str = "manifest.toml";
+
+/// A tolerance: a difference is allowed up to `max(abs, rel*|expected|)`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Tol {
+    /// Relative part.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rel: Option<f64>,
+    /// Absolute part (in the score's unit).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub abs: Option<f64>,
+}
+
+/// Tolerances: a default and per-key overrides (`t_reach`, `sigma_rms`, ...,
+/// `fidelity_pos_rms`, `fidelity_vel_rms`).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Tolerances {
+    /// Relative part for every key without its own.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rel: Option<f64>,
+    /// Absolute part for every key without its own.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub abs: Option<f64>,
+    /// Per-key tolerances.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub keys: BTreeMap<String, Tol>,
+}
+
+/// Built-in tolerance of a key when the manifest says nothing: 1 % relative with small
+/// absolute floors; times to within 2 ticks; sign changes to within 2.
+pub fn builtin_tol(key: &str) -> (f64, f64) {
+    match key {
+        "p_d" => (0.0, 1e-12),
+        "t_reach" | "settle_time" => (0.0, 0.02),
+        "u_sign_changes" => (0.1, 2.0),
+        "penetration" | "overshoot" => (0.01, 1e-4),
+        "fidelity_pos_rms" => (0.05, 1e-6),
+        "fidelity_vel_rms" => (0.05, 1e-5),
+        _ => (0.01, 1e-9),
+    }
+}
+
+/// The expected fidelity of a log.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExpectedFidelity {
+    /// Position RMS [rad].
+    pub pos_rms: f64,
+    /// Velocity RMS [rad/s].
+    pub vel_rms: f64,
+}
+
+/// One golden log and what it is expected to give.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Entry {
+    /// File name, relative to the manifest's directory.
+    pub file: String,
+    /// What the trial is and why it is in the set.
+    #[serde(default)]
+    pub description: String,
+    /// Tolerance of the open-loop check (0: bit-exact).
+    #[serde(default)]
+    pub open_loop_tol: f64,
+    /// Tolerances for this log (override the manifest's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tolerance: Option<Tolerances>,
+    /// Expected plant fidelity.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fidelity: Option<ExpectedFidelity>,
+    /// Expected scores of the run as recorded, per segment.
+    #[serde(default)]
+    pub recorded: Vec<SegmentScores>,
+    /// Expected scores of the baseline on the built-in plant, per segment.
+    #[serde(default)]
+    pub closed_loop: Vec<SegmentScores>,
+}
+
+impl Entry {
+    fn new(file: &str, description: String) -> Self {
+        Self {
+            file: file.to_string(),
+            description,
+            open_loop_tol: 0.0,
+            tolerance: None,
+            fidelity: None,
+            recorded: Vec::new(),
+            closed_loop: Vec::new(),
+        }
+    }
+}
+
+/// `logs/manifest.toml`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Manifest {
+    /// Format version of the manifest (1).
+    pub version: u32,
+    /// Default tolerances.
+    #[serde(default)]
+    pub tolerance: Tolerances,
+    /// The golden logs.
+    #[serde(default, rename = "log")]
+    pub logs: Vec<Entry>,
+}
+
+impl Default for Manifest {
+    fn default() -> Self {
+        Self {
+            version: 1,
+            tolerance: Tolerances::default(),
+            logs: Vec::new(),
+        }
+    }
+}
+
+/// The comment written at the top of a blessed manifest.
+const MANIFEST_HEADER: &str = "\
+# Golden logs of `excavlog replay ci` and what they are expected to give (SPEC §7 scores
+# per set-point segment: of the run as recorded, and of the controller that ran replayed
+# closed loop on the built-in plant; plus the plant's fidelity).
+#
+# Regenerate logs and expectations with logs/make_golden.sh. Update expectations only on
+# purpose: `excavlog replay ci logs/ --bless` rewrites them and prints what changed.
+# A score regresses when it is worse than expected by more than max(abs, rel*|expected|);
+# [tolerance] is the default, [tolerance.keys.KEY] per key, [log.tolerance] per log.
+# Missing scores are undefined (the run never reached the sliding band).
+";
+
+impl Manifest {
+    /// Parses a manifest; `name` is used in errors.
+    pub fn parse(text: &str, name: &str) -> Result<Self> {
+        let m: Manifest =
+            toml::from_str(text).map_err(|e| ReplayError::input(name, e.to_string()))?;
+        if m.version != 1 {
+            return Err(ReplayError::input(
+                name,
+                format!(
+                    "manifest version {} is not 1 (this build reads 1)",
+                    m.version
+                ),
+            ));
+        }
+        let mut seen = std::collections::BTreeSet::new();
+        for e in &m.logs {
+            if !seen.insert(e.file.as_str()) {
+                return Err(ReplayError::input(
+                    name,
+                    format!("log `{}` is listed twice", e.file),
+                ));
+            }
+            if e.file.contains('/') || e.file.contains('\\') {
+                return Err(ReplayError::input(
+                    name,
+                    format!(
+                        "log `{}`: give a file name in the manifest's directory",
+                        e.file
+                    ),
+                ));
+            }
+        }
+        Ok(m)
+    }
+
+    /// Reads `path`.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ReplayError::io(path, "reading the manifest", e))?;
+        Self::parse(&text, &path.display().to_string())
+    }
+
+    /// The manifest as TOML, with its header comment.
+    pub fn to_toml(&self) -> Result<String> {
+        let body = toml::to_string(self)
+            .map_err(|e| ReplayError::input("manifest", format!("cannot serialise: {e}")))?;
+        Ok(format!("{MANIFEST_HEADER}\n{body}"))
+    }
+
+    /// The tolerance of `key` for `entry`: the entry's key, the entry's default, the
+    /// manifest's key, the manifest's default, then [`builtin_tol`].
+    pub fn tol(&self, entry: &Entry, key: &str) -> (f64, f64) {
+        let (mut rel, mut abs) = builtin_tol(key);
+        let layers = [Some(&self.tolerance), entry.tolerance.as_ref()];
+        for t in layers.into_iter().flatten() {
+            if let Some(r) = t.rel {
+                rel = r;
+            }
+            if let Some(a) = t.abs {
+                abs = a;
+            }
+            if let Some(k) = t.keys.get(key) {
+                if let Some(r) = k.rel {
+                    rel = r;
+                }
+                if let Some(a) = k.abs {
+                    abs = a;
+                }
+            }
+        }
+        // p_d is the schedule, not a score: only an explicit per-key tolerance loosens it.
+        if key == "p_d" {
+            let explicit = layers
+                .into_iter()
+                .flatten()
+                .filter_map(|t| t.keys.get("p_d"))
+                .last();
+            return explicit.map_or(builtin_tol("p_d"), |k| {
+                (k.rel.unwrap_or(0.0), k.abs.unwrap_or(1e-12))
+            });
+        }
+        (rel, abs)
+    }
+}
+
+/// Writes `bytes` to `path` whole: into a temporary file beside it, then renamed, so a
+/// reader never sees a half-written report.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| ReplayError::io(dir, "creating the output directory", e))?;
+    }
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    std::fs::write(&tmp, bytes).map_err(|e| ReplayError::io(&tmp, "writing", e))?;
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        ReplayError::io(path, "renaming the finished file into place", e)
+    })
+}
+
+/// Verdict of one test case.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Status {
+    /// As expected.
+    Pass,
+    /// Diverged or regressed.
+    Fail,
+    /// Could not be evaluated (bad log, missing file...).
+    Error,
+}
+
+/// One test case of one log (`open_loop`, `recorded_scores`, `closed_loop_scores`,
+/// `fidelity`, `candidate NAME`).
+#[derive(Debug, Clone)]
+pub struct Case {
+    /// Case name.
+    pub name: String,
+    /// Verdict.
+    pub status: Status,
+    /// One line for the summary.
+    pub summary: String,
+    /// Every difference found (regressions, improvements, divergences).
+    pub details: Vec<String>,
+    /// Wall time [s].
+    pub time: f64,
+}
+
+impl Case {
+    fn error(name: &str, why: String) -> Self {
+        Self {
+            name: name.into(),
+            status: Status::Error,
+            summary: "error".into(),
+            details: vec![why],
+            time: 0.0,
+        }
+    }
+}
+
+/// The cases of one log, and what it gives now (for `--bless`).
+#[derive(Debug, Clone)]
+pub struct LogResult {
+    /// File name.
+    pub file: String,
+    /// The manifest's description.
+    pub description: String,
+    /// The cases, in order.
+    pub cases: Vec<Case>,
+    /// What the log gives now, as manifest expectations.
+    pub actual: Option<Entry>,
+}
+
+impl LogResult {
+    /// The worst status of the cases.
+    pub fn status(&self) -> Status {
+        if self.cases.iter().any(|c| c.status == Status::Error) {
+            Status::Error
+        } else if self.cases.iter().any(|c| c.status == Status::Fail) {
+            Status::Fail
+        } else {
+            Status::Pass
+        }
+    }
+
+    fn case(&self, name: &str) -> Option<&Case> {
+        self.cases.iter().find(|c| c.name == name)
+    }
+}
+
+/// What `replay ci` found.
+#[derive(Debug, Clone)]
+pub struct CiReport {
+    /// The directory.
+    pub dir: PathBuf,
+    /// One result per log.
+    pub logs: Vec<LogResult>,
+    /// With `--bless`: every expectation that changed.
+    pub changes: Vec<String>,
+    /// Whether the manifest was rewritten.
+    pub blessed: bool,
+    /// Wall time [s].
+    pub time: f64,
+}
+
+impl CiReport {
+    /// Count of logs per status.
+    pub fn counts(&self) -> (usize, usize, usize) {
+        let mut c = (0, 0, 0);
+        for l in &self.logs {
+            match l.status() {
+                Status::Pass => c.0 += 1,
+                Status::Fail => c.1 += 1,
+                Status::Error => c.2 += 1,
+            }
+        }
+        c
+    }
+
+    /// 0 all pass, 1 any failure, 2 any error.
+    pub fn exit_code(&self) -> u8 {
+        match self.counts() {
+            (_, _, e) if e > 0 => 2,
+            (_, f, _) if f > 0 => 1,
+            _ => 0,
+        }
+    }
+}
+
+/// Options of [`run_ci`].
+#[derive(Debug, Clone, Default)]
+pub struct CiOptions {
+    /// Rewrite the expectations.
+    pub bless: bool,
+    /// Candidate controllers scored against the baseline's expectations.
+    pub candidates: Vec<Variant>,
+}
+
+/// Direction-aware comparison of one score.
+fn compare_value(
+    out: &mut Vec<String>,
+    fail: &mut bool,
+    what: &str,
+    key: &str,
+    expected: Option<f64>,
+    actual: Option<f64>,
+    (rel, abs): (f64, f64),
+) {
+    match (expected, actual) {
+        (None, None) => {}
+        (Some(e), None) => {
+            *fail = true;
+            out.push(format!(
+                "{what} {key}: expected {e}, now undefined (regressed: never reaches the band)"
+            ));
+        }
+        (None, Some(a)) => out.push(format!(
+            "{what} {key}: expected undefined, now {a} (improved)"
+        )),
+        (Some(e), Some(a)) => {
+            let allowed = abs.max(rel * e.abs());
+            let d = a - e;
+            if key == "p_d" {
+                if d.abs() > allowed || d.is_nan() {
+                    *fail = true;
+                    out.push(format!(
+                        "{what} {key}: set-point {a} differs from expected {e}"
+                    ));
+                }
+            } else if d > allowed || d.is_nan() {
+                *fail = true;
+                out.push(format!(
+                    "{what} {key}: {a} is worse than expected {e} by {d:.3e} (allowed {allowed:.3e}) (regressed)"
+                ));
+            } else if -d > allowed {
+                out.push(format!("{what} {key}: {a} is better than expected {e} by {:.3e} (improved; bless to record)", -d));
+            }
+        }
+    }
+}
+
+/// Compares per-segment scores with expectations; returns (failed, details).
+fn compare_scores(
+    m: &Manifest,
+    entry: &Entry,
+    what: &str,
+    expected: &[SegmentScores],
+    actual: &[SegmentScores],
+) -> (bool, Vec<String>) {
+    let mut out = Vec::new();
+    let mut fail = false;
+    if expected.is_empty() {
+        return (
+            true,
+            vec![format!(
+                "{what}: no expectations in the manifest (run --bless)"
+            )],
+        );
+    }
+    if expected.len() != actual.len() {
+        return (
+            true,
+            vec![format!(
+                "{what}: {} set-point segments, expected {}",
+                actual.len(),
+                expected.len()
+            )],
+        );
+    }
+    for (e, a) in expected.iter().zip(actual) {
+        let label = format!("{what} seg {}", a.segment);
+        for ((k, ev), (_, av)) in e.fields().into_iter().zip(a.fields()) {
+            compare_value(&mut out, &mut fail, &label, k, ev, av, m.tol(entry, k));
+        }
+    }
+    (fail, out)
+}
+
+fn scores_case(name: &str, fail: bool, details: Vec<String>, time: f64) -> Case {
+    let regressions = details.iter().filter(|d| !d.contains("(improved")).count();
+    let improvements = details.len() - regressions;
+    Case {
+        name: name.into(),
+        status: if fail { Status::Fail } else { Status::Pass },
+        summary: if fail {
+            format!("{regressions} regressed")
+        } else if improvements > 0 {
+            format!("ok, {improvements} better")
+        } else {
+            "ok".into()
+        },
+        details,
+        time,
+    }
+}
+
+fn open_loop_case(r: &CheckReport, time: f64) -> Case {
+    let mut details = r.warnings.clone();
+    let (status, summary) = match r.first_divergence() {
+        None => (Status::Pass, "equal".to_string()),
+        Some((name, d)) => {
+            for v in r.vars.iter().filter(|v| v.divergent_ticks > 0) {
+                details.push(format!(
+                    "{}: {} divergent ticks, max abs {:.3e}, max rel {:.3e}, first at tick {}",
+                    v.name,
+                    v.divergent_ticks,
+                    v.max_abs,
+                    v.max_rel,
+                    v.first.map_or(0, |d| d.tick)
+                ));
+            }
+            (
+                Status::Fail,
+                format!("diverged at tick {} ({name}, t = {:.2} s)", d.tick, d.t),
+            )
+        }
+    };
+    Case {
+        name: "open_loop".into(),
+        status,
+        summary,
+        details,
+        time,
+    }
+}
+
+/// Evaluates one golden log against its entry.
+fn evaluate(m: &Manifest, dir: &Path, entry: &Entry, opts: &CiOptions) -> LogResult {
+    let path = dir.join(&entry.file);
+    let mut res = LogResult {
+        file: entry.file.clone(),
+        description: entry.description.clone(),
+        cases: Vec::new(),
+        actual: None,
+    };
+    let t0 = Instant::now();
+    let rec = match Recording::open(&path) {
+        Ok(r) => r,
+        Err(e) => {
+            res.cases.push(Case::error("load", format!("{e:#}")));
+            return res;
+        }
+    };
+    let load_time = t0.elapsed().as_secs_f64();
+    let mut actual = Entry {
+        recorded: Vec::new(),
+        closed_loop: Vec::new(),
+        fidelity: None,
+        ..entry.clone()
+    };
+    let base = match baseline_controller(&rec) {
+        Ok(b) => b,
+        Err(e) => {
+            res.cases.push(Case::error("open_loop", format!("{e:#}")));
+            return res;
+        }
+    };
+
+    // 1. Open loop.
+    let t = Instant::now();
+    let mut c = base.clone();
+    let report = check::check(&rec, &mut c, "the controller that ran", entry.open_loop_tol);
+    res.cases.push(open_loop_case(
+        &report,
+        load_time + t.elapsed().as_secs_f64(),
+    ));
+
+    // 2. Recorded scores.
+    let t = Instant::now();
+    match rec.run.scores() {
+        Ok(s) => {
+            let (fail, d) = compare_scores(m, entry, "recorded", &entry.recorded, &s);
+            res.cases.push(scores_case(
+                "recorded_scores",
+                fail,
+                d,
+                t.elapsed().as_secs_f64(),
+            ));
+            actual.recorded = s;
+        }
+        Err(e) => res
+            .cases
+            .push(Case::error("recorded_scores", e.to_string())),
+    }
+
+    // 3. Closed loop and fidelity.
+    let t = Instant::now();
+    let setup = match PlantSetup::from_recording(&rec) {
+        Ok(s) => s,
+        Err(e) => {
+            res.cases
+                .push(Case::error("closed_loop_scores", format!("{e:#}")));
+            res.actual = Some(actual);
+            return res;
+        }
+    };
+    let mut c = base.clone();
+    let window = match closed::counterfactual(&rec, &setup, &mut c) {
+        Ok(trace) => {
+            let cols = Columns::from_trace(&trace, base.params().h);
+            let s = cols.score_own();
+            let (fail, d) = compare_scores(m, entry, "closed loop", &entry.closed_loop, &s);
+            res.cases.push(scores_case(
+                "closed_loop_scores",
+                fail,
+                d,
+                t.elapsed().as_secs_f64(),
+            ));
+            actual.closed_loop = s;
+            Some(cols.reach_ticks())
+        }
+        Err(e) => {
+            res.cases
+                .push(Case::error("closed_loop_scores", format!("{e:#}")));
+            None
+        }
+    };
+    let t = Instant::now();
+    match closed::fidelity(&rec, &setup) {
+        Ok(f) => {
+            res.cases
+                .push(fidelity_case(m, entry, &f, t.elapsed().as_secs_f64()));
+            actual.fidelity = Some(ExpectedFidelity {
+                pos_rms: f.pos_rms,
+                vel_rms: f.vel_rms,
+            });
+        }
+        Err(e) => res.cases.push(Case::error("fidelity", format!("{e:#}"))),
+    }
+
+    // 4. Candidates.
+    if let Some(window) = window {
+        for v in &opts.candidates {
+            let t = Instant::now();
+            let name = format!("candidate {}", v.label);
+            let run = v.build(&rec.base_params).and_then(|mut c| {
+                closed::check_period(&rec, &c, &v.label)?;
+                let trace = closed::counterfactual(&rec, &setup, &mut c)?;
+                Ok(Columns::from_trace(&trace, c.params().h).score_in_window(&window))
+            });
+            match run {
+                Ok(s) => {
+                    let what = format!("{} vs expected baseline", v.label);
+                    let (fail, d) = compare_scores(m, entry, &what, &entry.closed_loop, &s);
+                    res.cases
+                        .push(scores_case(&name, fail, d, t.elapsed().as_secs_f64()));
+                }
+                Err(e) => res.cases.push(Case::error(&name, format!("{e:#}"))),
+            }
+        }
+    }
+    res.actual = Some(actual);
+    res
+}
+
+fn fidelity_case(m: &Manifest, entry: &Entry, f: &Fidelity, time: f64) -> Case {
+    let mut d = Vec::new();
+    let mut fail = false;
+    match &entry.fidelity {
+        None => {
+            fail = true;
+            d.push("fidelity: no expectation in the manifest (run --bless)".to_string());
+        }
+        Some(e) => {
+            for (key, ev, av) in [
+                ("fidelity_pos_rms", e.pos_rms, f.pos_rms),
+                ("fidelity_vel_rms", e.vel_rms, f.vel_rms),
+            ] {
+                compare_value(
+                    &mut d,
+                    &mut fail,
+                    "fidelity",
+                    key,
+                    Some(ev),
+                    Some(av),
+                    m.tol(entry, key),
+                );
+            }
+        }
+    }
+    let mut c = scores_case("fidelity", fail, d, time);
+    c.summary = format!("{} (pos {:.2e} rad)", c.summary, f.pos_rms);
+    c
+}
+
+/// The `.mcap` files of `dir`, sorted.
+fn list_logs(dir: &Path) -> Result<Vec<String>> {
+    let rd =
+        std::fs::read_dir(dir).map_err(|e| ReplayError::io(dir, "listing the golden logs", e))?;
+    let mut out = Vec::new();
+    for e in rd {
+        let e = e.map_err(|e| ReplayError::io(dir, "listing the golden logs", e))?;
+        let name = e.file_name().to_string_lossy().into_owned();
+        if name.ends_with(".mcap") && e.path().is_file() {
+            out.push(name);
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+/// A description for a log new to the manifest, from its metadata.
+fn describe_new(dir: &Path, file: &str) -> String {
+    schema::Log::open(&dir.join(file))
+        .ok()
+        .and_then(|l| l.metadata().get("scenario_name").cloned())
+        .map_or_else(
+            || "added by --bless".to_string(),
+            |n| format!("{n} (added by --bless)"),
+        )
+}
+
+/// Runs the gate over `dir` (see the [module documentation](self)).
+pub fn run_ci(dir: &Path, opts: &CiOptions) -> Result<CiReport> {
+    let t0 = Instant::now();
+    let mpath = dir.join(MANIFEST);
+    let manifest = if mpath.exists() || !opts.bless {
+        Manifest::load(&mpath)?
+    } else {
+        Manifest::default()
+    };
+    let files = list_logs(dir)?;
+    let mut entries: Vec<(Entry, bool)> = manifest.logs.iter().map(|e| (e.clone(), true)).collect();
+    for f in &files {
+        if !manifest.logs.iter().any(|e| &e.file == f) {
+            entries.push((Entry::new(f, describe_new(dir, f)), false));
+        }
+    }
+    let mut logs: Vec<LogResult> = entries
+        .par_iter()
+        .map(|(e, listed)| {
+            if !files.contains(&e.file) {
+                return LogResult {
+                    file: e.file.clone(),
+                    description: e.description.clone(),
+                    cases: vec![Case::error(
+                        "load",
+                        format!(
+                            "{}: listed in {MANIFEST} but not found",
+                            dir.join(&e.file).display()
+                        ),
+                    )],
+                    actual: None,
+                };
+            }
+            let mut r = evaluate(&manifest, dir, e, opts);
+            if !listed && !opts.bless {
+                r.cases.insert(
+                    0,
+                    Case {
+                        name: "manifest".into(),
+                        status: Status::Fail,
+                        summary: "not in manifest".into(),
+                        details: vec![format!(
+                            "{} is not in {MANIFEST}: add it with --bless",
+                            e.file
+                        )],
+                        time: 0.0,
+                    },
+                );
+            }
+            r
+        })
+        .collect();
+
+    let mut changes = Vec::new();
+    let mut blessed = false;
+    if opts.bless {
+        let mut next = manifest.clone();
+        next.logs.clear();
+        for ((old, listed), r) in entries.iter().zip(&logs) {
+            match &r.actual {
+                Some(a) => {
+                    describe_changes(&mut changes, old, a, *listed);
+                    next.logs.push(a.clone());
+                }
+                None => {
+                    if files.contains(&old.file) {
+                        // Unreadable: keep what was expected and report the error.
+                        next.logs.push(old.clone());
+                    } else {
+                        changes.push(format!("{}: removed (file not found)", old.file));
+                    }
+                }
+            }
+        }
+        if next != manifest {
+            write_atomic(&mpath, next.to_toml()?.as_bytes())?;
+            blessed = true;
+        }
+        // Score differences are blessed; divergences and errors remain.
+        for r in &mut logs {
+            for c in &mut r.cases {
+                if c.name != "open_loop"
+                    && !c.name.starts_with("candidate ")
+                    && c.status == Status::Fail
+                {
+                    c.status = Status::Pass;
+                    c.summary = "blessed".into();
+                }
+            }
+            r.cases.retain(|c| c.name != "manifest");
+        }
+    }
+    Ok(CiReport {
+        dir: dir.to_path_buf(),
+        logs,
+        changes,
+        blessed,
+        time: t0.elapsed().as_secs_f64(),
+    })
+}
+
+fn describe_changes(out: &mut Vec<String>, old: &Entry, new: &Entry, listed: bool) {
+    if !listed {
+        out.push(format!("{}: added to the manifest", new.file));
+    }
+    for (what, e, a) in [
+        ("recorded", &old.recorded, &new.recorded),
+        ("closed loop", &old.closed_loop, &new.closed_loop),
+    ] {
+        if e.len() != a.len() {
+            out.push(format!(
+                "{}: {what}: {} -> {} segments",
+                new.file,
+                e.len(),
+                a.len()
+            ));
+            continue;
+        }
+        for (x, y) in e.iter().zip(a) {
+            for ((k, xv), (_, yv)) in x.fields().into_iter().zip(y.fields()) {
+                if xv.map(f64::to_bits) != yv.map(f64::to_bits) {
+                    let f = |v: Option<f64>| v.map_or("undefined".to_string(), |v| format!("{v}"));
+                    let rel = match (xv, yv) {
+                        (Some(x), Some(y)) if x != 0.0 => {
+                            format!(" ({:+.3}%)", (y - x) / x.abs() * 100.0)
+                        }
+                        _ => String::new(),
+                    };
+                    out.push(format!(
+                        "{}: {what} seg {} {k}: {} -> {}{rel}",
+                        new.file,
+                        y.segment,
+                        f(xv),
+                        f(yv)
+                    ));
+                }
+            }
+        }
+    }
+    let fx = |f: &Option<ExpectedFidelity>| f.map(|f| (f.pos_rms.to_bits(), f.vel_rms.to_bits()));
+    if fx(&old.fidelity) != fx(&new.fidelity) {
+        let s = |f: &Option<ExpectedFidelity>| {
+            f.map_or("none".to_string(), |f| {
+                format!("pos {:e} vel {:e}", f.pos_rms, f.vel_rms)
+            })
+        };
+        out.push(format!(
+            "{}: fidelity: {} -> {}",
+            new.file,
+            s(&old.fidelity),
+            s(&new.fidelity)
+        ));
+    }
+}
+
+fn status_word(s: Status) -> &'static str {
+    match s {
+        Status::Pass => "PASS",
+        Status::Fail => "FAIL",
+        Status::Error => "ERROR",
+    }
+}
+
+const CASE_COLUMNS: [(&str, &str); 4] = [
+    ("open_loop", "open loop"),
+    ("recorded_scores", "recorded"),
+    ("closed_loop_scores", "closed loop"),
+    ("fidelity", "fidelity"),
+];
+
+fn summary_rows(r: &CiReport) -> Vec<Vec<String>> {
+    r.logs
+        .iter()
+        .map(|l| {
+            let mut row = vec![l.file.clone()];
+            for (c, _) in CASE_COLUMNS {
+                row.push(l.case(c).map_or("-".to_string(), |c| {
+                    if c.status == Status::Error {
+                        "error".to_string()
+                    } else {
+                        c.summary.clone()
+                    }
+                }));
+            }
+            let cands: Vec<&Case> = l
+                .cases
+                .iter()
+                .filter(|c| c.name.starts_with("candidate "))
+                .collect();
+            row.push(if cands.is_empty() {
+                "-".into()
+            } else {
+                let bad = cands.iter().filter(|c| c.status != Status::Pass).count();
+                format!("{}/{} ok", cands.len() - bad, cands.len())
+            });
+            row.push(status_word(l.status()).into());
+            row
+        })
+        .collect()
+}
+
+const SUMMARY_HEADERS: [&str; 7] = [
+    "log",
+    "open loop",
+    "recorded",
+    "closed loop",
+    "fidelity",
+    "candidates",
+    "verdict",
+];
+
+/// The summary table and every finding, as text.
+pub fn report_text(r: &CiReport) -> String {
+    let mut s = scores::table::render(&SUMMARY_HEADERS, &summary_rows(r));
+    for l in &r.logs {
+        for c in &l.cases {
+            if c.status != Status::Pass || !c.details.is_empty() {
+                for d in &c.details {
+                    s.push_str(&format!(
+                        "{} [{}] {}: {d}\n",
+                        status_word(c.status),
+                        l.file,
+                        c.name
+                    ));
+                }
+            }
+        }
+    }
+    if r.blessed || !r.changes.is_empty() {
+        s.push_str(&format!(
+            "--bless: {} expectation(s) changed\n",
+            r.changes.len()
+        ));
+        for c in &r.changes {
+            s.push_str(&format!("  {c}\n"));
+        }
+        if r.blessed {
+            s.push_str(&format!("rewrote {}\n", r.dir.join(MANIFEST).display()));
+        } else {
+            s.push_str("manifest unchanged\n");
+        }
+    }
+    let (p, f, e) = r.counts();
+    s.push_str(&format!(
+        "{} logs: {p} passed, {f} failed, {e} errors ({:.2} s)\n",
+        r.logs.len(),
+        r.time
+    ));
+    s
+}
+
+fn xml_escape(s: &str) -> String {
+    let mut o = String::with_capacity(s.len());
+    for ch in s.chars() {
+        match ch {
+            '&' => o.push_str("&amp;"),
+            '<' => o.push_str("&lt;"),
+            '>' => o.push_str("&gt;"),
+            '"' => o.push_str("&quot;"),
+            '\'' => o.push_str("&apos;"),
+            c if (c as u32) < 0x20 && c != '\n' && c != '\t' && c != '\r' => o.push(' '),
+            c => o.push(c),
+        }
+    }
+    o
+}
+
+/// The report as JUnit XML: one test suite, one test case per log and check.
+pub fn report_junit(r: &CiReport) -> String {
+    let cases: Vec<(&LogResult, &Case)> = r
+        .logs
+        .iter()
+        .flat_map(|l| l.cases.iter().map(move |c| (l, c)))
+        .collect();
+    let fails = cases
+        .iter()
+        .filter(|(_, c)| c.status == Status::Fail)
+        .count();
+    let errs = cases
+        .iter()
+        .filter(|(_, c)| c.status == Status::Error)
+        .count();
+    let mut s = String::from("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
+    s.push_str(&format!(
+        "<testsuites name=\"excavlog replay ci\" tests=\"{}\" failures=\"{fails}\" errors=\"{errs}\" time=\"{:.3}\">\n",
+        cases.len(),
+        r.time
+    ));
+    s.push_str(&format!(
+        "  <testsuite name=\"{}\" tests=\"{}\" failures=\"{fails}\" errors=\"{errs}\" time=\"{:.3}\">\n",
+        xml_escape(&r.dir.display().to_string()),
+        cases.len(),
+        r.time
+    ));
+    for (l, c) in cases {
+        let class = format!("replay.{}", l.file.trim_end_matches(".mcap"));
+        s.push_str(&format!(
+            "    <testcase classname=\"{}\" name=\"{}\" time=\"{:.4}\"",
+            xml_escape(&class),
+            xml_escape(&c.name),
+            c.time
+        ));
+        let body = xml_escape(&c.details.join("\n"));
+        match c.status {
+            Status::Pass if c.details.is_empty() => s.push_str("/>\n"),
+            Status::Pass => s.push_str(&format!(
+                ">\n      <system-out>{body}</system-out>\n    </testcase>\n"
+            )),
+            Status::Fail => s.push_str(&format!(
+                ">\n      <failure message=\"{}\">{body}</failure>\n    </testcase>\n",
+                xml_escape(&c.summary)
+            )),
+            Status::Error => s.push_str(&format!(
+                ">\n      <error message=\"{}\">{body}</error>\n    </testcase>\n",
+                xml_escape(c.details.first().map_or("error", String::as_str))
+            )),
+        }
+    }
+    s.push_str("  </testsuite>\n</testsuites>\n");
+    s
+}
+
+fn md_cell(s: &str) -> String {
+    s.replace('|', "\\|").replace('\n', " ")
+}
+
+/// The report as markdown: verdict, summary table, findings, blessed changes.
+pub fn report_markdown(r: &CiReport) -> String {
+    let (p, f, e) = r.counts();
+    let verdict = match r.exit_code() {
+        0 => "passed",
+        1 => "FAILED",
+        _ => "ERROR",
+    };
+    let mut s = format!(
+        "# Replay CI: {verdict}\n\n{} golden logs in `{}`: {p} passed, {f} failed, {e} errors ({:.2} s).\n\n",
+        r.logs.len(),
+        r.dir.display(),
+        r.time
+    );
+    s.push_str(&format!("| {} |\n", SUMMARY_HEADERS.join(" | ")));
+    s.push_str(&format!("|{}\n", "---|".repeat(SUMMARY_HEADERS.len())));
+    for row in summary_rows(r) {
+        let cells: Vec<String> = row.iter().map(|c| md_cell(c)).collect();
+        s.push_str(&format!("| {} |\n", cells.join(" | ")));
+    }
+    let findings: Vec<String> = r
+        .logs
+        .iter()
+        .flat_map(|l| {
+            l.cases.iter().flat_map(move |c| {
+                c.details.iter().map(move |d| {
+                    format!(
+                        "- **{}** `{}` {}: {}",
+                        status_word(c.status),
+                        l.file,
+                        c.name,
+                        md_cell(d)
+                    )
+                })
+            })
+        })
+        .collect();
+    if !findings.is_empty() {
+        s.push_str("\n## Findings\n\n");
+        s.push_str(&findings.join("\n"));
+        s.push('\n');
+    }
+    if !r.changes.is_empty() {
+        s.push_str("\n## Blessed changes\n\n");
+        for c in &r.changes {
+            s.push_str(&format!("- {}\n", md_cell(c)));
+        }
+    }
+    s.push_str("\n## Logs\n\n");
+    for l in &r.logs {
+        s.push_str(&format!("- `{}`: {}\n", l.file, md_cell(&l.description)));
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn seg(sigma_rms: Option<f64>) -> SegmentScores {
+        SegmentScores {
+            segment: 0,
+            p_d: 1.0,
+            t_reach: Some(1.5),
+            sigma_rms,
+            sigma_max: Some(0.02),
+            penetration: Some(0.001),
+            final_error: 1e-3,
+            settle_time: Some(3.0),
+            overshoot: 0.0,
+            u_tv: 1.2,
+            u_sign_changes: 3,
+            pred_rmse: Some(1e-3),
+        }
+    }
+
+    #[test]
+    fn regressions_only_when_worse() {
+        let m = Manifest::default();
+        let e = Entry::new("x.mcap", String::new());
+        let (fail, d) = compare_scores(&m, &e, "cl", &[seg(Some(0.01))], &[seg(Some(0.01005))]);
+        assert!(!fail && d.is_empty(), "{d:?}");
+        let (fail, d) = compare_scores(&m, &e, "cl", &[seg(Some(0.01))], &[seg(Some(0.0102))]);
+        assert!(
+            fail && d[0].contains("sigma_rms") && d[0].contains("regressed"),
+            "{d:?}"
+        );
+        let (fail, d) = compare_scores(&m, &e, "cl", &[seg(Some(0.01))], &[seg(Some(0.009))]);
+        assert!(!fail && d[0].contains("improved"), "{d:?}");
+        let (fail, d) = compare_scores(&m, &e, "cl", &[seg(Some(0.01))], &[seg(None)]);
+        assert!(fail && d[0].contains("undefined"), "{d:?}");
+        let mut other = seg(Some(0.01));
+        other.p_d = 1.1;
+        let (fail, _) = compare_scores(&m, &e, "cl", &[seg(Some(0.01))], &[other]);
+        assert!(fail);
+        let (fail, d) = compare_scores(&m, &e, "cl", &[], &[seg(Some(0.01))]);
+        assert!(fail && d[0].contains("--bless"));
+    }
+
+    #[test]
+    fn tolerance_layers() {
+        let mut m = Manifest::default();
+        let mut e = Entry::new("x.mcap", String::new());
+        assert_eq!(m.tol(&e, "sigma_rms"), (0.01, 1e-9));
+        m.tolerance.rel = Some(0.05);
+        assert_eq!(m.tol(&e, "sigma_rms").0, 0.05);
+        m.tolerance.keys.insert(
+            "sigma_rms".into(),
+            Tol {
+                rel: Some(0.1),
+                abs: None,
+            },
+        );
+        assert_eq!(m.tol(&e, "sigma_rms"), (0.1, 1e-9));
+        e.tolerance = Some(Tolerances {
+            rel: None,
+            abs: Some(1.0),
+            keys: BTreeMap::new(),
+        });
+        assert_eq!(m.tol(&e, "sigma_rms"), (0.1, 1.0));
+        // The schedule is not loosened by a general tolerance.
+        assert_eq!(m.tol(&e, "p_d"), (0.0, 1e-12));
+    }
+
+    #[test]
+    fn manifest_round_trip_and_errors() {
+        let mut m = Manifest::default();
+        let mut e = Entry::new("a.mcap", "desc".into());
+        e.closed_loop = vec![seg(Some(0.0118)), seg(None)];
+        e.fidelity = Some(ExpectedFidelity {
+            pos_rms: 0.0,
+            vel_rms: 1e-7,
+        });
+        m.logs.push(e);
+        let text = m.to_toml().unwrap();
+        assert_eq!(Manifest::parse(&text, "m").unwrap(), m);
+        let err = Manifest::parse("version = 2", "m.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("m.toml") && err.contains("version 2"), "{err}");
+        let err = Manifest::parse("version = 1\n[[log]]\nfile = \"a\"\nbogus = 1", "m.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("bogus"), "{err}");
+        let err = Manifest::parse(
+            "version = 1\n[[log]]\nfile = \"a\"\n[[log]]\nfile = \"a\"",
+            "m.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(err.contains("twice"), "{err}");
+    }
+
+    #[test]
+    fn xml_is_escaped() {
+        assert_eq!(
+            xml_escape("a<b & \"c\"\u{1}"),
+            "a&lt;b &amp; &quot;c&quot; "
+        );
+    }
+}

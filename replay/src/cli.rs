@@ -1,0 +1,306 @@
+//! The `excavlog replay …` subcommands: argument parsing (clap) and printing; the work
+//! is done by the library modules. `src/main.rs` only embeds [`ReplayCmd`] and calls
+//! [`run`].
+//!
+//! Exit codes: 0 equal / no regression; 1 a divergence (check, ci) or regression (ci);
+//! 2 an error (bad log, bad controller spec or key, unreadable file), returned as `Err`
+//! and printed once by `main`.
+
+use crate::check;
+use crate::ci::{self, CiOptions};
+use crate::counterfactual;
+use crate::error::ReplayError;
+use crate::recording::Recording;
+use crate::sweep::{self, MonteCarlo, SweepSpec};
+use crate::variants::{self, Built, Variant};
+use anyhow::{bail, Result};
+use clap::{Args, Subcommand, ValueEnum};
+use controller::Controller;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+/// Replay recorded logs through controller versions.
+#[derive(Debug, Subcommand)]
+pub enum ReplayCmd {
+    /// Open loop: feed a log's recorded inputs into a controller and compare every output
+    /// and internal variable with the log (exit 0 equal, 1 divergent, 2 error).
+    Check(CheckArgs),
+    /// Closed loop: run controller variants against the built-in plant configured from the
+    /// log, write each run as a log and compare scores with the recording and the baseline.
+    Sim(SimArgs),
+    /// Sweep parameter grids and/or a Monte Carlo over the plant, in parallel, best first.
+    Sweep(SweepArgs),
+    /// Regression gate over golden logs and their manifest (exit 0 pass, 1 fail, 2 error).
+    Ci(CiArgs),
+}
+
+/// Controller selection shared by the subcommands.
+#[derive(Debug, Args)]
+pub struct ControllerArgs {
+    /// Controller version and overrides, NAME@VERSION[,KEY=VALUE...] (repeatable), e.g.
+    /// smc@1,td_hat=0.4,m_p=1.34e5 or smc-satvel@1,v_max=0.5. Unset parameters keep the
+    /// values of the controller that ran.
+    #[arg(long = "controller", value_name = "SPEC")]
+    pub controller: Vec<String>,
+    /// A TOML file of [[variant]] tables (controller = "NAME@VERSION", params = {...},
+    /// label = "..."), repeatable.
+    #[arg(long = "controller-file", value_name = "FILE")]
+    pub controller_file: Vec<PathBuf>,
+}
+
+impl ControllerArgs {
+    fn variants(&self) -> Result<Vec<Variant>> {
+        Ok(variants::collect(&self.controller, &self.controller_file)?)
+    }
+}
+
+/// Arguments of `replay check`.
+#[derive(Debug, Args)]
+pub struct CheckArgs {
+    /// The log to replay.
+    pub log: PathBuf,
+    /// Controllers to check (default: the one that ran, rebuilt from the log's metadata).
+    #[command(flatten)]
+    pub controllers: ControllerArgs,
+    /// Tolerance: a tick differs when |a-b| > max(tol, tol*max(|a|,|b|)); 0 (default) is
+    /// bit-exact. NaN equals NaN.
+    #[arg(long, default_value_t = 0.0)]
+    pub tol: f64,
+    /// Print JSON instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Arguments of `replay sim`.
+#[derive(Debug, Args)]
+pub struct SimArgs {
+    /// The log to replay.
+    pub log: PathBuf,
+    /// Variants to run besides the baseline (the controller that ran).
+    #[command(flatten)]
+    pub controllers: ControllerArgs,
+    /// Directory for the counterfactual logs (default: replay-out/<log name>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print a JSON array (one object per run, window and segment) instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Output formats of `replay sweep`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Format {
+    /// Aligned text table.
+    Text,
+    /// JSON array, best first.
+    Json,
+    /// CSV, best first, one column per grid key.
+    Csv,
+}
+
+/// Arguments of `replay sweep`.
+#[derive(Debug, Args)]
+#[command(allow_negative_numbers = true)]
+pub struct SweepArgs {
+    /// The log to replay.
+    pub log: PathBuf,
+    /// The variant the grid modifies, NAME@VERSION[,KEY=VALUE...] (default: the
+    /// controller that ran).
+    #[arg(long, value_name = "SPEC")]
+    pub controller: Option<String>,
+    /// A grid axis KEY=V1,V2,... (repeatable: the cartesian product is swept).
+    #[arg(long, value_name = "KEY=V1,V2,...")]
+    pub grid: Vec<String>,
+    /// Monte Carlo trials over the plant (SPEC §6 robustness draws).
+    #[arg(long = "monte-carlo", value_name = "N")]
+    pub monte_carlo: Option<u64>,
+    /// Perturbation of each Table 1 symbol of the plant: 15% or 0.15.
+    #[arg(long, default_value = "15%")]
+    pub perturb: String,
+    /// Seed of the Monte Carlo draws and noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = Format::Text)]
+    pub format: Format,
+    /// Shorthand for --format json.
+    #[arg(long, conflicts_with_all = ["format", "csv"])]
+    pub json: bool,
+    /// Shorthand for --format csv.
+    #[arg(long, conflicts_with = "format")]
+    pub csv: bool,
+    /// Write the table to this file (whole, via a temporary file) instead of stdout.
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// Arguments of `replay ci`.
+#[derive(Debug, Args)]
+pub struct CiArgs {
+    /// Directory of golden logs with its manifest.toml.
+    pub dir: PathBuf,
+    /// Write a JUnit XML report.
+    #[arg(long, value_name = "FILE")]
+    pub junit: Option<PathBuf>,
+    /// Write a markdown report.
+    #[arg(long, value_name = "FILE")]
+    pub markdown: Option<PathBuf>,
+    /// Rewrite the manifest's expectations from what the logs give now (says what changed).
+    #[arg(long)]
+    pub bless: bool,
+    /// Candidate controllers: each must not regress against the baseline's expectations.
+    #[command(flatten)]
+    pub controllers: ControllerArgs,
+}
+
+/// Runs a replay subcommand.
+pub fn run(cmd: ReplayCmd) -> Result<ExitCode> {
+    match cmd {
+        ReplayCmd::Check(a) => run_check(a),
+        ReplayCmd::Sim(a) => run_sim(a),
+        ReplayCmd::Sweep(a) => run_sweep(a),
+        ReplayCmd::Ci(a) => run_ci(a),
+    }
+}
+
+fn open(path: &Path) -> Result<Recording> {
+    let rec = Recording::open(path)?;
+    Ok(rec)
+}
+
+fn run_check(a: CheckArgs) -> Result<ExitCode> {
+    if !(a.tol.is_finite() && a.tol >= 0.0) {
+        bail!("--tol {}: must be finite and >= 0", a.tol);
+    }
+    let rec = open(&a.log)?;
+    let specs = a.controllers.variants()?;
+    let mut runs: Vec<(String, Box<dyn Controller>)> = Vec::new();
+    if specs.is_empty() {
+        runs.push((
+            "the controller that ran".into(),
+            Box::new(counterfactual::baseline_controller(&rec)?),
+        ));
+    } else {
+        for v in &specs {
+            runs.push((v.label.clone(), Box::new(v.build(&rec.base_params)?)));
+        }
+    }
+    let reports: Vec<check::CheckReport> = runs
+        .iter_mut()
+        .map(|(label, c)| check::check(&rec, c.as_mut(), label, a.tol))
+        .collect();
+    let equal = reports.iter().all(check::CheckReport::equal);
+    if a.json {
+        let v = serde_json::json!({
+            "file": rec.file(),
+            "equal": equal,
+            "results": reports.iter().map(check::report_json).collect::<Vec<_>>(),
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        for r in &reports {
+            print!("{}", check::report_text(r));
+        }
+    }
+    Ok(if equal {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}
+
+fn run_sim(a: SimArgs) -> Result<ExitCode> {
+    let rec = open(&a.log)?;
+    let vs = a.controllers.variants()?;
+    let built: Vec<Built> = variants::build_all(&vs, &rec.base_params)?;
+    let out = a.out.clone().unwrap_or_else(|| {
+        let stem = a
+            .log
+            .file_stem()
+            .map_or_else(|| "log".into(), |s| s.to_string_lossy().into_owned());
+        PathBuf::from("replay-out").join(stem)
+    });
+    let report = counterfactual::replay_sim(&rec, &built, Some(&out))?;
+    if a.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&counterfactual::report_json(&report))?
+        );
+    } else {
+        print!("{}", counterfactual::report_text(&report));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run_sweep(a: SweepArgs) -> Result<ExitCode> {
+    let format = if a.json {
+        Format::Json
+    } else if a.csv {
+        Format::Csv
+    } else {
+        a.format
+    };
+    let grid = a
+        .grid
+        .iter()
+        .map(|g| sweep::parse_grid(g))
+        .collect::<Result<Vec<_>, ReplayError>>()?;
+    let perturb = sweep::parse_perturb(&a.perturb)?;
+    let monte_carlo = match a.monte_carlo {
+        Some(0) => bail!("--monte-carlo 0: give at least one trial"),
+        Some(n) if n > 1_000_000 => bail!("--monte-carlo {n}: at most 1000000 trials"),
+        Some(trials) => Some(MonteCarlo {
+            trials,
+            perturb,
+            seed: a.seed,
+        }),
+        None => None,
+    };
+    let base = a.controller.as_deref().map(Variant::parse).transpose()?;
+    let rec = open(&a.log)?;
+    let spec = SweepSpec {
+        base,
+        grid,
+        monte_carlo,
+    };
+    let show = !a.quiet && std::io::stderr().is_terminal();
+    let report = sweep::run_sweep(&rec, &spec, show)?;
+    let text = match format {
+        Format::Text => sweep::report_text(&report),
+        Format::Json => format!(
+            "{}\n",
+            serde_json::to_string_pretty(&sweep::report_json(&report))?
+        ),
+        Format::Csv => sweep::report_csv(&report),
+    };
+    match &a.out {
+        Some(path) => {
+            ci::write_atomic(path, text.as_bytes())?;
+            eprintln!("wrote {}", path.display());
+        }
+        None => print!("{text}"),
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run_ci(a: CiArgs) -> Result<ExitCode> {
+    let opts = CiOptions {
+        bless: a.bless,
+        candidates: a.controllers.variants()?,
+    };
+    let report = ci::run_ci(&a.dir, &opts)?;
+    print!("{}", ci::report_text(&report));
+    if let Some(p) = &a.junit {
+        ci::write_atomic(p, ci::report_junit(&report).as_bytes())?;
+        println!("JUnit report: {}", p.display());
+    }
+    if let Some(p) = &a.markdown {
+        ci::write_atomic(p, ci::report_markdown(&report).as_bytes())?;
+        println!("markdown report: {}", p.display());
+    }
+    Ok(ExitCode::from(report.exit_code()))
+}

@@ -1,0 +1,275 @@
+//! Closed-loop replay: a controller against the built-in plant configured from a log
+//! (plant parameters and realism options from the `plant` metadata, noise seed, the
+//! set-point of every recorded tick, the recorded safety overrides, the initial position),
+//! giving a counterfactual [`Trace`]: what this controller would have done on this trial.
+//!
+//! The loop is [`plant::run_closed_loop`]'s, call for call, plus the overrides: on a tick
+//! the recording shows overridden (not enabled yet, or a latched fault) the counterfactual
+//! sends the recorded command too (0) and tells the controller. For a log written by
+//! `excavlog sim`, the controller that ran gives back the recorded run bit for bit.
+//!
+//! The built-in plant starts at rest at 0. A recording that starts at `p0 ≠ 0` is replayed
+//! in coordinates shifted by `p0` (plant and controller only see differences of
+//! positions) and shifted back, so the trace is in the log's coordinates.
+//!
+//! **Plant fidelity** ([`fidelity`]): the recorded commands are fed open loop into the same
+//! plant and the simulated sensor readings are compared with the recorded ones; the RMS
+//! differences say how far a counterfactual can be trusted.
+
+use crate::error::{ReplayError, Result};
+use crate::recording::{Recording, SEED_KEY};
+use controller::{Controller, Identity, TickInput};
+use plant::{run_open_loop, PaperSwing, PlantParams, TickRecord, Trace, PLANT_NAME};
+use runlog::PlantInfo;
+use schema::{keys, pb, LogWriter, RunKind, RunMetadata};
+use std::path::{Path, PathBuf};
+
+/// The plant a counterfactual runs against.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantSetup {
+    /// Plant parameters (the log's, or perturbed ones in a Monte Carlo).
+    pub params: PlantParams,
+    /// Seed of the sensor noise.
+    pub seed: u64,
+}
+
+impl PlantSetup {
+    /// The plant the log's metadata describes, with the log's seed.
+    pub fn from_recording(rec: &Recording) -> Result<Self> {
+        Ok(Self {
+            params: rec.plant_params()?,
+            seed: rec.seed,
+        })
+    }
+
+    fn build(&self, file: &str) -> Result<PaperSwing> {
+        PaperSwing::new(self.params, self.seed).map_err(|error| ReplayError::Plant {
+            file: file.to_string(),
+            error,
+        })
+    }
+}
+
+/// Checks that `ctl` runs at the log's period (the tick schedule is the log's).
+pub fn check_period(rec: &Recording, ctl: &dyn Controller, label: &str) -> Result<()> {
+    if ctl.period().to_bits() != rec.period.to_bits() {
+        return Err(ReplayError::Unusable {
+            file: rec.file().to_string(),
+            why: format!(
+                "controller `{label}` runs every {} s but the log ticks every {} s: \
+                 closed-loop replay keeps the log's tick schedule, so `t` cannot be changed",
+                ctl.period(),
+                rec.period
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// Runs `ctl` (reset first) against the plant for every tick of the recording.
+pub fn counterfactual(
+    rec: &Recording,
+    setup: &PlantSetup,
+    ctl: &mut dyn Controller,
+) -> Result<Trace> {
+    let mut plant = setup.build(rec.file())?;
+    ctl.reset();
+    let period = rec.period;
+    let p0 = rec.p0;
+    let ticks = rec.ticks();
+    let last = ticks.len().saturating_sub(1);
+    let mut out = Vec::with_capacity(ticks.len());
+    for (k, t) in ticks.iter().enumerate() {
+        let (p, v) = plant.read_sensors(period);
+        let input = TickInput {
+            p,
+            v,
+            p_d: t.p_d - p0,
+        };
+        let o = ctl.tick(&input);
+        let u_sent = if t.overridden {
+            ctl.override_sent(t.u);
+            t.u
+        } else {
+            o.u
+        };
+        out.push(TickRecord {
+            tick: t.tick,
+            t: t.t,
+            input,
+            out: o,
+            u_sent,
+            plant: *plant.state(),
+        });
+        if k < last {
+            plant.advance(u_sent, period);
+        }
+    }
+    if p0 != 0.0 {
+        for (r, t) in out.iter_mut().zip(ticks) {
+            r.input.p += p0;
+            r.input.p_d = t.p_d;
+            r.out.p_hat += p0;
+            r.plant.x_c += p0;
+            r.plant.x_l += p0;
+            r.plant.x_a += p0;
+        }
+    }
+    Ok(Trace {
+        ticks: out,
+        horizon: ctl.horizon(),
+        period,
+    })
+}
+
+/// How well the plant reproduces the recording when fed the recorded commands.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fidelity {
+    /// RMS of simulated minus recorded position [rad].
+    pub pos_rms: f64,
+    /// RMS of simulated minus recorded velocity [rad/s].
+    pub vel_rms: f64,
+    /// Largest absolute position difference [rad].
+    pub pos_max: f64,
+    /// Largest absolute velocity difference [rad/s].
+    pub vel_max: f64,
+    /// Ticks compared (those with finite recorded values).
+    pub ticks: usize,
+}
+
+/// Feeds the recorded commands open loop into the plant and compares the simulated sensor
+/// readings (the same sensor model and noise seed) with the recorded `p`, `v`.
+pub fn fidelity(rec: &Recording, setup: &PlantSetup) -> Result<Fidelity> {
+    let mut plant = setup.build(rec.file())?;
+    let ticks = rec.ticks();
+    let commands: Vec<f64> = ticks[..ticks.len().saturating_sub(1)]
+        .iter()
+        .map(|t| t.u)
+        .collect();
+    let sim = run_open_loop(&mut plant, &commands, rec.period);
+    let (mut sp, mut sv, mut mp, mut mv, mut n) = (0.0, 0.0, 0.0f64, 0.0f64, 0usize);
+    for (t, (_, (p, v))) in ticks.iter().zip(&sim) {
+        if !(t.p.is_finite() && t.v.is_finite()) {
+            continue;
+        }
+        let dp = p + rec.p0 - t.p;
+        let dv = v - t.v;
+        sp += dp * dp;
+        sv += dv * dv;
+        mp = mp.max(dp.abs());
+        mv = mv.max(dv.abs());
+        n += 1;
+    }
+    let rms = |s: f64| {
+        if n > 0 {
+            (s / n as f64).sqrt()
+        } else {
+            f64::NAN
+        }
+    };
+    Ok(Fidelity {
+        pos_rms: rms(sp),
+        vel_rms: rms(sv),
+        pos_max: mp,
+        vel_max: mv,
+        ticks: n,
+    })
+}
+
+/// Metadata key: the log a replay was made from.
+pub const REPLAY_OF_KEY: &str = "replay_of";
+/// Metadata key: how the replay names its variant.
+pub const REPLAY_VARIANT_KEY: &str = "replay_variant";
+
+/// Writes a counterfactual trace as a log in the common format (kind `replay`): every
+/// tick, plant state, set-point change and fault, with the controller identity, the plant
+/// and the seed in the metadata so that the log itself can be scored and replayed. The
+/// file appears only when complete (a `.partial` file is removed on error).
+pub fn write_log(
+    path: &Path,
+    rec: &Recording,
+    identity: &Identity,
+    setup: &PlantSetup,
+    trace: &Trace,
+    label: &str,
+) -> Result<PathBuf> {
+    let plant = PlantInfo {
+        name: PLANT_NAME.to_string(),
+        params: setup.params,
+    };
+    let mut meta = RunMetadata::with_kind(RunKind::Replay);
+    meta.set(
+        keys::CONTROLLER,
+        serde_json::to_string(identity).unwrap_or_default(),
+    );
+    meta.set(
+        keys::PLANT,
+        serde_json::to_string(&plant).unwrap_or_default(),
+    );
+    meta.set(SEED_KEY, setup.seed.to_string());
+    meta.set(REPLAY_OF_KEY, rec.file().to_string());
+    meta.set(REPLAY_VARIANT_KEY, label.to_string());
+    let result = write_inner(path, &meta, rec, trace);
+    if result.is_err() {
+        let _ = std::fs::remove_file(schema::partial_path(path));
+    }
+    result.map_err(|error| ReplayError::Write {
+        path: path.to_path_buf(),
+        error,
+    })
+}
+
+fn write_inner(
+    path: &Path,
+    meta: &RunMetadata,
+    rec: &Recording,
+    trace: &Trace,
+) -> std::result::Result<PathBuf, schema::SchemaError> {
+    let mut w = LogWriter::create(path, meta)?;
+    let mut last_p_d: Option<u64> = None;
+    let mut faults = rec.faults.iter().peekable();
+    for (r, t) in trace.ticks.iter().zip(rec.ticks()) {
+        let ns = runlog::time_ns(r.t);
+        if last_p_d != Some(r.input.p_d.to_bits()) {
+            w.write_setpoint(
+                ns,
+                &pb::Setpoint {
+                    t: r.t,
+                    p_d: r.input.p_d,
+                    source: "replay".into(),
+                },
+            )?;
+            last_p_d = Some(r.input.p_d.to_bits());
+        }
+        let mut msg = runlog::tick_message(r);
+        msg.enabled = t.enabled;
+        msg.overridden = t.overridden;
+        if t.overridden {
+            msg.fault = t.fault;
+        }
+        w.write_tick(ns, &msg)?;
+        w.write_plant_state(ns, &runlog::plant_message(r))?;
+        // The recording's faults (environment events) at their ticks, then the
+        // controller's own on ticks it ran unoverridden.
+        while let Some(f) = faults.next_if(|f| f.tick <= r.tick) {
+            w.write_fault(ns, f)?;
+        }
+        if !t.overridden && r.out.fault != 0 {
+            w.write_fault(
+                ns,
+                &pb::Fault {
+                    t: r.t,
+                    tick: r.tick,
+                    code: r.out.fault,
+                    cause: controller::faults::describe(r.out.fault),
+                    latched: false,
+                },
+            )?;
+        }
+    }
+    let last_ns = trace.ticks.last().map_or(0, |r| runlog::time_ns(r.t));
+    for f in faults {
+        w.write_fault(last_ns, f)?;
+    }
+    w.finish()
+}

@@ -1,0 +1,180 @@
+//! A log loaded for replay: what ran (controller identity and parameters), against what
+//! (the plant its metadata names, the noise seed, the initial position), and the per-tick
+//! inputs replay re-feeds (measured `p`, `v`, set-point, enable, overrides).
+//!
+//! The same code reads logs written by `excavlog sim`, by the recorder and by replay
+//! itself: they share the channels. Everything a replay needs is checked here once, with
+//! errors that name the file and the key or channel, so the replay engines can assume a
+//! consistent recording.
+
+use crate::error::{ReplayError, Result};
+use controller::{Identity, SmcParams};
+use plant::{PlantParams, PLANT_NAME};
+use runlog::{LogRun, PlantInfo};
+use schema::{keys, pb, Log};
+use std::path::Path;
+
+/// A log ready to be replayed.
+#[derive(Debug, Clone)]
+pub struct Recording {
+    /// The log as a scorable run (identity, scenario, plant, ticks, series).
+    pub run: LogRun,
+    /// The parameters of the controller that ran, from its identity.
+    pub base_params: SmcParams,
+    /// The plant the metadata names, if any (closed-loop replay needs it).
+    pub plant: Option<PlantInfo>,
+    /// Seed of the simulated sensor noise (metadata `seed`, else the scenario's, else 0).
+    pub seed: u64,
+    /// Controller period `T` [s].
+    pub period: f64,
+    /// Position of the machine at the first tick [rad]: the plant truth when the log has
+    /// it, else the first measured `p`. Closed-loop replay starts the plant there.
+    pub p0: f64,
+    /// The `/fault` messages of the log (copied into counterfactual logs: a fault is the
+    /// environment's, replayed as an override at the same tick).
+    pub faults: Vec<pb::Fault>,
+    /// Things the user should know (the run does not start at rest, at tick 0...).
+    pub warnings: Vec<String>,
+}
+
+/// The metadata key simulations and replays use for the noise seed.
+pub const SEED_KEY: &str = "seed";
+
+impl Recording {
+    /// Opens and checks a log.
+    pub fn open(path: &Path) -> Result<Self> {
+        let log = Log::open(path).map_err(runlog::RunLogError::from)?;
+        Self::from_log(&log)
+    }
+
+    /// Reads a log held in memory (`name` is used in messages).
+    pub fn from_bytes(bytes: &[u8], name: &str) -> Result<Self> {
+        let log = Log::from_bytes_named(bytes, name).map_err(runlog::RunLogError::from)?;
+        Self::from_log(&log)
+    }
+
+    /// Interprets a log already read.
+    pub fn from_log(log: &Log) -> Result<Self> {
+        let run = LogRun::from_log(log)?;
+        let file = run.file.clone();
+        let unusable = |why: String| ReplayError::Unusable {
+            file: file.clone(),
+            why,
+        };
+        let base_params: SmcParams =
+            serde_json::from_value(run.identity.params.clone()).map_err(|e| {
+                unusable(format!(
+                    "metadata key `{}`: controller parameters do not parse: {e}",
+                    keys::CONTROLLER
+                ))
+            })?;
+        let period = base_params.t;
+        if !(period.is_finite() && period > 0.0) {
+            return Err(unusable(format!(
+                "metadata key `{}`: controller period t = {period} is not positive",
+                keys::CONTROLLER
+            )));
+        }
+        // Ticks must be consecutive: the predictor's state depends on every tick.
+        for w in run.ticks.windows(2) {
+            if w[1].tick != w[0].tick.wrapping_add(1) {
+                return Err(unusable(format!(
+                    "channel `{}` jumps from tick {} to tick {} (messages dropped or \
+                     reordered?): replay needs every tick",
+                    schema::topics::TICK,
+                    w[0].tick,
+                    w[1].tick
+                )));
+            }
+        }
+        let meta = log.metadata();
+        let seed = match meta.get(SEED_KEY) {
+            Some(s) => s.trim().parse::<u64>().map_err(|e| {
+                unusable(format!(
+                    "metadata key `{SEED_KEY}` = `{s}` is not a seed: {e}"
+                ))
+            })?,
+            None => run.scenario.as_ref().map_or(0, |s| s.seed),
+        };
+        let mut warnings = Vec::new();
+        let first = &run.ticks[0];
+        if first.tick != 0 {
+            warnings.push(format!(
+                "the log starts at tick {} (a rotated file?): the controller's state before \
+                 it is unknown, so the first {} ticks of an open-loop replay may differ",
+                first.tick,
+                base_params.horizon().max(1)
+            ));
+        }
+        let p0 = match log.plant_states().first() {
+            Some((_, s)) => s.x_c,
+            None if first.p.is_finite() => first.p,
+            None => 0.0,
+        };
+        let v0 = log.plant_states().first().map_or(first.v, |(_, s)| s.w_c);
+        if v0.is_finite() && v0.abs() > 1e-3 {
+            warnings.push(format!(
+                "the swing moves at the first tick (v = {v0:.4} rad/s): the built-in plant \
+                 starts at rest, so closed-loop replay differs from the start"
+            ));
+        }
+        Ok(Self {
+            base_params,
+            plant: run.plant.clone(),
+            seed,
+            period,
+            p0,
+            faults: log.faults().iter().map(|(_, f)| f.clone()).collect(),
+            warnings,
+            run,
+        })
+    }
+
+    /// The log's name as given.
+    pub fn file(&self) -> &str {
+        &self.run.file
+    }
+
+    /// The identity of the controller that ran.
+    pub fn identity(&self) -> &Identity {
+        &self.run.identity
+    }
+
+    /// The recorded ticks.
+    pub fn ticks(&self) -> &[pb::Tick] {
+        &self.run.ticks
+    }
+
+    /// The plant parameters for closed-loop replay, checking that the plant is one this
+    /// build has.
+    pub fn plant_params(&self) -> Result<PlantParams> {
+        let info = self.plant.as_ref().ok_or_else(|| ReplayError::Unusable {
+            file: self.file().to_string(),
+            why: format!(
+                "metadata key `{}` is missing: closed-loop replay needs the plant that \
+                 models the machine (name and parameters)",
+                keys::PLANT
+            ),
+        })?;
+        if info.name != PLANT_NAME {
+            return Err(ReplayError::Unusable {
+                file: self.file().to_string(),
+                why: format!(
+                    "metadata key `{}` names plant `{}`; this build has only `{PLANT_NAME}`",
+                    keys::PLANT,
+                    info.name
+                ),
+            });
+        }
+        info.params.validate().map_err(|error| ReplayError::Plant {
+            file: self.file().to_string(),
+            error,
+        })?;
+        Ok(info.params)
+    }
+
+    /// Number of overridden ticks (safety layer forced the command).
+    pub fn overridden_ticks(&self) -> usize {
+        self.ticks().iter().filter(|t| t.overridden).count()
+    }
+}

@@ -1,0 +1,200 @@
+//! Scoring of counterfactual runs (SPEC §7) on a common window.
+//!
+//! A variant that reaches the sliding band later than another is scored by `sigma_rms`
+//! over fewer ticks; to compare fairly, the window-dependent scores (`sigma_rms`,
+//! `sigma_max`, `penetration`) of every variant are computed from the baseline's reaching
+//! tick to the end of each set-point segment. The other scores do not depend on the
+//! window; `t_reach` stays the variant's own. Each run is scored with its own `H` and
+//! predictor horizon, on the plant's true `p`, `v`.
+
+use plant::Trace;
+use scores::{segments, SegmentScores, Series, REACH_BAND};
+
+/// Per-tick columns of a run, owned, ready to be scored.
+#[derive(Debug, Clone, Default)]
+pub struct Columns {
+    /// Tick times [s].
+    pub t: Vec<f64>,
+    /// Position [rad].
+    pub p: Vec<f64>,
+    /// Velocity [rad/s].
+    pub v: Vec<f64>,
+    /// Set-point [rad].
+    pub p_d: Vec<f64>,
+    /// Command sent.
+    pub u: Vec<f64>,
+    /// Predicted position [rad].
+    pub p_hat: Vec<f64>,
+    /// Predictor horizon in ticks.
+    pub horizon: usize,
+    /// Switching-surface time constant `H` [s].
+    pub h: f64,
+}
+
+impl Columns {
+    /// The columns of a simulated trace, on the plant's truth (`x_c`, `w_c`), as
+    /// [`runlog::score_trace`] scores it.
+    pub fn from_trace(trace: &Trace, h: f64) -> Self {
+        let n = trace.ticks.len();
+        let mut c = Columns {
+            t: Vec::with_capacity(n),
+            p: Vec::with_capacity(n),
+            v: Vec::with_capacity(n),
+            p_d: Vec::with_capacity(n),
+            u: Vec::with_capacity(n),
+            p_hat: Vec::with_capacity(n),
+            horizon: trace.horizon,
+            h,
+        };
+        for r in &trace.ticks {
+            c.t.push(r.t);
+            c.p.push(r.plant.x_c);
+            c.v.push(r.plant.w_c);
+            c.p_d.push(r.input.p_d);
+            c.u.push(r.u_sent);
+            c.p_hat.push(r.out.p_hat);
+        }
+        c
+    }
+
+    /// The columns as a [`Series`].
+    pub fn series(&self) -> Series<'_> {
+        Series {
+            t: &self.t,
+            p: &self.p,
+            v: &self.v,
+            p_d: &self.p_d,
+            u: &self.u,
+            p_hat: &self.p_hat,
+            horizon: self.horizon,
+            h: self.h,
+        }
+    }
+
+    fn sigma(&self, k: usize, p_d: f64) -> f64 {
+        self.p[k] - p_d + self.h * self.v[k]
+    }
+
+    /// Scores on each segment's own window (plain SPEC §7).
+    pub fn score_own(&self) -> Vec<SegmentScores> {
+        scores::score(&self.series()).unwrap_or_default()
+    }
+
+    /// The reaching tick (index) of every set-point segment, `None` where the band is
+    /// never reached.
+    pub fn reach_ticks(&self) -> Vec<Option<usize>> {
+        segments(&self.p_d)
+            .into_iter()
+            .map(|(a, b)| {
+                let p_d = self.p_d[a];
+                (a..=b).find(|&k| self.sigma(k, p_d).abs() <= REACH_BAND)
+            })
+            .collect()
+    }
+
+    /// Scores with the window-dependent scores computed from `window[i]` (a tick index,
+    /// normally the baseline's reaching tick) to the end of segment `i`; `None` windows
+    /// give `None` scores. Segments beyond `window` keep their own window.
+    pub fn score_in_window(&self, window: &[Option<usize>]) -> Vec<SegmentScores> {
+        let mut own = self.score_own();
+        for ((seg, (a, b)), w) in own.iter_mut().zip(segments(&self.p_d)).zip(window) {
+            let p_d = self.p_d[a];
+            let dir = if p_d == self.p[a] {
+                0.0
+            } else {
+                (p_d - self.p[a]).signum()
+            };
+            match w.filter(|&r| r >= a && r <= b) {
+                Some(r) => {
+                    let (mut sq, mut mx, mut pen) = (0.0, 0.0f64, f64::NEG_INFINITY);
+                    for k in r..=b {
+                        let s = self.sigma(k, p_d);
+                        sq += s * s;
+                        mx = mx.max(s.abs());
+                        pen = pen.max(dir * s);
+                    }
+                    seg.sigma_rms = Some((sq / (b - r + 1) as f64).sqrt());
+                    seg.sigma_max = Some(mx);
+                    seg.penetration = Some(pen);
+                }
+                None => {
+                    seg.sigma_rms = None;
+                    seg.sigma_max = None;
+                    seg.penetration = None;
+                }
+            }
+        }
+        own
+    }
+}
+
+/// `a / b` for two scores, `None` when either is undefined or `b` is 0.
+pub fn ratio(a: Option<f64>, b: Option<f64>) -> Option<f64> {
+    match (a, b) {
+        (Some(a), Some(b)) if b != 0.0 && a.is_finite() && b.is_finite() => Some(a / b),
+        (Some(a), Some(b)) if a == 0.0 && b == 0.0 => Some(1.0),
+        _ => None,
+    }
+}
+
+/// Mean over segments of a score (`None` if any segment lacks it): the single figure
+/// sweeps rank by.
+pub fn mean_over_segments(
+    segs: &[SegmentScores],
+    f: impl Fn(&SegmentScores) -> Option<f64>,
+) -> Option<f64> {
+    if segs.is_empty() {
+        return None;
+    }
+    let mut s = 0.0;
+    for x in segs {
+        s += f(x)?;
+    }
+    Some(s / segs.len() as f64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cols() -> Columns {
+        // Two segments: approach 1.0 then 0.0; sigma with h = 0 is p - p_d.
+        let p = vec![0.0, 0.5, 0.995, 1.0, 1.0, 0.5, 0.004, 0.0];
+        let n = p.len();
+        Columns {
+            t: (0..n).map(|k| k as f64 * 0.01).collect(),
+            v: vec![0.0; n],
+            p_d: vec![1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0],
+            u: vec![0.0; n],
+            p_hat: p.clone(),
+            p,
+            horizon: 0,
+            h: 0.0,
+        }
+    }
+
+    #[test]
+    fn own_window_equals_scores_crate_and_baseline_window_moves() {
+        let c = cols();
+        let own = c.score_own();
+        assert_eq!(c.reach_ticks(), vec![Some(2), Some(6)]);
+        // The own window, given explicitly, changes nothing.
+        assert_eq!(c.score_in_window(&c.reach_ticks()), own);
+        // An earlier window includes the larger errors.
+        let w = c.score_in_window(&[Some(1), Some(5)]);
+        assert!(w[0].sigma_rms.unwrap() > own[0].sigma_rms.unwrap());
+        assert_eq!(w[0].sigma_max, Some(0.5));
+        assert_eq!(w[0].t_reach, own[0].t_reach);
+        let none = c.score_in_window(&[None, Some(6)]);
+        assert_eq!(none[0].sigma_rms, None);
+        assert_eq!(none[1], own[1]);
+    }
+
+    #[test]
+    fn ratios() {
+        assert_eq!(ratio(Some(2.0), Some(4.0)), Some(0.5));
+        assert_eq!(ratio(Some(0.0), Some(0.0)), Some(1.0));
+        assert_eq!(ratio(Some(1.0), Some(0.0)), None);
+        assert_eq!(ratio(None, Some(1.0)), None);
+    }
+}
