@@ -347,6 +347,8 @@ pub struct CiReport {
     pub logs: Vec<LogResult>,
     /// With `--bless`: every expectation that changed.
     pub changes: Vec<String>,
+    /// Whether `--bless` was asked for.
+    pub bless: bool,
     /// Whether the manifest was rewritten.
     pub blessed: bool,
     /// Wall time [s].
@@ -423,7 +425,10 @@ fn compare_value(
                     "{what} {key}: {a} is worse than expected {e} by {d:.3e} (allowed {allowed:.3e}) (regressed)"
                 ));
             } else if -d > allowed {
-                out.push(format!("{what} {key}: {a} is better than expected {e} by {:.3e} (improved; bless to record)", -d));
+                out.push(format!(
+                    "{what} {key}: {a} is better than expected {e} by {:.3e} (improved)",
+                    -d
+                ));
             }
         }
     }
@@ -781,12 +786,12 @@ pub fn run_ci(dir: &Path, opts: &CiOptions) -> Result<CiReport> {
         // Score differences are blessed; divergences and errors remain.
         for r in &mut logs {
             for c in &mut r.cases {
-                if c.name != "open_loop"
-                    && !c.name.starts_with("candidate ")
-                    && c.status == Status::Fail
-                {
+                let blessable = c.name != "open_loop" && !c.name.starts_with("candidate ");
+                if blessable && (c.status == Status::Fail || !c.details.is_empty()) {
                     c.status = Status::Pass;
                     c.summary = "blessed".into();
+                    // What changed is listed once, in `changes`.
+                    c.details.clear();
                 }
             }
             r.cases.retain(|c| c.name != "manifest");
@@ -796,6 +801,7 @@ pub fn run_ci(dir: &Path, opts: &CiOptions) -> Result<CiReport> {
         dir: dir.to_path_buf(),
         logs,
         changes,
+        bless: opts.bless,
         blessed,
         time: t0.elapsed().as_secs_f64(),
     })
@@ -816,6 +822,21 @@ fn describe_changes(out: &mut Vec<String>, old: &Entry, new: &Entry, listed: boo
                 e.len(),
                 a.len()
             ));
+            for y in a {
+                let vals: Vec<String> = y
+                    .fields()
+                    .into_iter()
+                    .map(|(k, v)| {
+                        format!("{k} {}", v.map_or("-".to_string(), |v| format!("{v:.6}")))
+                    })
+                    .collect();
+                out.push(format!(
+                    "{}: {what} seg {}: {}",
+                    new.file,
+                    y.segment,
+                    vals.join(", ")
+                ));
+            }
             continue;
         }
         for (x, y) in e.iter().zip(a) {
@@ -928,11 +949,8 @@ pub fn report_text(r: &CiReport) -> String {
             }
         }
     }
-    if r.blessed || !r.changes.is_empty() {
-        s.push_str(&format!(
-            "--bless: {} expectation(s) changed\n",
-            r.changes.len()
-        ));
+    if r.bless {
+        s.push_str(&format!("--bless: {} change(s)\n", r.changes.len()));
         for c in &r.changes {
             s.push_str(&format!("  {c}\n"));
         }

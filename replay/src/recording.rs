@@ -37,6 +37,11 @@ pub struct Recording {
     pub warnings: Vec<String>,
 }
 
+/// Most plant substeps per controller tick a log may ask for (the reference is 100).
+pub const MAX_SUBSTEPS_PER_TICK: f64 = 100_000.0;
+/// Longest deadtime line, in substeps, a log may ask for (the reference is 3000).
+pub const MAX_DEADTIME_SUBSTEPS: f64 = 10_000_000.0;
+
 /// The metadata key simulations and replays use for the noise seed.
 pub const SEED_KEY: &str = "seed";
 
@@ -170,6 +175,25 @@ impl Recording {
             file: self.file().to_string(),
             error,
         })?;
+        // Bound the work and memory a log can ask for: substeps per tick, and the
+        // deadtime line (one slot per substep of deadtime).
+        let p = &info.params;
+        let substeps = (self.period / p.step).round();
+        let line = (p.td / p.step).round();
+        if !(1.0..=MAX_SUBSTEPS_PER_TICK).contains(&substeps) || line > MAX_DEADTIME_SUBSTEPS {
+            return Err(ReplayError::Unusable {
+                file: self.file().to_string(),
+                why: format!(
+                    "metadata key `{}`: integration step {} s with period {} s and deadtime \
+                     {} s gives {substeps} substeps per tick and a deadtime line of {line} \
+                     substeps (at most {MAX_SUBSTEPS_PER_TICK} and {MAX_DEADTIME_SUBSTEPS})",
+                    keys::PLANT,
+                    p.step,
+                    self.period,
+                    p.td
+                ),
+            });
+        }
         Ok(info.params)
     }
 

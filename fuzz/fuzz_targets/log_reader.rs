@@ -1,0 +1,28 @@
+//! Fuzz target: arbitrary bytes as an excavlog log. The reader must refuse what it cannot
+//! read with an error, and replay must handle whatever it accepts (scores, open-loop
+//! check, closed-loop baseline), never panic. Seed the corpus with `logs/*.mcap`.
+
+#![no_main]
+
+use libfuzzer_sys::fuzz_target;
+use replay::check::check;
+use replay::closed::{counterfactual, PlantSetup};
+use replay::counterfactual::baseline_controller;
+use replay::Recording;
+
+fuzz_target!(|data: &[u8]| {
+    let _ = schema::Log::from_bytes(data);
+    let Ok(rec) = Recording::from_bytes(data, "fuzz-input") else {
+        return;
+    };
+    let _ = rec.run.scores();
+    let Ok(mut ctl) = baseline_controller(&rec) else {
+        return;
+    };
+    let _ = check(&rec, &mut ctl, "ran", 0.0);
+    if rec.ticks().len() <= 2000 {
+        if let Ok(setup) = PlantSetup::from_recording(&rec) {
+            let _ = counterfactual(&rec, &setup, &mut ctl);
+        }
+    }
+});
