@@ -28,6 +28,17 @@ enum Cmd {
     /// counterfactuals on the built-in plant, sweeps, and the golden-log CI gate.
     #[command(subcommand)]
     Replay(replay::cli::ReplayCmd),
+    /// Export logs as a Parquet dataset: one table per kind of data, Hive-partitioned by
+    /// run (`table/run_id=…/part-0.parquet`), plus a `runs` table of metadata and scores.
+    Export(analysis::cli::ExportArgs),
+    /// Show logs in Rerun: save a `.rrd` recording or stream to a spawned viewer.
+    View(analysis::cli::ViewArgs),
+    /// Write a self-contained HTML report with the paper's figure per run, overlays and
+    /// the score table.
+    Report(analysis::cli::ReportArgs),
+    /// Estimate the plant's deadtime from a log (and the Td_hat it suggests), with the
+    /// predictor's realised error.
+    Identify(analysis::cli::IdentifyArgs),
 }
 
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
@@ -35,6 +46,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Cmd::Sim(a) => sim::run_sim(a),
         Cmd::Score(a) => sim::run_score(a),
         Cmd::Replay(c) => replay::cli::run(c),
+        Cmd::Export(a) => analysis::cli::run_export(a),
+        Cmd::View(a) => analysis::cli::run_view(a),
+        Cmd::Report(a) => analysis::cli::run_report(a),
+        Cmd::Identify(a) => analysis::cli::run_identify(a),
     }
 }
 

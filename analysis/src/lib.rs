@@ -1,1 +1,35 @@
-//! analysis (placeholder).
+//! Analysis of excavlog logs: what engineers use to look at runs after the fact.
+//!
+//! Every log the project writes (a simulation, a trial recorded on the machine, a
+//! counterfactual replay) goes through the same code here:
+//!
+//! - [`export`]: Arrow tables of every kind of data, written as a Hive-partitioned Parquet
+//!   dataset (`table/run_id=…/part-0.parquet`) with a `runs` table of metadata and SPEC §7
+//!   scores, for notebooks and SQL engines over a whole campaign.
+//! - [`view`]: a Rerun recording (`.rrd`, or streamed to a spawned viewer) with the series,
+//!   the phase plane and a blueprint, several runs side by side.
+//! - [`report`]: a self-contained HTML page with the paper's figure per run (PNG), overlays
+//!   and the score table.
+//! - [`identify`]: the plant's deadtime estimated from commands and measured velocity, the
+//!   `Td_hat` it suggests, and the predictor's realised error over its horizon.
+//!
+//! Data enters through [`load`] (strict log reading, one error naming the file), is turned
+//! into columns by [`tables`] (with [`dbc`] for CAN signals), and leaves through the four
+//! modules above. [`cli`] holds the clap arguments and the `run_*` entry points that the
+//! `excavlog` binary dispatches to.
+
+#![warn(missing_docs)]
+
+pub mod cli;
+pub mod dbc;
+pub mod error;
+pub mod export;
+pub mod identify;
+pub mod load;
+pub mod plot;
+pub mod report;
+pub mod tables;
+pub mod view;
+
+pub use error::AnalysisError;
+pub use load::LoadedRun;

@@ -1,0 +1,188 @@
+//! Command-line entry points of the analysis subcommands: clap argument structs and one
+//! `run_*` function each, which the `excavlog` binary dispatches to.
+//!
+//! Exit codes (as everywhere in excavlog): 0 success; 2 an error, printed once by the
+//! binary with its causes. `export` keeps going past a log it cannot read (the others are
+//! exported) and still exits 2 naming each bad file; `view`, `report` and `identify`
+//! write nothing when any input is bad.
+
+use crate::export::export_run;
+use crate::identify::{identify, DeadtimeOptions};
+use crate::load::{open_all, LoadedRun};
+use crate::report::report;
+use crate::view::{view, Sink};
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Arguments of `excavlog export`.
+#[derive(Debug, Args)]
+pub struct ExportArgs {
+    /// Logs to export (simulated, recorded or replayed).
+    #[arg(required = true)]
+    pub files: Vec<PathBuf>,
+    /// Output directory of the Parquet dataset (`table/run_id=…/part-0.parquet`).
+    #[arg(long, value_name = "DIR")]
+    pub parquet: PathBuf,
+}
+
+/// Arguments of `excavlog view`.
+#[derive(Debug, Args)]
+pub struct ViewArgs {
+    /// Logs to show, each under its own entity path.
+    #[arg(required = true)]
+    pub files: Vec<PathBuf>,
+    /// Save the recording to this `.rrd` file.
+    #[arg(long, value_name = "OUT.rrd", conflicts_with = "spawn")]
+    pub save: Option<PathBuf>,
+    /// Stream to a Rerun Viewer started from `rerun` on PATH (the default without --save).
+    #[arg(long)]
+    pub spawn: bool,
+}
+
+/// Arguments of `excavlog report`.
+#[derive(Debug, Args)]
+pub struct ReportArgs {
+    /// Logs to report on; several are also overlaid.
+    #[arg(required = true)]
+    pub files: Vec<PathBuf>,
+    /// Output directory (`index.html` and PNG figures).
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+}
+
+/// Arguments of `excavlog identify`.
+#[derive(Debug, Args)]
+pub struct IdentifyArgs {
+    /// The log.
+    pub file: PathBuf,
+    /// Print JSON (keys `td_estimate`, `td_uncertainty`, `td_hat_suggested`, `fit`,
+    /// `predictor`, …).
+    #[arg(long)]
+    pub json: bool,
+    /// Largest deadtime searched [s].
+    #[arg(long, default_value_t = 1.0, value_name = "S")]
+    pub max_delay: f64,
+}
+
+/// Loads every log, or fails naming each one that cannot be read.
+fn load_strict(files: &[PathBuf]) -> Result<Vec<LoadedRun>> {
+    let (runs, errors) = open_all(files);
+    match errors.len() {
+        0 => Ok(runs),
+        1 => Err(errors.into_iter().next().map(anyhow::Error::from).unwrap_or_else(|| anyhow::anyhow!("unreadable log"))),
+        n => {
+            for e in &errors {
+                eprintln!("error: {e}");
+            }
+            bail!("{n} of {} logs cannot be read; nothing written", files.len())
+        }
+    }
+}
+
+/// `excavlog export`.
+pub fn run_export(a: ExportArgs) -> Result<ExitCode> {
+    let (runs, errors) = open_all(&a.files);
+    let mut failed = errors.len();
+    for e in &errors {
+        eprintln!("error: {e}");
+    }
+    let mut rows = Vec::new();
+    for r in &runs {
+        match export_run(r, &a.parquet) {
+            Ok(x) => rows.push(x),
+            Err(e) => {
+                eprintln!("error: {e}");
+                failed += 1;
+            }
+        }
+    }
+    for x in &rows {
+        let counts: Vec<String> = x
+            .files
+            .iter()
+            .filter(|(t, n, _)| *n > 0 || *t == "ticks")
+            .map(|(t, n, _)| format!("{t}={n}"))
+            .collect();
+        println!("{}: {}", x.run_id, counts.join(" "));
+    }
+    if failed > 0 {
+        bail!(
+            "{failed} of {} logs were not exported (see above); {} exported into {}",
+            a.files.len(),
+            rows.len(),
+            a.parquet.display()
+        );
+    }
+    println!("{} runs exported into {}", rows.len(), a.parquet.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `excavlog view`.
+pub fn run_view(a: ViewArgs) -> Result<ExitCode> {
+    let runs = load_strict(&a.files)?;
+    let sink = match a.save {
+        Some(p) => Sink::Save(p),
+        None => Sink::Spawn,
+    };
+    view(&runs, &sink)?;
+    if let Sink::Save(p) = &sink {
+        println!("wrote {}", p.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `excavlog report`.
+pub fn run_report(a: ReportArgs) -> Result<ExitCode> {
+    let runs = load_strict(&a.files)?;
+    let out = report(&runs, &a.out)?;
+    println!(
+        "wrote {} ({} figures)",
+        out.index.display(),
+        out.figures.len()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `excavlog identify`.
+pub fn run_identify(a: IdentifyArgs) -> Result<ExitCode> {
+    if !(a.max_delay.is_finite() && a.max_delay > 0.0) {
+        bail!("--max-delay must be a positive number of seconds, got {}", a.max_delay);
+    }
+    let run = load_strict(std::slice::from_ref(&a.file))?
+        .pop()
+        .context("no log loaded")?;
+    let opts = DeadtimeOptions {
+        tau_max: a.max_delay,
+        ..DeadtimeOptions::default()
+    };
+    let id = identify(&run, &opts)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&id)?);
+    } else {
+        let opt = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.4} s"));
+        println!("{}", id.file);
+        println!(
+            "  deadtime estimate   {:.4} s ± {:.4} s  (searched {:.3}..{:.3} s, R² {:.4})",
+            id.td_estimate, id.td_uncertainty, id.fit.search[0], id.fit.search[1], id.fit.r_squared
+        );
+        println!("  suggested Td_hat    {:.2} s", id.td_hat_suggested);
+        println!("  configured Td_hat   {}", opt(id.td_hat_configured));
+        println!("  plant T_d (sim)     {}", opt(id.plant_td));
+        let p = &id.predictor;
+        let q = |x: f64| p.quantiles.iter().find(|v| v[0] == x).map(|v| v[1]);
+        let e = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.3e}"));
+        println!(
+            "  predictor error over n = {} ticks ({:.2} s): rmse {} rad, median {}, 5% {}, 95% {}, max |e| {}",
+            p.horizon,
+            p.horizon_s,
+            e(p.pred_rmse),
+            e(q(0.5)),
+            e(q(0.05)),
+            e(q(0.95)),
+            e(p.max_abs)
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}

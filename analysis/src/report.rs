@@ -1,0 +1,326 @@
+//! `excavlog report`: a self-contained HTML page and PNG figures for one or more runs.
+//!
+//! `DIR/index.html` needs nothing but itself: the figures are inlined as `data:` URIs, the
+//! style is inline, and a Content-Security-Policy forbids any network access. The same
+//! figures are also written beside it as PNG files (`run-<id>.png`, `overlay.png` when
+//! several runs are given, `predictor.png`) for slides and papers.
+//!
+//! The page holds, in order: the SPEC §7 score table (every run, every set-point segment),
+//! the deadtime identification and the predictor's realised error per run, the overlay
+//! of all runs, and each run's figure (the paper's: angle, velocity, input, `sigma`
+//! against time, and the phase portrait with the switching line) with its metadata.
+//!
+//! A small inline script records script errors into the page (`#page-errors`) and marks
+//! `<body data-status>` once every image has decoded, so a headless browser can check
+//! the page. Every file is written through a temporary file renamed into place,
+//! `index.html` last.
+
+use crate::error::{AnalysisError, Result};
+use crate::identify::{self, DeadtimeOptions, Identification};
+use crate::load::LoadedRun;
+use crate::plot::{self, RunSeries};
+use scores::table;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// What a report wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReportOutput {
+    /// The HTML page.
+    pub index: PathBuf,
+    /// The PNG figures.
+    pub figures: Vec<PathBuf>,
+}
+
+/// Escapes text for HTML.
+pub fn esc(s: &str) -> String {
+    let mut o = String::with_capacity(s.len());
+    for c in s.chars() {
+        match c {
+            '&' => o.push_str("&amp;"),
+            '<' => o.push_str("&lt;"),
+            '>' => o.push_str("&gt;"),
+            '"' => o.push_str("&quot;"),
+            '\'' => o.push_str("&#39;"),
+            c => o.push(c),
+        }
+    }
+    o
+}
+
+/// Standard base64 (RFC 4648, with padding).
+pub fn base64(data: &[u8]) -> String {
+    const A: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let mut o = String::with_capacity(data.len().div_ceil(3) * 4);
+    for ch in data.chunks(3) {
+        let b = [ch[0], *ch.get(1).unwrap_or(&0), *ch.get(2).unwrap_or(&0)];
+        let n = (u32::from(b[0]) << 16) | (u32::from(b[1]) << 8) | u32::from(b[2]);
+        o.push(A[(n >> 18) as usize & 63] as char);
+        o.push(A[(n >> 12) as usize & 63] as char);
+        o.push(if ch.len() > 1 { A[(n >> 6) as usize & 63] as char } else { '=' });
+        o.push(if ch.len() > 2 { A[n as usize & 63] as char } else { '=' });
+    }
+    o
+}
+
+fn write_atomic(path: &Path, data: &[u8]) -> Result<()> {
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
+    let r = std::fs::write(&tmp, data)
+        .map_err(|e| AnalysisError::io(&tmp, "writing", e))
+        .and_then(|()| {
+            std::fs::rename(&tmp, path)
+                .map_err(|e| AnalysisError::io(path, "renaming the finished file into place", e))
+        });
+    if r.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    r
+}
+
+fn series_of<'a>(run: &'a LoadedRun, r: &'a runlog::LogRun, sigma: &'a [f64]) -> RunSeries<'a> {
+    RunSeries {
+        label: &run.run_id,
+        t: &r.t,
+        p: &r.p,
+        p_d: &r.p_d,
+        v: &r.v,
+        u: &r.u,
+        sigma,
+        h: r.h,
+    }
+}
+
+fn num(x: Option<f64>) -> String {
+    table::num(x)
+}
+
+const STYLE: &str = "body{font-family:system-ui,sans-serif;margin:24px;color:#222;max-width:1300px}\
+table{border-collapse:collapse;margin:8px 0 20px}th,td{border:1px solid #ccc;padding:3px 8px;\
+text-align:right;font-variant-numeric:tabular-nums}th{background:#f2f2f2}td.l,th.l{text-align:left}\
+img{max-width:100%;border:1px solid #ddd}code{background:#f4f4f4;padding:0 3px}\
+.warn{color:#a40}details{margin:6px 0 18px}";
+
+const SCRIPT: &str = "window.__errors=[];window.addEventListener('error',function(e){\
+window.__errors.push(String(e.message||e));var d=document.getElementById('page-errors');\
+if(d){d.textContent=window.__errors.join('\\n');}},true);\
+window.addEventListener('load',function(){var imgs=document.images,ok=0;\
+for(var i=0;i<imgs.length;i++){if(imgs[i].complete&&imgs[i].naturalWidth>0){ok++;}}\
+document.body.setAttribute('data-images',imgs.length+'/'+ok);\
+document.body.setAttribute('data-status',window.__errors.length?'errors':'loaded');});";
+
+/// Writes the report of `runs` into `dir`.
+pub fn report(runs: &[LoadedRun], dir: &Path) -> Result<ReportOutput> {
+    std::fs::create_dir_all(dir)
+        .map_err(|e| AnalysisError::io(dir, "creating the report directory", e))?;
+    let mut figures = Vec::new();
+    let mut html = String::with_capacity(1 << 20);
+    let title = if runs.len() == 1 {
+        format!("excavlog report: {}", runs[0].run_id)
+    } else {
+        format!("excavlog report: {} runs", runs.len())
+    };
+    let _ = write!(
+        html,
+        "<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\">\
+<meta http-equiv=\"Content-Security-Policy\" content=\"default-src 'none'; img-src data:; \
+style-src 'unsafe-inline'; script-src 'unsafe-inline'\">\
+<meta name=\"viewport\" content=\"width=device-width,initial-scale=1\">\
+<title>{}</title><style>{STYLE}</style><script>{SCRIPT}</script></head><body>\
+<h1>{}</h1><pre id=\"page-errors\" class=\"warn\"></pre>",
+        esc(&title),
+        esc(&title)
+    );
+    // Runs.
+    html.push_str("<h2>Runs</h2><table><tr><th class=l>run</th><th class=l>file</th><th class=l>kind</th><th class=l>controller</th><th>T [s]</th><th>H [s]</th><th>Td_hat [s]</th><th>plant T_d [s]</th><th>ticks</th></tr>");
+    for r in runs {
+        let s = crate::tables::RunSummary::of(r);
+        let _ = write!(
+            html,
+            "<tr><td class=l>{}</td><td class=l><code>{}</code></td><td class=l>{}</td><td class=l>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+            esc(&r.run_id),
+            esc(&r.file()),
+            esc(s.kind.as_deref().unwrap_or("-")),
+            esc(&match (&s.controller_name, s.controller_version) {
+                (Some(n), Some(v)) => format!("{n}@{v}"),
+                _ => "-".into(),
+            }),
+            num(s.period),
+            num(s.h),
+            num(s.td_hat),
+            num(s.plant_td),
+            s.n_ticks
+        );
+    }
+    html.push_str("</table>");
+    // Scores.
+    html.push_str("<h2>Sliding-accuracy scores (SPEC §7)</h2><table><tr><th class=l>run</th>");
+    for h in scores::SegmentScores::TABLE_HEADERS {
+        let _ = write!(html, "<th>{}</th>", esc(h));
+    }
+    html.push_str("</tr>");
+    for r in runs {
+        if r.scores.is_empty() {
+            let _ = write!(
+                html,
+                "<tr><td class=l>{}</td><td class=l colspan=12 >{}</td></tr>",
+                esc(&r.run_id),
+                esc(r.run_problem.as_deref().unwrap_or("no scores"))
+            );
+        }
+        for s in &r.scores {
+            let _ = write!(html, "<tr><td class=l>{}</td>", esc(&r.run_id));
+            for c in s.table_row() {
+                let _ = write!(html, "<td>{}</td>", esc(&c));
+            }
+            html.push_str("</tr>");
+        }
+    }
+    html.push_str("</table><p>Units: rad, s; <code>sigma_rms</code> is the primary score (lower is better); <code>-</code>: undefined (the run never reached the band).</p>");
+    // Identification and predictor.
+    let idents: Vec<(String, std::result::Result<Identification, String>)> = runs
+        .iter()
+        .map(|r| {
+            (
+                r.run_id.clone(),
+                identify::identify(r, &DeadtimeOptions::default()).map_err(|e| e.to_string()),
+            )
+        })
+        .collect();
+    html.push_str("<h2>Deadtime and predictor</h2><table><tr><th class=l>run</th><th>T_d estimate [s]</th><th>± [s]</th><th>suggested Td_hat [s]</th><th>configured Td_hat [s]</th><th>plant T_d [s]</th><th>R²</th><th>horizon n</th><th>pred_rmse [rad]</th><th>median [rad]</th><th>5% [rad]</th><th>95% [rad]</th><th>max |e| [rad]</th></tr>");
+    for (id, res) in &idents {
+        match res {
+            Ok(i) => {
+                let q = |x: f64| {
+                    i.predictor
+                        .quantiles
+                        .iter()
+                        .find(|p| p[0] == x)
+                        .map(|p| p[1])
+                };
+                let _ = write!(
+                    html,
+                    "<tr><td class=l>{}</td><td>{:.4}</td><td>{:.4}</td><td>{:.2}</td><td>{}</td><td>{}</td><td>{:.4}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+                    esc(id),
+                    i.td_estimate,
+                    i.td_uncertainty,
+                    i.td_hat_suggested,
+                    num(i.td_hat_configured),
+                    num(i.plant_td),
+                    i.fit.r_squared,
+                    i.predictor.horizon,
+                    num(i.predictor.pred_rmse),
+                    num(q(0.5)),
+                    num(q(0.05)),
+                    num(q(0.95)),
+                    num(i.predictor.max_abs),
+                );
+            }
+            Err(e) => {
+                let _ = write!(
+                    html,
+                    "<tr><td class=l>{}</td><td class=l colspan=12>{}</td></tr>",
+                    esc(id),
+                    esc(e)
+                );
+            }
+        }
+    }
+    html.push_str("</table>");
+    let preds: Vec<(&str, &identify::PredictorError)> = idents
+        .iter()
+        .filter_map(|(id, r)| r.as_ref().ok().map(|i| (id.as_str(), &i.predictor)))
+        .take(4)
+        .collect();
+    let mut figure = |html: &mut String, name: &str, png: Vec<u8>, alt: &str| -> Result<()> {
+        let path = dir.join(name);
+        write_atomic(&path, &png)?;
+        figures.push(path);
+        let _ = write!(
+            html,
+            "<p><img alt=\"{}\" src=\"data:image/png;base64,{}\"></p>",
+            esc(alt),
+            base64(&png)
+        );
+        Ok(())
+    };
+    let plot_err = |name: &str, why: String| AnalysisError::Plot {
+        path: dir.join(name),
+        why,
+    };
+    if !preds.is_empty() {
+        let png = plot::predictor_figure(&preds).map_err(|w| plot_err("predictor.png", w))?;
+        figure(&mut html, "predictor.png", png, "predictor error distribution")?;
+    }
+    // Figures.
+    let sigmas: Vec<Vec<f64>> = runs
+        .iter()
+        .map(|r| r.run.as_ref().map(|x| x.ticks.iter().map(|m| m.sigma).collect()).unwrap_or_default())
+        .collect();
+    let series: Vec<RunSeries> = runs
+        .iter()
+        .zip(&sigmas)
+        .filter_map(|(r, s)| r.run.as_ref().map(|x| series_of(r, x, s)))
+        .collect();
+    if series.len() > 1 {
+        html.push_str("<h2>All runs overlaid</h2>");
+        let png = plot::runs_figure(&series, "all runs").map_err(|w| plot_err("overlay.png", w))?;
+        figure(&mut html, "overlay.png", png, "all runs overlaid")?;
+    }
+    for (r, s) in runs.iter().zip(&sigmas) {
+        let _ = write!(html, "<h2>Run {}</h2>", esc(&r.run_id));
+        let Some(x) = &r.run else {
+            let _ = write!(
+                html,
+                "<p class=warn>No figure: {}</p>",
+                esc(r.run_problem.as_deref().unwrap_or("not a controlled run"))
+            );
+            continue;
+        };
+        let name = format!("run-{}.png", r.run_id);
+        let png = plot::runs_figure(&[series_of(r, x, s)], &format!("{} ({})", r.run_id, r.file()))
+            .map_err(|w| plot_err(&name, w))?;
+        figure(&mut html, &name, png, &format!("figure of run {}", r.run_id))?;
+        html.push_str("<details><summary>metadata</summary><table>");
+        for (k, v) in r.log.metadata() {
+            let _ = write!(
+                html,
+                "<tr><th class=l>{}</th><td class=l><code>{}</code></td></tr>",
+                esc(k),
+                esc(v)
+            );
+        }
+        html.push_str("</table></details>");
+    }
+    let _ = write!(
+        html,
+        "<p><small>Generated by excavlog {}.</small></p></body></html>",
+        env!("CARGO_PKG_VERSION")
+    );
+    let index = dir.join("index.html");
+    write_atomic(&index, html.as_bytes())?;
+    Ok(ReportOutput { index, figures })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn base64_matches_rfc4648() {
+        assert_eq!(base64(b""), "");
+        assert_eq!(base64(b"f"), "Zg==");
+        assert_eq!(base64(b"fo"), "Zm8=");
+        assert_eq!(base64(b"foo"), "Zm9v");
+        assert_eq!(base64(b"foobar"), "Zm9vYmFy");
+    }
+
+    #[test]
+    fn escapes_html() {
+        assert_eq!(esc("<a href=\"x\">&'"), "&lt;a href=&quot;x&quot;&gt;&amp;&#39;");
+    }
+}
