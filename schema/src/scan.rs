@@ -331,8 +331,9 @@ impl<'a> Scanner<'a> {
         let first = self.records == 0;
         self.records += 1;
         if first && opcode != op::HEADER {
+            // Lenient: note it and still use the record.
             let e = self.malformed(offset, "the first record is not an MCAP header");
-            return self.skip_or_fail(e);
+            self.skip_or_fail(e)?;
         }
         if opcode == op::CHUNK {
             return self.chunk(offset, data, visitor);
@@ -405,7 +406,8 @@ impl<'a> Scanner<'a> {
         Ok(())
     }
 
-    /// In strict mode returns `e`; in lenient mode notes it and goes on.
+    /// In strict mode returns `e`; in lenient mode notes it (the caller skips what it is
+    /// about, unless it says otherwise) and goes on.
     fn skip_or_fail(&mut self, e: SchemaError) -> Result<(), SchemaError> {
         if self.strict() {
             Err(e)
