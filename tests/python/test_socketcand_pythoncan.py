@@ -50,6 +50,9 @@ def server():
         ready, _, _ = select.select([proc.stdout], [], [], START_TIMEOUT_S)
         assert ready, "socketcand_echo did not start"
         line = proc.stdout.readline().strip()
+        if not line:
+            rc = proc.wait(timeout=60)
+            pytest.fail(f"socketcand_echo exited with status {rc} before listening (build error? see stderr)")
         assert line.startswith("LISTENING "), f"unexpected first line {line!r}"
         host, port = line.split()[1].rsplit(":", 1)
         yield host, int(port)
