@@ -19,7 +19,7 @@
 //! - **Layout**: chunked, zstd-compressed, indexed; header `library` = `excavlog <version>`,
 //!   empty profile. See [`writer`] for chunking and durability.
 //!
-//! Write with [`LogWriter`], read with [`Log`], repair a cut file with [`recover`].
+//! Write with [`LogWriter`], read with [`Log`], repair a cut file with [`recover()`].
 //!
 //! # Versioning
 //!

@@ -5,7 +5,7 @@
 //! build understands, and declare each channel of the format with its protobuf schema. A
 //! file that fails any of this is refused with a [`SchemaError`] naming the file and the
 //! problem; no input makes it panic. A log cut short by a crash is read with
-//! [`Log::open_lenient`] (or repaired once with [`crate::recover`]).
+//! [`Log::open_lenient`] (or repaired once with [`crate::recover()`]).
 //!
 //! Channels this build does not know (added by a newer writer of the same schema version)
 //! are listed by [`Log::topics`] and otherwise ignored, as are protobuf fields it does not
@@ -35,9 +35,9 @@ pub struct LogAttachment {
     pub name: String,
     /// Media type, e.g. `application/toml`.
     pub media_type: String,
-    /// Log time it was attached at [ns].
+    /// Log time it was attached at, in ns.
     pub log_time: u64,
-    /// Creation time [ns].
+    /// Creation time, in ns.
     pub create_time: u64,
     /// Content.
     pub data: Vec<u8>,
@@ -101,7 +101,7 @@ impl Log {
     }
 
     /// Reads what can be read of a damaged log, e.g. one whose writer was killed: every
-    /// complete chunk is kept (as [`crate::recover`] would keep it), and the report says
+    /// complete chunk is kept (as [`crate::recover()`] would keep it), and the report says
     /// what was lost. The metadata must still be readable and of a known schema version.
     pub fn open_lenient(path: &Path) -> Result<(Log, RecoverReport), SchemaError> {
         let bytes = std::fs::read(path).map_err(|e| SchemaError::io(path, "reading the log", e))?;
@@ -139,7 +139,7 @@ impl Log {
     }
 
     /// Every metadata record of the file, `(name, entries)`, in file order (the `excavlog`
-    /// one included; [`crate::recover`] adds one named `excavlog.recovery`).
+    /// one included; [`crate::recover()`] adds one named `excavlog.recovery`).
     pub fn metadata_records(&self) -> &[(String, BTreeMap<String, String>)] {
         &self.metadata_records
     }

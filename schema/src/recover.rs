@@ -1,4 +1,4 @@
-//! [`recover`]: rebuilds a valid, indexed log from a damaged one, typically a
+//! [`recover()`]: rebuilds a valid, indexed log from a damaged one, typically a
 //! `.mcap.partial` left by a writer that was killed or lost power.
 //!
 //! The input is read record by record from the start, without its summary or footer (a
@@ -26,14 +26,14 @@ use crate::{
     writer::{partial_path, WriterOptions},
 };
 
-/// Name of the metadata record that [`recover`] adds to its output.
+/// Name of the metadata record that [`recover()`] adds to its output.
 pub const RECOVERY_METADATA_NAME: &str = "excavlog.recovery";
 
-/// What [`recover`] kept and lost.
+/// What [`recover()`] kept and lost.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 #[non_exhaustive]
 pub struct RecoverReport {
-    /// Size of the input [bytes].
+    /// Size of the input, in bytes.
     pub input_bytes: u64,
     /// Bytes at the start of the input read as whole records (all of it for a complete file).
     pub bytes_kept: u64,

@@ -1,5 +1,5 @@
 //! The one pass over an MCAP file that both the strict reader ([`crate::Log`]) and
-//! [`crate::recover`] use.
+//! [`crate::recover()`] use.
 //!
 //! It walks the file's records in order with the MCAP crate's sans-I/O linear reader,
 //! decodes each chunk on its own (CRC checked before any record of it is used), tracks the

@@ -7,7 +7,7 @@
 //!
 //! Durability: a chunk is written out whole when it is closed (the writer never seeks back
 //! into a half-written chunk), so a file cut at any byte holds every chunk closed before the
-//! cut, and [`crate::recover`] gets them back. A chunk is closed when its uncompressed size
+//! cut, and [`crate::recover()`] gets them back. A chunk is closed when its uncompressed size
 //! reaches [`WriterOptions::chunk_size`], when a message comes [`WriterOptions::max_chunk_span`]
 //! or more of log time after the chunk's first message, on [`LogWriter::flush_chunk`], and
 //! by [`LogWriter::flush_if_due`]. With [`WriterOptions::sync_on_flush`] every closed chunk
