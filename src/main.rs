@@ -24,6 +24,17 @@ enum Cmd {
     Sim(sim::SimArgs),
     /// Print the sliding-accuracy scores (SPEC §7) of logs.
     Score(sim::ScoreArgs),
+    /// Run the controller live on a CAN bus (the simulated machine, socketcand or
+    /// SocketCAN) and record every frame, tick and fault to MCAP.
+    Record(recorder::cli::RecordArgs),
+    /// Serve the simulated machine (the reference plant behind CAN frames) over socketcand.
+    Machine(recorder::cli::MachineArgs),
+    /// Rebuild a valid, indexed log from a truncated one and say what was lost.
+    Recover(recorder::cli::RecoverArgs),
+    /// Import a `candump -L` log as an MCAP file of CAN frames.
+    ImportCandump(recorder::cli::ImportCandumpArgs),
+    /// Export the CAN frames of a log as a `candump -L` file.
+    ExportCandump(recorder::cli::ExportCandumpArgs),
     /// Replay logs through controller versions: open-loop check, closed-loop
     /// counterfactuals on the built-in plant, sweeps, and the golden-log CI gate.
     #[command(subcommand)]
@@ -45,6 +56,11 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.cmd {
         Cmd::Sim(a) => sim::run_sim(a),
         Cmd::Score(a) => sim::run_score(a),
+        Cmd::Record(a) => recorder::cli::run_record(a),
+        Cmd::Machine(a) => recorder::cli::run_machine(a),
+        Cmd::Recover(a) => recorder::cli::run_recover(a),
+        Cmd::ImportCandump(a) => recorder::cli::run_import_candump(a),
+        Cmd::ExportCandump(a) => recorder::cli::run_export_candump(a),
         Cmd::Replay(c) => replay::cli::run(c),
         Cmd::Export(a) => analysis::cli::run_export(a),
         Cmd::View(a) => analysis::cli::run_view(a),

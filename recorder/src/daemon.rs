@@ -155,7 +155,8 @@ pub struct RecordOptions {
     pub bus_name: String,
     /// Test hook: the disk fails after this many bytes.
     pub fail_after_bytes: Option<u64>,
-    /// First deadline [ns of loop time] (virtual time: the offset to the machine's gyro).
+    /// Offset of the first tick after the loop starts [ns] (virtual time: the offset to
+    /// the machine's gyro frames).
     pub first_deadline_ns: u64,
 }
 
@@ -276,11 +277,12 @@ pub fn record(
     let mut spool_counter = RollingCounter::new(codecs.spool.counter_bits());
     let yaw_sig = codecs.gyro.yaw_rate_signal().clone();
     let na_raw = -(1i128 << (yaw_sig.size() - 1));
-    let end_ns = opts
-        .duration
-        .map(|d| opts.first_deadline_ns + (d * 1e9) as u64);
+    // The first tick comes one offset after the loop starts (real time: after the files
+    // are open), so it has the frames of that interval.
+    let start_ns = link.now_ns() + opts.first_deadline_ns;
+    let end_ns = opts.duration.map(|d| start_ns + (d * 1e9) as u64);
 
-    let mut deadline = opts.first_deadline_ns;
+    let mut deadline = start_ns;
     let mut p = 0.0f64;
     let mut p_hold: Option<f64> = None;
     let mut last_p_d: Option<f64> = None;

@@ -20,6 +20,7 @@
 
 pub mod bus;
 pub mod candump;
+pub mod cli;
 pub mod daemon;
 pub mod dbc;
 pub mod frame;

@@ -313,7 +313,9 @@ impl Writer {
 
     fn fail(&mut self, what: String) {
         if let Some(f) = self.file.take() {
-            self.report.partial_files.push(f.partial);
+            if !self.report.partial_files.contains(&f.partial) {
+                self.report.partial_files.push(f.partial);
+            }
         }
         if self.report.errors.len() < 8 {
             self.report.errors.push(what);
@@ -374,7 +376,7 @@ impl Writer {
             }
             Err(e) => {
                 self.counters.dropped_io.fetch_add(1, Ordering::Relaxed);
-                self.fail(e.to_string());
+                self.fail(chain(&e));
             }
         }
     }
@@ -382,7 +384,7 @@ impl Writer {
     fn idle(&mut self, now_log_ns: u64) {
         if let Some(f) = self.file.as_mut() {
             if let Err(e) = f.writer.flush_if_due(now_log_ns) {
-                self.fail(e.to_string());
+                self.fail(chain(&e));
             }
         }
     }
@@ -390,7 +392,7 @@ impl Writer {
 
 fn finish_file(writer: Sink, partial: &Path, path: &Path) -> Result<u64, String> {
     let bytes = writer.bytes_written();
-    let buf = writer.finish_into_inner().map_err(|e| e.to_string())?;
+    let buf = writer.finish_into_inner().map_err(|e| chain(&e))?;
     let inner = buf
         .into_inner()
         .map_err(|e| format!("{}: flushing: {}", partial.display(), e.error()))?;
@@ -400,6 +402,21 @@ fn finish_file(writer: Sink, partial: &Path, path: &Path) -> Result<u64, String>
         .map_err(|e| format!("{}: syncing: {e}", partial.display()))?;
     std::fs::rename(partial, path).map_err(|e| format!("{}: renaming: {e}", path.display()))?;
     Ok(bytes)
+}
+
+/// An error with its chain of causes, `a: b: c`.
+fn chain(e: &dyn std::error::Error) -> String {
+    let mut s = e.to_string();
+    let mut src = e.source();
+    while let Some(c) = src {
+        let t = c.to_string();
+        if !s.contains(&t) {
+            s.push_str(": ");
+            s.push_str(&t);
+        }
+        src = c.source();
+    }
+    s
 }
 
 fn write_record(w: &mut Sink, s: &Stamped) -> Result<(), schema::SchemaError> {

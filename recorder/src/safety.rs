@@ -211,13 +211,17 @@ impl Safety {
 
     /// The decision for the tick at `now_ns` (after this tick's frames were fed).
     pub fn evaluate(&mut self, now_ns: u64) -> Verdict {
-        let age = self
-            .last_gyro_ns
-            .map_or(u64::MAX, |t| now_ns.saturating_sub(t));
-        if age > self.cfg.stale_periods * self.cfg.period_ns
-            && self.latched & faults::STALE_SENSOR == 0
-        {
-            self.raise(Cause::Stale { age_ns: age });
+        // Staleness is judged once the gyro has spoken (before that nothing is allowed
+        // anyway); an enabled loop that never heard the gyro is stale at once.
+        if self.last_gyro_ns.is_some() || self.enabled {
+            let age = self
+                .last_gyro_ns
+                .map_or(u64::MAX, |t| now_ns.saturating_sub(t));
+            if age > self.cfg.stale_periods * self.cfg.period_ns
+                && self.latched & faults::STALE_SENSOR == 0
+            {
+                self.raise(Cause::Stale { age_ns: age });
+            }
         }
         let fault = if self.latched != 0 {
             self.latched | faults::LATCHED
@@ -225,7 +229,7 @@ impl Safety {
             0
         };
         Verdict {
-            allow: self.enabled && self.latched == 0,
+            allow: self.enabled && self.latched == 0 && self.last_gyro_ns.is_some(),
             fault,
             enabled: self.enabled,
         }

@@ -42,3 +42,159 @@ fn virtual_trial_matches_the_simulation() {
     assert!((seg.u_tv - reference.u_tv).abs() / reference.u_tv < 0.05);
     assert!(seg.final_error < 0.5f64.to_radians());
 }
+
+/// Records the example trial with one injected fault; returns the log.
+fn record_with(injection: &str, duration: f64) -> (schema::Log, tempfile::TempDir) {
+    let mut trial = LoadedTrial::example().unwrap();
+    trial.injections = vec![recorder::machine::Injection::parse(injection).unwrap()];
+    let dir = tempfile::tempdir().unwrap();
+    let (summary, _) = record_virtual(&trial, &opts(dir.path(), duration)).unwrap();
+    let log = schema::Log::open(&summary.writer.files[0]).unwrap();
+    (log, dir)
+}
+
+#[test]
+fn injected_faults_zero_the_command_on_the_same_tick_and_are_logged() {
+    use controller::faults as f;
+    // (injection, fault bit, tick that must see it, latched until re-enable)
+    let cases = [
+        ("bad-crc@3.0", f::BAD_CRC, 300, true),
+        ("nan@3.0", f::NON_FINITE_INPUT, 300, true),
+        ("counter-jump@3.0", f::COUNTER_JUMP, 300, true),
+        // Last gyro frame at 2.99 s, seen at tick 299 (2.992 s): older than 2 periods at
+        // tick 301 (3.012 s).
+        ("gyro-dropout@3.0:0.1", f::STALE_SENSOR, 301, true),
+        ("operator-release@3.0:0.5", f::OPERATOR_RELEASE, 300, false),
+    ];
+    for (inj, bit, tick, latched) in cases {
+        let (log, _dir) = record_with(inj, 5.0);
+        let ticks: Vec<&schema::pb::Tick> = log.ticks().iter().map(|(_, t)| t).collect();
+        let at = ticks[tick];
+        assert_eq!(at.tick, tick as u64);
+        let before = ticks[tick - 1];
+        assert!(
+            before.u != 0.0 && !before.overridden && before.fault == 0,
+            "{inj}: tick before {before:?}"
+        );
+        assert_eq!(at.u, 0.0, "{inj}");
+        assert!(at.overridden, "{inj}");
+        if bit != f::OPERATOR_RELEASE {
+            assert_ne!(at.fault & bit, 0, "{inj}: fault bits {:#x}", at.fault);
+        } else {
+            assert!(!at.enabled, "{inj}");
+        }
+        // The fault is in the log with its cause, on that tick.
+        let fault = log
+            .faults()
+            .iter()
+            .map(|(_, f)| f)
+            .find(|f| f.code & bit != 0)
+            .unwrap_or_else(|| panic!("{inj}: no fault record"));
+        assert_eq!(fault.tick, tick as u64, "{inj}: {fault:?}");
+        assert!(!fault.cause.is_empty());
+        // The spool command on the bus is 0 with the enable bit clear on that tick.
+        if latched {
+            assert!(
+                ticks[tick..].iter().all(|t| t.u == 0.0),
+                "{inj}: not latched"
+            );
+        } else {
+            // Re-enabled by the operator after the release: u moves again.
+            assert!(
+                ticks[360..].iter().any(|t| t.u != 0.0),
+                "{inj}: never re-enabled"
+            );
+            assert_eq!(
+                log.operator_events()
+                    .iter()
+                    .filter(|(_, e)| e.what == "enable")
+                    .count(),
+                2
+            );
+        }
+        // Every command ever sent is finite and within [-1, 1].
+        assert!(ticks.iter().all(|t| t.u.is_finite() && t.u.abs() <= 1.0));
+    }
+}
+
+#[test]
+fn zero_until_the_operator_enables() {
+    let (log, _dir) = record_with("bad-crc@100", 1.0);
+    let ticks: Vec<&schema::pb::Tick> = log.ticks().iter().map(|(_, t)| t).collect();
+    // The simulated operator enables at 0.5 s: seen at tick 50 (0.502 s).
+    assert!(ticks[..50]
+        .iter()
+        .all(|t| t.u == 0.0 && t.overridden && !t.enabled));
+    assert!(ticks[50].enabled && ticks[50].u > 0.0);
+}
+
+#[test]
+fn sends_only_allowed_ids_and_nothing_when_listen_only() {
+    let trial = LoadedTrial::example().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let (s, _) = record_virtual(&trial, &opts(dir.path(), 1.0)).unwrap();
+    let log = schema::Log::open(&s.writer.files[0]).unwrap();
+    assert!(!log.can_tx().is_empty());
+    assert!(log
+        .can_tx()
+        .iter()
+        .all(|(_, f)| f.id == 0x200 || f.id == 0x7A0));
+    assert!(!log.can_rx().is_empty());
+
+    // An allow-list without the heartbeat: the heartbeat is refused, not sent.
+    let mut t2 = trial.clone();
+    t2.config.allowed_tx = Some(vec![0x200]);
+    let dir2 = tempfile::tempdir().unwrap();
+    let (s2, _) = record_virtual(&t2, &opts(dir2.path(), 1.0)).unwrap();
+    assert!(s2.refused_tx > 0);
+    let log2 = schema::Log::open(&s2.writer.files[0]).unwrap();
+    assert!(log2.can_tx().iter().all(|(_, f)| f.id == 0x200));
+
+    let dir3 = tempfile::tempdir().unwrap();
+    let mut o = opts(dir3.path(), 1.0);
+    o.listen_only = true;
+    let (s3, machine) = record_virtual(&trial, &o).unwrap();
+    assert_eq!(s3.frames_tx, 0);
+    assert_eq!(machine.command_counts(), (0, 0));
+    let log3 = schema::Log::open(&s3.writer.files[0]).unwrap();
+    assert!(log3.can_tx().is_empty());
+    assert_eq!(log3.ticks().len(), 101);
+}
+
+#[test]
+fn a_failing_disk_keeps_the_loop_running_and_counts_drops() {
+    let trial = LoadedTrial::example().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let mut o = opts(dir.path(), 5.0);
+    o.fail_after_bytes = Some(60_000);
+    let (s, machine) = record_virtual(&trial, &o).unwrap();
+    // Every tick ran and the machine was controlled to the end.
+    assert_eq!(s.ticks, 501);
+    assert!(machine.state().x_c > 0.3, "{:?}", machine.state());
+    assert!(s.dropped > 300, "dropped {}", s.dropped);
+    assert!(!s.writer.errors.is_empty());
+    assert!(
+        s.writer.errors[0].contains("injected write error"),
+        "{:?}",
+        s.writer.errors
+    );
+    // What was written before the failure is recoverable from the partial file.
+    assert!(!s.writer.partial_files.is_empty());
+    let out = dir.path().join("recovered.mcap");
+    let report = schema::recover(&s.writer.partial_files[0], &out).unwrap();
+    assert!(report.messages > 0);
+    assert!(!schema::Log::open(&out).unwrap().ticks().is_empty());
+}
+
+#[test]
+fn virtual_recordings_are_reproducible() {
+    let trial = LoadedTrial::example().unwrap();
+    let d1 = tempfile::tempdir().unwrap();
+    let d2 = tempfile::tempdir().unwrap();
+    let (a, _) = record_virtual(&trial, &opts(d1.path(), 2.0)).unwrap();
+    let (b, _) = record_virtual(&trial, &opts(d2.path(), 2.0)).unwrap();
+    let la = schema::Log::open(&a.writer.files[0]).unwrap();
+    let lb = schema::Log::open(&b.writer.files[0]).unwrap();
+    assert_eq!(la.ticks(), lb.ticks());
+    assert_eq!(la.can_rx(), lb.can_rx());
+}

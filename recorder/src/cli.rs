@@ -1,0 +1,499 @@
+//! The recorder's commands: `excavlog record`, `excavlog machine`, `excavlog recover`,
+//! `excavlog import-candump` and `excavlog export-candump`.
+
+use crate::bus::{Bus, BusUrl};
+use crate::daemon::{self, RealLink, RecordOptions, RecordSummary};
+use crate::frame::Frame;
+use crate::hub::{Hub, HubConfig};
+use crate::logging::Counters;
+use crate::machine::{self, Injection, SimMachine};
+use crate::trial::LoadedTrial;
+use anyhow::{anyhow, bail, Context, Result};
+use clap::Args;
+use schema::{pb, LogWriter, RunKind, RunMetadata};
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Set by SIGINT/SIGTERM.
+static STOP: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_: libc::c_int) {
+    STOP.store(true, Ordering::SeqCst);
+}
+
+/// Makes SIGINT and SIGTERM set [`STOP`] so the loop finishes its file.
+fn install_signal_handlers() {
+    let handler: extern "C" fn(libc::c_int) = on_signal;
+    for sig in [libc::SIGINT, libc::SIGTERM] {
+        // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+        unsafe {
+            libc::signal(sig, handler as libc::sighandler_t);
+        }
+    }
+}
+
+/// Arguments of `excavlog record`.
+#[derive(Debug, Args)]
+pub struct RecordArgs {
+    /// The bus: `sim` (the simulated machine in process), `socketcand://HOST:PORT/CHANNEL`
+    /// or `socketcan://IFACE`.
+    #[arg(long, default_value = "sim")]
+    bus: String,
+    /// Trial configuration (TOML); default: the shipped example trial for the simulated
+    /// machine (the paper's scenario, Setting B).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Output directory for the MCAP files.
+    #[arg(long)]
+    out: PathBuf,
+    /// Record without transmitting anything.
+    #[arg(long)]
+    listen_only: bool,
+    /// Stop after this many seconds (default: at SIGINT/SIGTERM).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// With `--bus sim`: run in virtual time, as fast as the CPU allows (deterministic).
+    #[arg(long)]
+    fast: bool,
+    /// With `--bus sim`: inject a fault into the simulated machine, KIND@T[:DURATION]
+    /// (gyro-dropout, bad-crc, nan, counter-jump, operator-release). Repeatable.
+    #[arg(long = "inject", value_name = "KIND@T[:D]")]
+    inject: Vec<String>,
+    /// Test hook: make the disk fail after this many bytes.
+    #[arg(long, hide = true)]
+    inject_write_errors_after: Option<u64>,
+}
+
+/// Arguments of `excavlog machine`.
+#[derive(Debug, Args)]
+#[command(allow_negative_numbers = true)]
+pub struct MachineArgs {
+    /// Address to serve socketcand on.
+    #[arg(long, default_value = "127.0.0.1:29536")]
+    listen: String,
+    /// Trial configuration whose `[model]` and `[sim]` describe the machine (default: the
+    /// shipped example trial).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Pose of the front attachment: extended or flexed.
+    #[arg(long, value_parser = plant::Pose::parse)]
+    pose: Option<plant::Pose>,
+    /// The plant's valve deadtime [s].
+    #[arg(long = "plant-td")]
+    plant_td: Option<f64>,
+    /// Operator set-point [degrees].
+    #[arg(long = "pd-deg")]
+    pd_deg: Option<f64>,
+    /// Gyro noise standard deviation [rad/s].
+    #[arg(long)]
+    gyro_noise: Option<f64>,
+    /// Gyro bias [rad/s].
+    #[arg(long)]
+    gyro_bias: Option<f64>,
+    /// External torque on the cab [N m].
+    #[arg(long)]
+    external_torque: Option<f64>,
+    /// Seed of the gyro noise.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// When the simulated operator enables [s].
+    #[arg(long)]
+    enable_at: Option<f64>,
+    /// Inject a fault, KIND@T[:DURATION]. Repeatable.
+    #[arg(long = "inject", value_name = "KIND@T[:D]")]
+    inject: Vec<String>,
+    /// Stop after this many seconds (default: at SIGINT/SIGTERM).
+    #[arg(long)]
+    duration: Option<f64>,
+}
+
+/// Arguments of `excavlog recover`.
+#[derive(Debug, Args)]
+pub struct RecoverArgs {
+    /// A truncated log (e.g. `*.mcap.partial` left by a power cut or a kill).
+    input: PathBuf,
+    /// Where to write the rebuilt, indexed log.
+    output: PathBuf,
+}
+
+/// Arguments of `excavlog import-candump`.
+#[derive(Debug, Args)]
+pub struct ImportCandumpArgs {
+    /// A `candump -L` log.
+    input: PathBuf,
+    /// The MCAP file to write.
+    output: PathBuf,
+    /// DBC file to attach (default: the built-in trial machine's).
+    #[arg(long)]
+    dbc: Option<PathBuf>,
+}
+
+/// Arguments of `excavlog export-candump`.
+#[derive(Debug, Args)]
+pub struct ExportCandumpArgs {
+    /// A log.
+    input: PathBuf,
+    /// The `candump -L` file to write.
+    output: PathBuf,
+    /// Interface name written on each line.
+    #[arg(long, default_value = "can0")]
+    iface: String,
+}
+
+fn load_trial(config: &Option<PathBuf>) -> Result<LoadedTrial> {
+    match config {
+        Some(p) => LoadedTrial::from_file(p).map_err(|e| anyhow!(e)),
+        None => LoadedTrial::example().map_err(|e| anyhow!(e)),
+    }
+}
+
+/// Checks that `dir` exists or can be made, and is writable, before anything starts.
+fn check_out_dir(dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("output directory {} cannot be created", dir.display()))?;
+    let probe = dir.join(".excavlog-write-test");
+    std::fs::write(&probe, b"")
+        .with_context(|| format!("output directory {} is not writable", dir.display()))?;
+    let _ = std::fs::remove_file(probe);
+    Ok(())
+}
+
+fn status_line(c: &Counters, depth: usize, dir: &Path, tty: bool) {
+    let l = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
+    let line = format!(
+        "ticks {}  frames rx {} tx {}  drops {}  faults {}  lateness {:.2}/{:.2} ms  misses {}  queue {}  file {:.1} MB  ({})",
+        l(&c.ticks),
+        l(&c.frames_rx),
+        l(&c.frames_tx),
+        c.dropped(),
+        l(&c.faults),
+        l(&c.lateness_last_ns) as f64 * 1e-6,
+        l(&c.lateness_max_ns) as f64 * 1e-6,
+        l(&c.deadline_misses),
+        depth,
+        l(&c.bytes) as f64 / 1e6,
+        dir.display()
+    );
+    let mut err = std::io::stderr().lock();
+    if tty {
+        let _ = write!(err, "\r\x1b[2K{line}");
+    } else {
+        let _ = writeln!(err, "{line}");
+    }
+}
+
+fn print_summary(s: &RecordSummary) {
+    eprintln!();
+    for w in &s.warnings {
+        eprintln!("warning: {w}");
+    }
+    println!(
+        "recorded {} ticks, {} frames received, {} sent, {} faults, {} records dropped, \
+         {} deadline misses, max lateness {:.3} ms",
+        s.ticks,
+        s.frames_rx,
+        s.frames_tx,
+        s.faults,
+        s.dropped,
+        s.deadline_misses,
+        s.lateness_max * 1e3
+    );
+    if s.refused_tx > 0 {
+        println!("{} frames refused by the allow-list", s.refused_tx);
+    }
+    for f in &s.writer.files {
+        println!("wrote {}", f.display());
+    }
+    for f in &s.writer.partial_files {
+        println!(
+            "left {} after a disk error: `excavlog recover` rebuilds what it holds",
+            f.display()
+        );
+    }
+    for e in &s.writer.errors {
+        eprintln!("disk error: {e}");
+    }
+}
+
+/// `excavlog record`.
+pub fn run_record(a: RecordArgs) -> Result<ExitCode> {
+    let mut trial = load_trial(&a.config)?;
+    for i in &a.inject {
+        trial
+            .injections
+            .push(Injection::parse(i).map_err(|e| anyhow!(e))?);
+    }
+    if let Some(d) = a.duration {
+        if !(d.is_finite() && d > 0.0) {
+            bail!("--duration {d}: must be a time > 0");
+        }
+    }
+    check_out_dir(&a.out)?;
+    install_signal_handlers();
+    let opts = RecordOptions {
+        out_dir: a.out.clone(),
+        listen_only: a.listen_only,
+        duration: a.duration,
+        bus_name: a.bus.clone(),
+        fail_after_bytes: a.inject_write_errors_after,
+        first_deadline_ns: 10_000_000,
+    };
+    let tty = std::io::stderr().is_terminal();
+    let counters = Arc::new(Counters::default());
+    let dir = a.out.clone();
+    let mut last_print = 0u64;
+    let on_status = |c: &Counters, depth: usize| {
+        let ticks = c.ticks.load(Ordering::Relaxed);
+        if ticks >= last_print + 50 {
+            last_print = ticks;
+            status_line(c, depth, &dir, tty);
+        }
+    };
+    let summary = if a.bus == "sim" {
+        if a.fast {
+            if a.duration.is_none() {
+                bail!("--fast needs --duration (virtual time never meets a signal)");
+            }
+            daemon::record_virtual(&trial, &opts)
+                .map_err(|e| anyhow!(e))?
+                .0
+        } else {
+            let machine = SimMachine::new(daemon::machine_config(&trial), &trial.dbc, &trial.roles)
+                .map_err(|e| anyhow!(e))?;
+            let hub = Hub::new(HubConfig::default());
+            let mut machine_ep = hub.endpoint();
+            let rec_ep = hub.endpoint();
+            let machine_stop = Arc::new(AtomicBool::new(false));
+            let ms = machine_stop.clone();
+            let th = std::thread::Builder::new()
+                .name("excavlog-sim-machine".into())
+                .spawn(move || machine::run_realtime(machine, &mut machine_ep, &ms, None))
+                .context("starting the simulated machine")?;
+            let mut link = RealLink::new(rec_ep);
+            let r = daemon::record(&trial, &mut link, &opts, &STOP, counters.clone(), on_status);
+            machine_stop.store(true, Ordering::SeqCst);
+            let _ = th.join();
+            r.map_err(|e| anyhow!(e))?
+        }
+    } else {
+        if a.fast || !a.inject.is_empty() {
+            bail!("--fast and --inject only apply to --bus sim");
+        }
+        let url = BusUrl::parse(&a.bus).with_context(|| format!("--bus {}", a.bus))?;
+        let bus: Box<dyn Bus> = url
+            .open()
+            .with_context(|| format!("cannot open the bus {url}"))?;
+        let mut link = RealLink::new(bus);
+        daemon::record(&trial, &mut link, &opts, &STOP, counters.clone(), on_status)
+            .map_err(|e| anyhow!(e))?
+    };
+    print_summary(&summary);
+    if summary.writer.files.is_empty() {
+        bail!("no log file was completed in {}", a.out.display());
+    }
+    Ok(if summary.writer.partial_files.is_empty() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(2)
+    })
+}
+
+/// `excavlog machine`.
+pub fn run_machine(a: MachineArgs) -> Result<ExitCode> {
+    let trial = load_trial(&a.config)?;
+    let mut cfg = daemon::machine_config(&trial);
+    let s = &mut cfg.scenario;
+    if let Some(p) = a.pose {
+        s.pose = p;
+    }
+    if let Some(td) = a.plant_td {
+        s.plant.td = td;
+    }
+    if let Some(d) = a.pd_deg {
+        s.setpoints = vec![plant::SetpointStep {
+            t: 0.0,
+            p_d: d.to_radians(),
+        }];
+    }
+    if let Some(x) = a.gyro_noise {
+        s.plant.realism.gyro_noise_std = x;
+    }
+    if let Some(x) = a.gyro_bias {
+        s.plant.realism.gyro_bias = x;
+    }
+    if let Some(x) = a.external_torque {
+        s.plant.realism.external_torque = x;
+    }
+    if let Some(x) = a.seed {
+        s.seed = x;
+    }
+    if let Some(x) = a.enable_at {
+        cfg.enable_at = x;
+    }
+    for i in &a.inject {
+        cfg.injections
+            .push(Injection::parse(i).map_err(|e| anyhow!(e))?);
+    }
+    cfg.scenario.validate().context("invalid machine")?;
+    let m = SimMachine::new(cfg, &trial.dbc, &trial.roles).map_err(|e| anyhow!(e))?;
+    install_signal_handlers();
+    let stop = Arc::new(AtomicBool::new(false));
+    let s2 = stop.clone();
+    // Forward the process-wide signal flag to the machine's stop flag.
+    std::thread::Builder::new()
+        .name("excavlog-signal".into())
+        .spawn(move || {
+            while !STOP.load(Ordering::SeqCst) {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            s2.store(true, Ordering::SeqCst);
+        })
+        .context("starting the signal thread")?;
+    let duration = a.duration.map(Duration::from_secs_f64);
+    let m = machine::serve(m, &a.listen, stop, duration, |addr| {
+        println!("simulated machine listening on {addr} (socketcand, channel can0)");
+        let _ = std::io::stdout().flush();
+    })
+    .with_context(|| format!("serving on {}", a.listen))?;
+    let (ok, bad) = m.command_counts();
+    println!(
+        "machine stopped at t = {:.2} s: swing at {:.4} rad, {ok} commands taken, {bad} rejected",
+        m.time_ns() as f64 * 1e-9,
+        m.state().x_c
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `excavlog recover`.
+pub fn run_recover(a: RecoverArgs) -> Result<ExitCode> {
+    let r = schema::recover(&a.input, &a.output)
+        .with_context(|| format!("recovering {}", a.input.display()))?;
+    println!(
+        "recovered {} messages in {} chunks from {} into {}",
+        r.messages,
+        r.chunks,
+        a.input.display(),
+        a.output.display()
+    );
+    println!(
+        "kept {} of {} bytes; lost {} bytes at the tail{}",
+        r.bytes_kept,
+        r.input_bytes,
+        r.bytes_lost,
+        if r.input_complete {
+            " (the input was complete)"
+        } else {
+            " (the chunk the cut went through and anything after it)"
+        }
+    );
+    if r.chunks_dropped > 0 || r.orphan_messages > 0 {
+        println!(
+            "dropped {} corrupt chunks and {} messages without their channel",
+            r.chunks_dropped, r.orphan_messages
+        );
+    }
+    for p in &r.problems {
+        println!("  {p}");
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn can_message(f: &Frame, bus: &str) -> pb::CanFrame {
+    pb::CanFrame {
+        bus: bus.to_string(),
+        id: f.id(),
+        extended: f.is_extended(),
+        fd: f.is_fd(),
+        brs: f.brs(),
+        esi: f.esi(),
+        rtr: f.is_remote(),
+        error: f.is_error(),
+        data: f.data().to_vec(),
+        hw_timestamp_ns: 0,
+        kernel_timestamp_ns: f.timestamp_ns().unwrap_or(0),
+    }
+}
+
+/// `excavlog import-candump`.
+pub fn run_import_candump(a: ImportCandumpArgs) -> Result<ExitCode> {
+    let text = std::fs::read_to_string(&a.input)
+        .with_context(|| format!("reading {}", a.input.display()))?;
+    let records =
+        crate::candump::parse_log(&text).with_context(|| format!("in {}", a.input.display()))?;
+    let (dbc_name, dbc_text) = match &a.dbc {
+        Some(p) => (
+            p.file_name()
+                .map_or("machine.dbc".into(), |n| n.to_string_lossy().into_owned()),
+            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
+        ),
+        None => (
+            "excavator.dbc".to_string(),
+            crate::EXCAVATOR_DBC.to_string(),
+        ),
+    };
+    let mut meta = RunMetadata::with_kind(RunKind::Record);
+    meta.set("source", format!("candump import of {}", a.input.display()));
+    meta.set("dbc", dbc_name.clone());
+    let mut w = LogWriter::create(&a.output, &meta)
+        .with_context(|| format!("creating {}", a.output.display()))?;
+    for r in &records {
+        let ns = r.frame.timestamp_ns().unwrap_or(0);
+        w.write_can_rx(ns, &can_message(&r.frame, &r.iface))?;
+    }
+    w.attach(&dbc_name, "text/x-dbc", dbc_text.as_bytes())?;
+    let path = w.finish()?;
+    println!("imported {} frames into {}", records.len(), path.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `excavlog export-candump`: the CAN frames of a log (received and sent, in log-time
+/// order) as a `candump -L` file.
+pub fn run_export_candump(a: ExportCandumpArgs) -> Result<ExitCode> {
+    let log = schema::Log::open(&a.input)?;
+    let mut frames: Vec<(u64, &pb::CanFrame)> = log
+        .can_rx()
+        .iter()
+        .chain(log.can_tx())
+        .map(|(t, f)| (*t, f))
+        .collect();
+    if frames.is_empty() {
+        bail!(
+            "{}: the log has no CAN frames (/can/rx, /can/tx)",
+            a.input.display()
+        );
+    }
+    frames.sort_by_key(|(t, _)| *t);
+    let mut out = String::with_capacity(frames.len() * 40);
+    for (i, (t, m)) in frames.iter().enumerate() {
+        let f = if m.error {
+            Frame::new_error(m.id, &m.data)
+        } else if m.rtr {
+            Frame::new_remote(m.id, m.extended, m.data.len())
+        } else if m.fd {
+            Frame::new_fd(m.id, m.extended, &m.data, m.brs, m.esi)
+        } else {
+            Frame::new(m.id, m.extended, &m.data)
+        }
+        .map_err(|e| {
+            anyhow!(
+                "{}: CAN frame {i} (id 0x{:X}): {e}",
+                a.input.display(),
+                m.id
+            )
+        })?;
+        out.push_str(&crate::candump::format_line(
+            &a.iface,
+            &f.with_timestamp_ns(Some(*t)),
+        ));
+        out.push('\n');
+    }
+    let tmp = schema::partial_path(&a.output);
+    std::fs::write(&tmp, out).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, &a.output).with_context(|| format!("writing {}", a.output.display()))?;
+    println!("exported {} frames to {}", frames.len(), a.output.display());
+    Ok(ExitCode::SUCCESS)
+}
