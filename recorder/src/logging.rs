@@ -287,7 +287,9 @@ impl Writer {
         };
         let mut meta = self.cfg.meta.clone();
         meta.set("file_index", self.seq.to_string());
-        let opts = WriterOptions::default().max_chunk_span(Some(self.cfg.chunk_ns));
+        let opts = WriterOptions::default()
+            .max_chunk_span(Some(self.cfg.chunk_ns))
+            .sync_on_flush(true);
         let mut writer = LogWriter::with_options(
             BufWriter::new(inner),
             &partial.display().to_string(),

@@ -407,3 +407,21 @@ pub fn score_trace(trace: &Trace, h: f64) -> Vec<SegmentScores> {
     })
     .unwrap_or_default()
 }
+
+#[cfg(test)]
+mod tests {
+    use controller::faults;
+    use schema::pb::FaultFlag;
+
+    /// The log format's fault bits and the controller's are the same numbers.
+    #[test]
+    fn fault_bits_agree() {
+        assert_eq!(FaultFlag::GyroNonFinite as u32, faults::NON_FINITE_INPUT);
+        assert_eq!(FaultFlag::GyroStale as u32, faults::STALE_SENSOR);
+        assert_eq!(FaultFlag::GyroCounter as u32, faults::COUNTER_JUMP);
+        assert_eq!(FaultFlag::GyroCrc as u32, faults::BAD_CRC);
+        assert_eq!(FaultFlag::GyroRange as u32, faults::OUT_OF_RANGE);
+        assert_eq!(FaultFlag::Operator as u32, faults::OPERATOR_RELEASE);
+        assert_eq!(FaultFlag::Latched as u32, faults::LATCHED);
+    }
+}
