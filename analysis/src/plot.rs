@@ -95,7 +95,7 @@ fn time_panel(
     let mut chart = ChartBuilder::on(area)
         .margin(6)
         .caption(title, (FONT, 15))
-        .x_label_area_size(24)
+        .x_label_area_size(34)
         .y_label_area_size(64)
         .build_cartesian_2d(x0..x1, y0..y1)
         .map_err(err)?;

@@ -18,7 +18,8 @@
 //!
 //! Timelines: `tick` (sequence), `time` (the run's clock, seconds from the start of the
 //! run, so a trial and its replays line up) and `log_time` (the MCAP log time: a timestamp
-//! when every log's times are wall-clock, otherwise a duration).
+//! when every log's times are wall-clock, otherwise the duration since each log's first
+//! message).
 //!
 //! The Rerun Viewer's 2D view draws `y` downward: in `phase/…` the velocity axis points
 //! down (the `phase/axes` labels say so).
@@ -94,6 +95,40 @@ fn wall_clock(ns: u64) -> bool {
     ns > 365 * 24 * 3600 * 1_000_000_000
 }
 
+/// How MCAP log times map onto the `log_time` timeline: wall-clock timestamps as they
+/// are, or (when some log of the recording is not wall-clock) nanoseconds since the
+/// log's first message, so that every run's `log_time` is a duration of the same kind.
+#[derive(Debug, Clone, Copy)]
+pub struct LogClock {
+    /// Timestamps since the Unix epoch (else durations since `origin`).
+    pub wall: bool,
+    /// First log time of the log [ns].
+    pub origin: u64,
+}
+
+impl LogClock {
+    /// The timeline value of a log time.
+    pub fn ns(&self, lt: u64) -> i64 {
+        let x = if self.wall { lt } else { lt.saturating_sub(self.origin) };
+        i64::try_from(x).unwrap_or(i64::MAX)
+    }
+}
+
+/// The first log time of a log (ticks, frames, status), 0 when it has none.
+fn log_origin(log: &schema::Log) -> u64 {
+    [
+        log.ticks().first().map(|(lt, _)| *lt),
+        log.can_rx().first().map(|(lt, _)| *lt),
+        log.can_tx().first().map(|(lt, _)| *lt),
+        log.recorder_statuses().first().map(|(lt, _)| *lt),
+        log.faults().first().map(|(lt, _)| *lt),
+    ]
+    .into_iter()
+    .flatten()
+    .min()
+    .unwrap_or(0)
+}
+
 /// The three time columns of a set of samples.
 struct Times {
     tick: Vec<i64>,
@@ -153,6 +188,10 @@ fn tick_at(tick_times: &[u64], ticks: &[i64], lt: u64) -> i64 {
 
 /// Logs one run under `/<run_id>`; `idx` picks its colours.
 pub fn log_run(rec: &RecordingStream, run: &LoadedRun, idx: usize, wall: bool) -> Result<()> {
+    let lc = LogClock {
+        wall,
+        origin: log_origin(&run.log),
+    };
     let id = run.run_id.as_str();
     let log = &run.log;
     let ticks = log.ticks();
@@ -167,7 +206,7 @@ pub fn log_run(rec: &RecordingStream, run: &LoadedRun, idx: usize, wall: bool) -
         time: ticks.iter().map(|(_, m)| m.t).collect(),
         log_time: tick_times
             .iter()
-            .map(|x| i64::try_from(*x).unwrap_or(i64::MAX))
+            .map(|x| lc.ns(*x))
             .collect(),
         wall,
     };
@@ -212,7 +251,7 @@ pub fn log_run(rec: &RecordingStream, run: &LoadedRun, idx: usize, wall: bool) -
         let stt = Times {
             tick: st.iter().map(|(lt, _)| tick_at(&tick_times, &tick_idx, *lt)).collect(),
             time: st.iter().map(|(lt, _)| clock.t(*lt)).collect(),
-            log_time: st.iter().map(|(lt, _)| i64::try_from(*lt).unwrap_or(i64::MAX)).collect(),
+            log_time: st.iter().map(|(lt, _)| lc.ns(*lt)).collect(),
             wall,
         };
         let label = |s: &str| format!("{s} ({id})");
@@ -222,16 +261,16 @@ pub fn log_run(rec: &RecordingStream, run: &LoadedRun, idx: usize, wall: bool) -
         series(rec, &stt, path(id, &["recorder", "deadline_misses"]), &label("deadline misses"), color(idx + 2), g(|m| m.deadline_misses as f64))?;
         series(rec, &stt, path(id, &["recorder", "queue_depth"]), &label("queue depth"), color(idx + 4), g(|m| f64::from(m.queue_depth)))?;
     }
-    log_can_rates(rec, run, idx, &tick_times, &tick_idx, wall)?;
+    log_can_rates(rec, run, idx, &tick_times, &tick_idx, lc)?;
     // Faults.
     for (lt, f) in log.faults() {
-        let lt_i = i64::try_from(*lt).unwrap_or(i64::MAX);
+        let lt_i = lc.ns(*lt);
         rec.set_time_sequence("tick", i64::try_from(f.tick).unwrap_or(i64::MAX));
         rec.set_duration_secs("time", clock.t(*lt));
         if wall {
             rec.set_timestamp_nanos_since_epoch("log_time", lt_i);
         } else {
-            rec.set_time("log_time", std::time::Duration::from_nanos(*lt));
+            rec.set_time("log_time", std::time::Duration::from_nanos(lt_i.max(0) as u64));
         }
         let text = if f.code == 0 {
             format!("fault cleared: {}", f.cause)
@@ -318,7 +357,7 @@ fn log_can_rates(
     idx: usize,
     tick_times: &[u64],
     tick_idx: &[i64],
-    wall: bool,
+    lc: LogClock,
 ) -> Result<()> {
     const STEP: u64 = 100_000_000;
     const WINDOW: u64 = 1_000_000_000;
@@ -339,8 +378,8 @@ fn log_can_rates(
     let times = Times {
         tick: samples.iter().map(|&t| tick_at(tick_times, tick_idx, t)).collect(),
         time: samples.iter().map(|&t| clock.t(t)).collect(),
-        log_time: samples.iter().map(|&t| i64::try_from(t).unwrap_or(i64::MAX)).collect(),
-        wall,
+        log_time: samples.iter().map(|&t| lc.ns(t)).collect(),
+        wall: lc.wall,
     };
     for (j, ((dir, id, ext), lts)) in by_id.iter().enumerate() {
         let window = WINDOW.min(t1 - t0).max(STEP) as f64 * 1e-9;
@@ -459,6 +498,10 @@ pub fn view(runs: &[LoadedRun], sink: &Sink) -> Result<()> {
 }
 
 fn log_all(rec: &RecordingStream, runs: &[LoadedRun], wall: bool) -> Result<()> {
+    // Our `log_time` is the log's own time; the SDK's default one (the wall clock of this
+    // process, a timestamp) would clash with it, and `log_tick` means nothing here.
+    rec.set_log_time_enabled(false);
+    rec.set_log_tick_enabled(false);
     let names: Vec<&str> = runs.iter().map(|r| r.run_id.as_str()).collect();
     rec.send_recording_name(names.join(" + "))
         .map_err(|e| rerr("naming the recording", e))?;

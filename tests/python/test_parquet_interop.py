@@ -1,0 +1,132 @@
+"""Interop test of `excavlog export` (issue 5, item 1): the Parquet dataset reads as one
+dataset in pyarrow and DuckDB, with the log's values, units in the Arrow field metadata,
+run metadata in the files' key-value metadata, and SPEC §7 scores in the `runs` table.
+
+Needs: pip install pyarrow duckdb mcap mcap-protobuf-support pytest
+"""
+
+import json
+
+import pytest
+
+from analysis_helpers import can_log, read_ticks, run, sim
+
+pa = pytest.importorskip("pyarrow")
+ds = pytest.importorskip("pyarrow.dataset")
+pq = pytest.importorskip("pyarrow.parquet")
+duckdb = pytest.importorskip("duckdb")
+
+
+@pytest.fixture(scope="module")
+def campaign(tmp_path_factory):
+    d = tmp_path_factory.mktemp("export")
+    logs = [
+        sim(d / "ext-td300.mcap", td_hat=0.3),
+        sim(d / "ext-td150.mcap", td_hat=0.15),
+        can_log(d / "trial-7.mcap"),
+    ]
+    out = d / "dataset"
+    r = run("export", *logs, "--parquet", out)
+    assert "3 runs exported" in r.stdout, r.stdout + r.stderr
+    return logs, out
+
+
+def test_ticks_read_as_one_dataset_with_the_logs_values(campaign):
+    logs, out = campaign
+    t = ds.dataset(out / "ticks", format="parquet", partitioning="hive").to_table()
+    assert set(t.column("run_id").to_pylist()) == {"ext-td300", "ext-td150", "trial-7"}
+    for log in logs:
+        rid = log.stem
+        mine = t.filter(pa.compute.equal(t.column("run_id"), rid)).sort_by("tick")
+        ref = read_ticks(log)
+        assert mine.num_rows == len(ref)
+        for i in range(0, len(ref), 41):
+            lt, m = ref[i]
+            row = {k: mine.column(k)[i].as_py() for k in ("log_time_ns", "tick", "p", "v", "u", "f_lo", "sigma")}
+            assert row["log_time_ns"] == lt
+            assert row["tick"] == m.tick
+            for k in ("p", "v", "u", "f_lo", "sigma"):
+                assert row[k] == getattr(m, k), (rid, i, k)
+
+
+def test_units_and_run_metadata(campaign):
+    _, out = campaign
+    f = out / "ticks" / "run_id=ext-td300" / "part-0.parquet"
+    schema = pq.read_schema(f)
+    unit = lambda c: schema.field(c).metadata[b"unit"].decode()
+    assert unit("p") == "rad" and unit("v") == "rad/s" and unit("f") == "N m" and unit("t") == "s"
+    kv = pq.read_metadata(f).metadata
+    assert kv[b"excavlog.run_id"] == b"ext-td300"
+    assert kv[b"kind"] == b"sim"
+    controller = json.loads(kv[b"controller"])
+    assert controller["params"]["td_hat"] == 0.3
+    assert b"scenario" in kv and b"plant" in kv and b"schema_version" in kv
+
+
+def test_duckdb_reads_the_campaign_and_scores_match_score_json(campaign):
+    logs, out = campaign
+    con = duckdb.connect()
+    counts = dict(con.execute(
+        f"SELECT run_id, count(*) FROM read_parquet('{out}/ticks/*/*.parquet', hive_partitioning=true) GROUP BY run_id"
+    ).fetchall())
+    assert counts["ext-td300"] == len(read_ticks(logs[0]))
+    runs = con.execute(
+        f"SELECT run_id, kind, td_hat, sigma_rms, t_reach, pred_rmse, n_ticks FROM read_parquet('{out}/runs/*/*.parquet', hive_partitioning=true) ORDER BY run_id"
+    ).fetchall()
+    assert [r[0] for r in runs] == ["ext-td150", "ext-td300", "trial-7"]
+    scores = json.loads(run("score", "--json", *logs).stdout)
+    by_file = {s["file"].rsplit("/", 1)[-1].removesuffix(".mcap"): s for s in scores if s.get("segment", 0) == 0}
+    for rid, kind, td_hat, sigma_rms, t_reach, pred_rmse, n_ticks in runs:
+        ref = by_file[rid]
+        assert sigma_rms == pytest.approx(ref["sigma_rms"], rel=1e-12, abs=1e-15)
+        assert t_reach == pytest.approx(ref["t_reach"], rel=1e-12)
+        assert pred_rmse == pytest.approx(ref["pred_rmse"], rel=1e-12)
+    assert dict((r[0], r[1]) for r in runs)["trial-7"] == "record"
+    # A join across tables: ticks per run against the runs table.
+    bad = con.execute(
+        f"""SELECT r.run_id FROM read_parquet('{out}/runs/*/*.parquet', hive_partitioning=true) r
+            JOIN (SELECT run_id, count(*) n FROM read_parquet('{out}/ticks/*/*.parquet', hive_partitioning=true) GROUP BY run_id) t
+            USING (run_id) WHERE r.n_ticks <> t.n"""
+    ).fetchall()
+    assert bad == []
+
+
+def test_can_tables_decode_through_the_attached_dbc(campaign):
+    logs, out = campaign
+    con = duckdb.connect()
+    frames = con.execute(
+        f"SELECT direction, id, message, count(*) FROM read_parquet('{out}/can_frames/*/*.parquet', hive_partitioning=true) WHERE run_id='trial-7' GROUP BY ALL ORDER BY ALL"
+    ).fetchall()
+    n = len(read_ticks(logs[2]))
+    assert frames == [("rx", 0x120, "SwingGyro", n), ("tx", 0x200, "SpoolCommand", n)]
+    # The decoded gyro yaw rate is the tick's measured velocity (CAN resolution 1e-6).
+    rows = con.execute(
+        f"""SELECT s.value, t.v FROM read_parquet('{out}/can_signals/*/*.parquet', hive_partitioning=true) s
+            JOIN read_parquet('{out}/ticks/*/*.parquet', hive_partitioning=true) t
+              ON s.run_id = t.run_id AND s.log_time_ns = t.log_time_ns - 1000000
+            WHERE s.run_id = 'trial-7' AND s.signal = 'YawRate'"""
+    ).fetchall()
+    assert len(rows) == n
+    assert max(abs(a - b) for a, b in rows) <= 0.6e-6
+    unit = con.execute(
+        f"SELECT DISTINCT unit FROM read_parquet('{out}/can_signals/*/*.parquet', hive_partitioning=true) WHERE signal='YawRate'"
+    ).fetchall()
+    assert unit == [("rad/s",)]
+    md = con.execute(
+        f"SELECT metadata['machine'], metadata['trial'] FROM read_parquet('{out}/runs/*/*.parquet', hive_partitioning=true) WHERE run_id='trial-7'"
+    ).fetchall()
+    assert md[0] in [("test-bench", "T-042"), (["test-bench"], ["T-042"])]
+
+
+def test_bad_input_is_named_and_exits_2(tmp_path):
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file")
+    good = sim(tmp_path / "good.mcap", duration=1.0)
+    out = tmp_path / "ds"
+    r = run("export", good, junk, "--parquet", out, check=False)
+    assert r.returncode == 2
+    assert str(junk) in r.stderr and "not an MCAP file" in r.stderr
+    assert "panicked" not in r.stderr
+    # The good log is still exported, nothing half-written is visible.
+    assert (out / "ticks" / "run_id=good" / "part-0.parquet").exists()
+    assert not [p for p in out.rglob("*") if p.name.startswith(".")]
