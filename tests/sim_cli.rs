@@ -1,5 +1,7 @@
 //! End-to-end tests of `excavlog sim` and `excavlog score` through the binary.
 
+#![allow(clippy::unwrap_used)] // test helpers: a panic is how a test fails
+
 use std::path::Path;
 use std::process::Command;
 

@@ -10,6 +10,9 @@
 //! actuator (head and rod swapped) with `v`, `u` and `f` negated, so each formula is
 //! written once. Pure math: no I/O, no allocation.
 
+// `!(x > 0.0)` is meant: NaN must take the same branch as 0 (no flow, no root).
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 mod params;
 pub mod reference;
 

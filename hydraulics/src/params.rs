@@ -154,7 +154,7 @@ impl ActuatorParams {
             .zip(self.symbols())
             .chain(std::iter::once((&"gear_ratio", self.gear_ratio)))
         {
-            positive(*name, value)?;
+            positive(name, value)?;
         }
         if self.u_b > 1.0 {
             return Err(ParamError::Invalid {

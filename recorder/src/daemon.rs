@@ -406,7 +406,7 @@ pub fn record(
             send(link, &f, &mut summary)?;
         }
         let fault = verdict.fault | out.fault;
-        if tick % 10 == 0 || fault != last_fault {
+        if tick.is_multiple_of(10) || fault != last_fault {
             let st = RecorderStatus {
                 state: if allow {
                     2
@@ -419,7 +419,7 @@ pub fn record(
                 tick,
                 drops: counters.dropped(),
             };
-            if tick % 10 == 0 {
+            if tick.is_multiple_of(10) {
                 if let Ok(f) = codecs.status.encode(&st) {
                     send(link, &f, &mut summary)?;
                 }
@@ -453,7 +453,7 @@ pub fn record(
             }),
         );
         counters.ticks.fetch_add(1, Ordering::Relaxed);
-        if tick % 10 == 0 {
+        if tick.is_multiple_of(10) {
             queue.push(
                 log_ns,
                 Record::Status(StatusRec {

@@ -2,6 +2,8 @@
 //! scores against `excavlog sim`'s, the safety layer on injected faults, the allow-list,
 //! listen-only, and a failing disk.
 
+#![allow(clippy::unwrap_used)] // test helpers: a panic is how a test fails
+
 use recorder::daemon::{record_virtual, RecordOptions};
 use recorder::trial::LoadedTrial;
 use runlog::LogRun;

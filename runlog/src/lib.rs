@@ -298,7 +298,7 @@ impl LogRun {
             })?),
             None => None,
         };
-        let ticks: Vec<pb::Tick> = log.ticks().iter().map(|(_, t)| t.clone()).collect();
+        let ticks: Vec<pb::Tick> = log.ticks().iter().map(|(_, t)| *t).collect();
         if ticks.is_empty() {
             return Err(RunLogError::MissingChannel {
                 file,

@@ -336,7 +336,7 @@ pub mod table {
     pub fn num(x: Option<f64>) -> String {
         match x {
             None => "-".to_string(),
-            Some(v) if v == 0.0 => "0".to_string(),
+            Some(0.0) => "0".to_string(),
             Some(v) if v.abs() >= 1e-3 && v.abs() < 1e5 => format!("{v:.5}"),
             Some(v) => format!("{v:.4e}"),
         }

@@ -1,0 +1,390 @@
+//! End-to-end tests of the recorder across processes: `excavlog record` against
+//! `excavlog machine` over socketcand on localhost, in real time; SIGKILL and SIGTERM in
+//! the middle of a trial; `excavlog recover`; candump import and export.
+//!
+//! Tolerance of a recorded trial against `excavlog sim` on the same scenario: the
+//! recorder sees the plant through CAN (yaw rate quantised to 1e-6 rad/s, set-point to
+//! 1e-5 rad, command to 1/32767), integrates the gyro for the position, and runs
+//! unsynchronised with the machine's 100 Hz gyro (the sample it uses is 0-10 ms old, plus
+//! TCP latency; the command takes effect when it arrives). Measured on this machine:
+//! `sigma_rms` +4 %, `t_reach` +0.01 s, `u_tv` +1 %. Asserted: `sigma_rms` within 15 %,
+//! `t_reach` within 0.05 s, `u_tv` within 10 %, final error below 0.5°.
+
+#![allow(clippy::unwrap_used)] // test helpers: a panic is how a test fails
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn excavlog() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_excavlog"))
+}
+
+/// Starts `excavlog machine` on a free port; returns the child and its address.
+fn start_machine(extra: &[&str]) -> (Child, String) {
+    let mut child = excavlog()
+        .args(["machine", "--listen", "127.0.0.1:0", "--duration", "60"])
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let stdout = child.stdout.take().unwrap();
+    let mut line = String::new();
+    BufReader::new(stdout).read_line(&mut line).unwrap();
+    let addr = line
+        .split_whitespace()
+        .find(|w| w.starts_with("127.0.0.1:"))
+        .unwrap_or_else(|| panic!("no address in {line:?}"))
+        .to_string();
+    (child, addr)
+}
+
+fn mcaps(dir: &Path, ext: &str) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.to_string_lossy().ends_with(ext))
+        .collect();
+    v.sort();
+    v
+}
+
+fn scores(files: &[PathBuf]) -> Vec<serde_json::Value> {
+    let out = excavlog()
+        .arg("score")
+        .args(files)
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    v.as_array().unwrap().clone()
+}
+
+#[test]
+fn recorded_trial_over_socketcand_agrees_with_the_simulation() {
+    let (mut machine, addr) = start_machine(&[]);
+    let dir = tempfile::tempdir().unwrap();
+    let out = excavlog()
+        .args([
+            "record",
+            "--bus",
+            &format!("socketcand://{addr}/can0"),
+            "--duration",
+            "12.6",
+            "--out",
+        ])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    let _ = machine.kill();
+    let _ = machine.wait();
+    assert!(
+        out.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let files = mcaps(dir.path(), ".mcap");
+    assert_eq!(files.len(), 1);
+    let segs = scores(&files);
+    let trial = segs
+        .iter()
+        .find(|s| (s["p_d"].as_f64().unwrap() - std::f64::consts::FRAC_PI_2).abs() < 1e-4)
+        .expect("a 90° segment");
+
+    let sim = dir.path().join("sim.mcap");
+    assert!(excavlog()
+        .args(["sim", "--td-hat", "0.3", "--out"])
+        .arg(&sim)
+        .status()
+        .unwrap()
+        .success());
+    let reference = &scores(&[sim])[0];
+    let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap();
+    let rel = |k: &str| (f(trial, k) - f(reference, k)).abs() / f(reference, k);
+    assert!(
+        rel("sigma_rms") < 0.15,
+        "sigma_rms {} vs {}",
+        f(trial, "sigma_rms"),
+        f(reference, "sigma_rms")
+    );
+    assert!(
+        (f(trial, "t_reach") - f(reference, "t_reach")).abs() <= 0.05,
+        "t_reach {}",
+        f(trial, "t_reach")
+    );
+    assert!(
+        rel("u_tv") < 0.10,
+        "u_tv {} vs {}",
+        f(trial, "u_tv"),
+        f(reference, "u_tv")
+    );
+    assert!(f(trial, "final_error") < 0.5f64.to_radians());
+    // The log has the CAN traffic both ways and the DBC and config attached.
+    let log = schema::Log::open(&files[0]).unwrap();
+    assert!(log.can_rx().len() > 1000 && log.can_tx().len() > 1000);
+    assert!(log.attachment("excavator.dbc").is_some() && log.attachment("trial.toml").is_some());
+    assert_eq!(
+        log.metadata().get("kind").map(String::as_str),
+        Some("record")
+    );
+}
+
+#[test]
+fn injected_fault_over_socketcand_zeroes_the_command_and_is_logged() {
+    let (mut machine, addr) = start_machine(&["--inject", "bad-crc@1.5"]);
+    let dir = tempfile::tempdir().unwrap();
+    let st = excavlog()
+        .args([
+            "record",
+            "--bus",
+            &format!("socketcand://{addr}/can0"),
+            "--duration",
+            "3",
+            "--out",
+        ])
+        .arg(dir.path())
+        .stdout(Stdio::null())
+        .status()
+        .unwrap();
+    let _ = machine.kill();
+    let _ = machine.wait();
+    assert!(st.success());
+    let log = schema::Log::open(&mcaps(dir.path(), ".mcap")[0]).unwrap();
+    let fault = log
+        .faults()
+        .iter()
+        .map(|(_, f)| f)
+        .find(|f| f.code & controller::faults::BAD_CRC != 0)
+        .expect("a bad-CRC fault in the log");
+    let ticks: Vec<&schema::pb::Tick> = log.ticks().iter().map(|(_, t)| t).collect();
+    let k = fault.tick as usize;
+    assert_eq!(ticks[k].u, 0.0);
+    assert!(ticks[k].overridden && ticks[k].fault & controller::faults::BAD_CRC != 0);
+    assert!(ticks[k - 1].u != 0.0, "the tick before was running");
+    assert!(ticks[k..].iter().all(|t| t.u == 0.0), "latched");
+    // What went out on the bus on that tick: the spool command with u = 0, enable clear.
+    let dbc = recorder::excavator_dbc().unwrap();
+    let codecs = recorder::RoleCodecs::new(&dbc, &recorder::Roles::default()).unwrap();
+    let after: Vec<_> = log
+        .can_tx()
+        .iter()
+        .filter(|(t, f)| *t >= log.ticks()[k].0 && f.id == 0x200)
+        .map(|(_, f)| {
+            codecs
+                .spool
+                .decode(&recorder::Frame::new(f.id, false, &f.data).unwrap())
+                .unwrap()
+        })
+        .collect();
+    assert!(!after.is_empty() && after.iter().all(|c| c.u == 0.0 && !c.enable));
+}
+
+fn signal(child: &Child, sig: libc::c_int) {
+    // SAFETY: plain kill(2) on our own child's pid.
+    unsafe {
+        libc::kill(child.id() as libc::pid_t, sig);
+    }
+}
+
+#[test]
+fn sigterm_leaves_a_valid_indexed_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut child = excavlog()
+        .args(["record", "--bus", "sim", "--out"])
+        .arg(dir.path())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(2500));
+    signal(&child, libc::SIGTERM);
+    let st = child.wait().unwrap();
+    assert!(st.success(), "{st:?}");
+    let files = mcaps(dir.path(), ".mcap");
+    assert_eq!(
+        files.len(),
+        1,
+        "{:?}",
+        std::fs::read_dir(dir.path()).unwrap().collect::<Vec<_>>()
+    );
+    assert!(mcaps(dir.path(), ".partial").is_empty());
+    let log = schema::Log::open(&files[0]).unwrap();
+    assert!(log.ticks().len() > 150, "{} ticks", log.ticks().len());
+    // The file is indexed: it has a summary the strict reader accepted, and recovering
+    // it loses nothing.
+    let out = dir.path().join("copy.mcap");
+    let r = schema::recover(&files[0], &out).unwrap();
+    assert!(r.input_complete && r.bytes_lost == 0);
+}
+
+#[test]
+fn sigkill_leaves_a_partial_file_that_recover_rebuilds() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut child = excavlog()
+        .args(["record", "--bus", "sim", "--out"])
+        .arg(dir.path())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    std::thread::sleep(Duration::from_millis(3500));
+    signal(&child, libc::SIGKILL);
+    let _ = child.wait();
+    let elapsed = start.elapsed().as_secs_f64();
+    assert!(
+        mcaps(dir.path(), ".mcap").is_empty(),
+        "nothing may look complete"
+    );
+    let partial = mcaps(dir.path(), ".partial");
+    assert_eq!(partial.len(), 1);
+    // The strict reader refuses it, naming the file.
+    let e = schema::Log::open(&partial[0]).unwrap_err().to_string();
+    assert!(e.contains(".partial"), "{e}");
+    let out = dir.path().join("recovered.mcap");
+    let o = excavlog()
+        .arg("recover")
+        .arg(&partial[0])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        text.contains("recovered") && text.contains("lost"),
+        "{text}"
+    );
+    let log = schema::Log::open(&out).unwrap();
+    // Chunks close every second: at most about a second (plus start-up) is lost.
+    let kept = log.ticks().len() as f64 * 0.01;
+    assert!(kept > elapsed - 2.0, "kept {kept:.2} s of {elapsed:.2} s");
+    let again = excavlog().arg("score").arg(&out).status().unwrap();
+    assert!(again.success());
+}
+
+#[test]
+fn bad_config_unreachable_bus_and_unwritable_output_exit_2() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("t.toml");
+    std::fs::write(
+        &cfg,
+        "controller = \"smc@1\"\n[controller_params]\nm_c = -1.0\n",
+    )
+    .unwrap();
+    let o = excavlog()
+        .args(["record", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("m_c") && e.contains("t.toml"), "{e}");
+
+    let o = excavlog()
+        .args([
+            "record",
+            "--bus",
+            "socketcand://127.0.0.1:1/can0",
+            "--duration",
+            "1",
+            "--out",
+        ])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("127.0.0.1:1"));
+
+    let file = dir.path().join("a-file");
+    std::fs::write(&file, b"x").unwrap();
+    let o = excavlog()
+        .args(["record", "--duration", "1", "--out"])
+        .arg(file.join("sub"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("output directory"));
+}
+
+#[test]
+fn candump_import_and_export_round_trip() {
+    let dir = tempfile::tempdir().unwrap();
+    let st = excavlog()
+        .args([
+            "record",
+            "--bus",
+            "sim",
+            "--fast",
+            "--duration",
+            "1",
+            "--out",
+        ])
+        .arg(dir.path())
+        .stdout(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let log_path = mcaps(dir.path(), ".mcap")[0].clone();
+    let dump = dir.path().join("frames.log");
+    assert!(excavlog()
+        .arg("export-candump")
+        .arg(&log_path)
+        .arg(&dump)
+        .status()
+        .unwrap()
+        .success());
+    let text = std::fs::read_to_string(&dump).unwrap();
+    let log = schema::Log::open(&log_path).unwrap();
+    assert_eq!(
+        text.lines().count(),
+        log.can_rx().len() + log.can_tx().len()
+    );
+    let back = dir.path().join("imported.mcap");
+    assert!(excavlog()
+        .arg("import-candump")
+        .arg(&dump)
+        .arg(&back)
+        .status()
+        .unwrap()
+        .success());
+    let imported = schema::Log::open(&back).unwrap();
+    assert_eq!(imported.can_rx().len(), text.lines().count());
+    let mut orig: Vec<(u32, Vec<u8>)> = log
+        .can_rx()
+        .iter()
+        .chain(log.can_tx())
+        .map(|(_, f)| (f.id, f.data.clone()))
+        .collect();
+    let mut got: Vec<(u32, Vec<u8>)> = imported
+        .can_rx()
+        .iter()
+        .map(|(_, f)| (f.id, f.data.clone()))
+        .collect();
+    orig.sort();
+    got.sort();
+    assert_eq!(orig, got);
+    // A broken line is named with its number.
+    std::fs::write(&dump, "(1.000000) can0 120#00\nnot a frame\n").unwrap();
+    let o = excavlog()
+        .arg("import-candump")
+        .arg(&dump)
+        .arg(&back)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("line 2"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
