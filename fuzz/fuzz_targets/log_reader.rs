@@ -19,10 +19,19 @@ fuzz_target!(|data: &[u8]| {
     let Ok(mut ctl) = baseline_controller(&rec) else {
         return;
     };
-    let _ = check(&rec, &mut ctl, "ran", 0.0);
+    // Replay turns a panic of a controller or the plant into an error saying so: for the
+    // fuzzer that is still a crash.
+    let no_panic = |r: Result<(), replay::ReplayError>| {
+        if let Err(e) = r {
+            let e = e.to_string();
+            assert!(!e.contains("panicked"), "{e}");
+        }
+    };
+    no_panic(check(&rec, &mut ctl, "ran", 0.0).map(|_| ()));
     if rec.ticks().len() <= 2000 {
         if let Ok(setup) = PlantSetup::from_recording(&rec) {
-            let _ = counterfactual(&rec, &setup, &mut ctl);
+            no_panic(counterfactual(&rec, &setup, &mut ctl).map(|_| ()));
+            no_panic(replay::closed::fidelity(&rec, &setup).map(|_| ()));
         }
     }
 });

@@ -2,6 +2,7 @@
 //! least 1000× real time (under 60 ms); one 12 s closed-loop counterfactual under 20 ms;
 //! `replay ci` over every golden log under 10 s; a 200-run Monte Carlo under 3 s.
 
+use controller::Controller;
 use criterion::{criterion_group, criterion_main, Criterion};
 use plant::{Scenario, SetpointStep};
 use replay::check::check;
@@ -28,7 +29,7 @@ fn bench(c: &mut Criterion) {
     // 60 s with set-points in both directions, so the swing keeps moving.
     let long = Scenario {
         duration: 60.0,
-        setpoints: [(0.0, 1.5708), (15.0, -0.5), (30.0, 0.8), (45.0, 0.0)]
+        setpoints: [(0.0, 1.2), (15.0, -0.5), (30.0, 0.8), (45.0, 0.0)]
             .map(|(t, p_d)| SetpointStep { t, p_d })
             .to_vec(),
         ..Scenario::default()
@@ -41,7 +42,7 @@ fn bench(c: &mut Criterion) {
     c.bench_function("open_loop_check_60s_log", |b| {
         let mut ctl = baseline_controller(&long_rec).expect("controller");
         b.iter(|| {
-            let r = check(black_box(&long_rec), &mut ctl, "ran", 0.0);
+            let r = check(black_box(&long_rec), &mut ctl, "ran", 0.0).expect("replay");
             assert!(r.equal());
             black_box(r.ticks)
         })
@@ -51,7 +52,7 @@ fn bench(c: &mut Criterion) {
         b.iter(|| {
             let rec = Recording::from_bytes(black_box(&long_bytes), "long.mcap").expect("log");
             let mut ctl = baseline_controller(&rec).expect("controller");
-            black_box(check(&rec, &mut ctl, "ran", 0.0).equal())
+            black_box(check(&rec, &mut ctl, "ran", 0.0).expect("replay").equal())
         })
     });
 

@@ -14,9 +14,11 @@
 //! of zero. The safety layer owns the `fault` field on overridden ticks, so `fault` is
 //! compared on the other ticks only.
 
+use crate::error::{guard, Result};
 use crate::recording::Recording;
 use controller::{Controller, Identity, TickInput, TickOutput};
 use schema::pb;
+use std::cell::Cell;
 
 /// The variables compared, in report order.
 pub const VARIABLES: [&str; 13] = [
@@ -188,12 +190,40 @@ fn pairs(t: &pb::Tick, out: &TickOutput, sent: f64) -> [(f64, f64); 13] {
 }
 
 /// Replays `ctl` open loop over the recording and compares. The controller is reset
-/// first. Does not allocate per tick.
-pub fn check(rec: &Recording, ctl: &mut dyn Controller, label: &str, tol: f64) -> CheckReport {
+/// first. Does not allocate per tick. A panic of the controller is an error naming the
+/// tick.
+pub fn check(
+    rec: &Recording,
+    ctl: &mut dyn Controller,
+    label: &str,
+    tol: f64,
+) -> Result<CheckReport> {
+    let at = Cell::new(0);
+    let what = format!("controller `{}` ({label})", ctl.identity().label());
+    let vars = guard(rec.file(), &what, &at, || compare(rec, ctl, tol, &at))?;
+    let identity = ctl.identity().clone();
+    let ran = rec.identity();
+    Ok(CheckReport {
+        file: rec.file().to_string(),
+        label: label.to_string(),
+        same_as_recorded: identity.name == ran.name
+            && identity.version == ran.version
+            && identity.params_hash == ran.params_hash,
+        identity,
+        tol,
+        ticks: rec.ticks().len(),
+        overridden: rec.overridden_ticks(),
+        vars: vars.to_vec(),
+        warnings: rec.warnings.clone(),
+    })
+}
+
+fn compare(rec: &Recording, ctl: &mut dyn Controller, tol: f64, at: &Cell<u64>) -> [VarStats; 13] {
     ctl.reset();
     let mut vars = VARIABLES.map(VarStats::new);
     let fault_idx = VARIABLES.len() - 1;
     for t in rec.ticks() {
+        at.set(t.tick);
         let out = ctl.tick(&TickInput {
             p: t.p,
             v: t.v,
@@ -212,21 +242,7 @@ pub fn check(rec: &Recording, ctl: &mut dyn Controller, label: &str, tol: f64) -
             vars[i].add(t.tick, t.t, a, b, tol);
         }
     }
-    let identity = ctl.identity().clone();
-    let ran = rec.identity();
-    CheckReport {
-        file: rec.file().to_string(),
-        label: label.to_string(),
-        same_as_recorded: identity.name == ran.name
-            && identity.version == ran.version
-            && identity.params_hash == ran.params_hash,
-        identity,
-        tol,
-        ticks: rec.ticks().len(),
-        overridden: rec.overridden_ticks(),
-        vars: vars.to_vec(),
-        warnings: rec.warnings.clone(),
-    }
+    vars
 }
 
 /// The report as JSON.
@@ -335,6 +351,7 @@ pub fn report_text(r: &CheckReport) -> String {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
 mod tests {
     use super::differs;
 

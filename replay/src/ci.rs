@@ -243,7 +243,7 @@ impl Manifest {
                 .into_iter()
                 .flatten()
                 .filter_map(|t| t.keys.get("p_d"))
-                .last();
+                .next_back();
             return explicit.map_or(builtin_tol("p_d"), |k| {
                 (k.rel.unwrap_or(0.0), k.abs.unwrap_or(1e-12))
             });
@@ -554,11 +554,13 @@ fn evaluate(m: &Manifest, dir: &Path, entry: &Entry, opts: &CiOptions) -> LogRes
     // 1. Open loop.
     let t = Instant::now();
     let mut c = base.clone();
-    let report = check::check(&rec, &mut c, "the controller that ran", entry.open_loop_tol);
-    res.cases.push(open_loop_case(
-        &report,
-        load_time + t.elapsed().as_secs_f64(),
-    ));
+    match check::check(&rec, &mut c, "the controller that ran", entry.open_loop_tol) {
+        Ok(report) => res.cases.push(open_loop_case(
+            &report,
+            load_time + t.elapsed().as_secs_f64(),
+        )),
+        Err(e) => res.cases.push(Case::error("open_loop", format!("{e:#}"))),
+    }
 
     // 2. Recorded scores.
     let t = Instant::now();
@@ -1100,6 +1102,7 @@ pub fn report_markdown(r: &CiReport) -> String {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
 mod tests {
     use super::*;
 

@@ -192,7 +192,7 @@ fn run_check(a: CheckArgs) -> Result<ExitCode> {
     let reports: Vec<check::CheckReport> = runs
         .iter_mut()
         .map(|(label, c)| check::check(&rec, c.as_mut(), label, a.tol))
-        .collect();
+        .collect::<Result<_, ReplayError>>()?;
     let equal = reports.iter().all(check::CheckReport::equal);
     if a.json {
         let v = serde_json::json!({

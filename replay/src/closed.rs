@@ -16,12 +16,13 @@
 //! plant and the simulated sensor readings are compared with the recorded ones; the RMS
 //! differences say how far a counterfactual can be trusted.
 
-use crate::error::{ReplayError, Result};
+use crate::error::{guard, ReplayError, Result};
 use crate::recording::{Recording, SEED_KEY};
 use controller::{Controller, Identity, TickInput};
 use plant::{run_open_loop, PaperSwing, PlantParams, TickRecord, Trace, PLANT_NAME};
 use runlog::PlantInfo;
 use schema::{keys, pb, LogWriter, RunKind, RunMetadata};
+use std::cell::Cell;
 use std::path::{Path, PathBuf};
 
 /// The plant a counterfactual runs against.
@@ -73,6 +74,19 @@ pub fn counterfactual(
     ctl: &mut dyn Controller,
 ) -> Result<Trace> {
     let mut plant = setup.build(rec.file())?;
+    let at = Cell::new(0);
+    let what = format!("closed loop of controller `{}`", ctl.identity().label());
+    guard(rec.file(), &what, &at, || {
+        run_loop(rec, &mut plant, ctl, &at)
+    })
+}
+
+fn run_loop(
+    rec: &Recording,
+    plant: &mut PaperSwing,
+    ctl: &mut dyn Controller,
+    at: &Cell<u64>,
+) -> Trace {
     ctl.reset();
     let period = rec.period;
     let p0 = rec.p0;
@@ -80,6 +94,7 @@ pub fn counterfactual(
     let last = ticks.len().saturating_sub(1);
     let mut out = Vec::with_capacity(ticks.len());
     for (k, t) in ticks.iter().enumerate() {
+        at.set(t.tick);
         let (p, v) = plant.read_sensors(period);
         let input = TickInput {
             p,
@@ -115,11 +130,11 @@ pub fn counterfactual(
             r.plant.x_a += p0;
         }
     }
-    Ok(Trace {
+    Trace {
         ticks: out,
         horizon: ctl.horizon(),
         period,
-    })
+    }
 }
 
 /// How well the plant reproduces the recording when fed the recorded commands.
@@ -146,7 +161,13 @@ pub fn fidelity(rec: &Recording, setup: &PlantSetup) -> Result<Fidelity> {
         .iter()
         .map(|t| t.u)
         .collect();
-    let sim = run_open_loop(&mut plant, &commands, rec.period);
+    let at = Cell::new(0);
+    let sim = guard(
+        rec.file(),
+        "the plant fed the recorded commands",
+        &at,
+        || run_open_loop(&mut plant, &commands, rec.period),
+    )?;
     let (mut sp, mut sv, mut mp, mut mv, mut n) = (0.0, 0.0, 0.0f64, 0.0f64, 0usize);
     for (t, (_, (p, v))) in ticks.iter().zip(&sim) {
         if !(t.p.is_finite() && t.v.is_finite()) {

@@ -89,5 +89,31 @@ impl ReplayError {
     }
 }
 
+/// Runs `f`, turning a panic inside it (a bug of a controller version or of the plant on
+/// this input: a regression tool must report it, not crash) into an error naming the
+/// file, what ran and the tick `tick` holds when it happened.
+pub fn guard<T>(
+    file: &str,
+    what: &str,
+    tick: &std::cell::Cell<u64>,
+    f: impl FnOnce() -> T,
+) -> Result<T> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).map_err(|p| {
+        let msg = p
+            .downcast_ref::<&str>()
+            .map(|s| (*s).to_string())
+            .or_else(|| p.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "no message".into());
+        ReplayError::Unusable {
+            file: file.to_string(),
+            why: format!(
+                "{what} panicked at tick {} ({msg}): a bug on this input; report it with \
+                 the log",
+                tick.get()
+            ),
+        }
+    })
+}
+
 /// Result of replay operations.
 pub type Result<T, E = ReplayError> = std::result::Result<T, E>;

@@ -37,6 +37,9 @@ pub struct Recording {
     pub warnings: Vec<String>,
 }
 
+/// Largest magnitude of a recorded `p` [rad], `v` [rad/s] or `p_d` [rad] replay accepts.
+pub const MAX_ABS_INPUT: f64 = 1e6;
+
 /// Most plant substeps per controller tick a log may ask for (the reference is 100).
 pub const MAX_SUBSTEPS_PER_TICK: f64 = 100_000.0;
 /// Longest deadtime line, in substeps, a log may ask for (the reference is 3000).
@@ -90,6 +93,21 @@ impl Recording {
                     w[0].tick,
                     w[1].tick
                 )));
+            }
+        }
+        // Values no sensor gives: the controller would be fed numbers its model
+        // overflows on. (Non-finite values are fine: the controller faults on them.)
+        for t in &run.ticks {
+            for (name, x) in [("p", t.p), ("v", t.v), ("p_d", t.p_d)] {
+                if x.is_finite() && x.abs() > MAX_ABS_INPUT {
+                    return Err(unusable(format!(
+                        "channel `{}`, tick {}: {name} = {x:e} is outside any physical \
+                         range (|{name}| <= {MAX_ABS_INPUT:e}); refusing to feed it to a \
+                         controller",
+                        schema::topics::TICK,
+                        t.tick
+                    )));
+                }
             }
         }
         let meta = log.metadata();

@@ -288,7 +288,7 @@ pub fn run_sweep(rec: &Recording, spec: &SweepSpec, show_progress: bool) -> Resu
     let bar = progress(total as u64, show_progress);
 
     // Phase 1: the baseline on every trial plant gives the windows.
-    let base_runs: Vec<Result<(Vec<Option<usize>>, Vec<SegmentScores>)>> = plants
+    let base_runs: Vec<Result<BaselineRun>> = plants
         .par_iter()
         .map(|setup| {
             let mut c = base_ctl.clone();
@@ -371,6 +371,9 @@ pub fn run_sweep(rec: &Recording, spec: &SweepSpec, show_progress: bool) -> Resu
         results: out,
     })
 }
+
+/// A baseline run on one trial plant: its reaching ticks (the window) and scores.
+type BaselineRun = (Vec<Option<usize>>, Vec<SegmentScores>);
 
 fn override_of(v: &Variant, key: &str) -> Option<f64> {
     v.spec
@@ -544,6 +547,7 @@ pub fn report_csv(r: &SweepReport) -> String {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
 mod tests {
     use super::*;
 

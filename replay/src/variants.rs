@@ -199,6 +199,7 @@ pub fn build_all(variants: &[Variant], base: &SmcParams) -> Result<Vec<Built>> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
 mod tests {
     use super::*;
 

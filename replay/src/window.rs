@@ -154,6 +154,7 @@ pub fn mean_over_segments(
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
 mod tests {
     use super::*;
 

@@ -3,6 +3,8 @@
 //! right tick, exact reproduction of a simulated run by the closed-loop baseline,
 //! overrides, shifted initial positions, sweeps and Monte Carlo.
 
+#![allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
+
 use controller::Controller;
 use plant::{Realism, Scenario, SetpointStep};
 use replay::check::{check, VARIABLES};
@@ -43,7 +45,7 @@ fn rewrite(src: &Path, dst: &Path, edit: impl Fn(&mut pb::Tick), drop_plant: boo
         w.write_setpoint(*ns, s).unwrap();
     }
     for (ns, t) in log.ticks() {
-        let mut t = t.clone();
+        let mut t = *t;
         edit(&mut t);
         w.write_tick(*ns, &t).unwrap();
     }
@@ -61,7 +63,7 @@ fn unmodified_log_is_bit_exact_and_modified_td_hat_diverges_where_the_plant_move
     let path = sim_log(dir.path(), "ref.mcap", &short(4.0));
     let rec = Recording::open(&path).unwrap();
     let mut c = baseline_controller(&rec).unwrap();
-    let r = check(&rec, &mut c, "ran", 0.0);
+    let r = check(&rec, &mut c, "ran", 0.0).unwrap();
     assert!(r.equal(), "{:?}", r.first_divergence());
     assert!(r.same_as_recorded);
     assert_eq!(r.ticks, 401);
@@ -78,7 +80,7 @@ fn unmodified_log_is_bit_exact_and_modified_td_hat_diverges_where_the_plant_move
         .tick;
     let v = Variant::parse("smc@1,td_hat=0.4").unwrap();
     let mut c = v.build(&rec.base_params).unwrap();
-    let r = check(&rec, &mut c, &v.label, 0.0);
+    let r = check(&rec, &mut c, &v.label, 0.0).unwrap();
     assert!(!r.equal());
     assert!(!r.same_as_recorded);
     let (name, d) = r.first_divergence().unwrap();
@@ -89,7 +91,7 @@ fn unmodified_log_is_bit_exact_and_modified_td_hat_diverges_where_the_plant_move
     assert!(moving > 30, "the plant's deadtime delays motion: {moving}");
     // A loose tolerance hides small differences but not this one.
     let mut c = v.build(&rec.base_params).unwrap();
-    assert!(!check(&rec, &mut c, "x", 1e-3).equal());
+    assert!(!check(&rec, &mut c, "x", 1e-3).unwrap().equal());
 }
 
 #[test]
@@ -109,7 +111,7 @@ fn a_single_altered_value_is_found_at_its_tick() {
     );
     let rec = Recording::open(&dst).unwrap();
     let mut c = baseline_controller(&rec).unwrap();
-    let r = check(&rec, &mut c, "ran", 0.0);
+    let r = check(&rec, &mut c, "ran", 0.0).unwrap();
     let (name, d) = r.first_divergence().unwrap();
     assert_eq!((name, d.tick), ("p_hat", 123));
     let p_hat = &r.vars[VARIABLES.iter().position(|v| *v == "p_hat").unwrap()];
@@ -118,7 +120,7 @@ fn a_single_altered_value_is_found_at_its_tick() {
     assert_eq!(r.vars.iter().map(|v| v.divergent_ticks).sum::<u64>(), 1);
     // Within a tolerance it is equal.
     let mut c = baseline_controller(&rec).unwrap();
-    assert!(check(&rec, &mut c, "ran", 1e-12).equal());
+    assert!(check(&rec, &mut c, "ran", 1e-12).unwrap().equal());
 }
 
 #[test]
@@ -179,7 +181,7 @@ fn baseline_reproduces_the_simulated_run_exactly() {
         // And it replays open loop to itself.
         let again = Recording::open(base.log.as_ref().unwrap()).unwrap();
         let mut c = baseline_controller(&again).unwrap();
-        assert!(check(&again, &mut c, "ran", 0.0).equal());
+        assert!(check(&again, &mut c, "ran", 0.0).unwrap().equal());
     }
 }
 
@@ -257,7 +259,7 @@ fn overrides_and_faults_are_replayed() {
     assert_eq!(rec.overridden_ticks(), 20 + 70);
     assert!(!rec.run.plant_truth);
     let mut c = baseline_controller(&rec).unwrap();
-    let r = check(&rec, &mut c, "ran", 0.0);
+    let r = check(&rec, &mut c, "ran", 0.0).unwrap();
     assert!(r.equal(), "{:?}", r.first_divergence());
     // Without the overrides the predictor would hold the controller's own outputs: the
     // replay would not match. Emulate that by clearing the flags.
@@ -265,7 +267,7 @@ fn overrides_and_faults_are_replayed() {
     rewrite(&path, &cleared, |t| t.overridden = false, true);
     let rec2 = Recording::open(&cleared).unwrap();
     let mut c = baseline_controller(&rec2).unwrap();
-    let r2 = check(&rec2, &mut c, "ran", 0.0);
+    let r2 = check(&rec2, &mut c, "ran", 0.0).unwrap();
     let (name, d) = r2.first_divergence().unwrap();
     assert_eq!((name, d.tick), ("u", 0), "u sent differs from u_ctrl");
 
@@ -310,7 +312,7 @@ fn a_log_starting_away_from_zero_replays_in_shifted_coordinates() {
     assert_eq!(rec.p0, p0);
     // Open loop: equal up to the rounding of the shift.
     let mut c = baseline_controller(&rec).unwrap();
-    assert!(check(&rec, &mut c, "ran", 1e-9).equal());
+    assert!(check(&rec, &mut c, "ran", 1e-9).unwrap().equal());
     // Closed loop: the trajectory is the original one, shifted.
     let orig = Recording::open(&src).unwrap();
     let setup = PlantSetup::from_recording(&rec).unwrap();
@@ -449,7 +451,7 @@ fn bad_logs_are_errors_naming_the_file() {
     w.finish().unwrap();
     let rec = Recording::open(&p).unwrap();
     let mut c = baseline_controller(&rec).unwrap();
-    assert!(check(&rec, &mut c, "ran", 0.0).equal());
+    assert!(check(&rec, &mut c, "ran", 0.0).unwrap().equal());
     let e = replay_sim(&rec, &[], None).unwrap_err().to_string();
     assert!(e.contains("noplant.mcap") && e.contains("`plant`"), "{e}");
 }

@@ -14,6 +14,9 @@
 //! `target/fuzz-crash-*.mcap`. `FUZZ_ITERATIONS` (default 400) and `FUZZ_SECONDS` (a time
 //! budget, default none) bound the run.
 
+#![allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
+
+use controller::Controller;
 use plant::{Scenario, SetpointStep};
 use replay::check::check;
 use replay::closed::{counterfactual, PlantSetup};
@@ -215,7 +218,7 @@ fn mutate_structure(rng: &mut Rng, src: &[u8]) -> Option<Vec<u8>> {
             5 => t.overridden = !t.overridden,
             6 => t.tick = [u64::MAX, 0, t.tick + 1][rng.below(3)],
             7 => {
-                let dup = ticks[i].clone();
+                let dup = ticks[i];
                 ticks.insert(i, dup);
             }
             _ => {
@@ -249,10 +252,19 @@ fn exercise(bytes: &[u8]) {
     let Ok(mut ctl) = baseline_controller(&rec) else {
         return;
     };
-    let _ = check(&rec, &mut ctl, "ran", 0.0);
+    // Replay turns a panic of a controller or the plant into an error saying so: for the
+    // fuzzer that is still a crash.
+    let no_panic = |r: Result<(), replay::ReplayError>| {
+        if let Err(e) = r {
+            let e = e.to_string();
+            assert!(!e.contains("panicked"), "{e}");
+        }
+    };
+    no_panic(check(&rec, &mut ctl, "ran", 0.0).map(|_| ()));
     if rec.ticks().len() <= 2000 {
         if let Ok(setup) = PlantSetup::from_recording(&rec) {
-            let _ = counterfactual(&rec, &setup, &mut ctl);
+            no_panic(counterfactual(&rec, &setup, &mut ctl).map(|_| ()));
+            no_panic(replay::closed::fidelity(&rec, &setup).map(|_| ()));
         }
     }
 }
