@@ -248,7 +248,8 @@ pub fn run_record(a: RecordArgs) -> Result<ExitCode> {
     let mut last_print = 0u64;
     let on_status = |c: &Counters, depth: usize| {
         let ticks = c.ticks.load(Ordering::Relaxed);
-        if ticks >= last_print + 50 {
+        // A terminal gets a live line twice a second; a log file one line every 5 s.
+        if ticks >= last_print + if tty { 50 } else { 500 } {
             last_print = ticks;
             status_line(c, depth, &dir, tty);
         }
