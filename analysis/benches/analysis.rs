@@ -34,7 +34,7 @@ fn many_ticks(src: &schema::Log, n: usize) -> schema::Log {
     let ticks = src.ticks();
     for k in 0..n {
         let (_, t) = &ticks[k % ticks.len()];
-        let mut t = t.clone();
+        let mut t = *t;
         t.tick = k as u64;
         t.t = k as f64 * 0.01;
         w.write_tick(k as u64 * 10_000_000, &t).expect("tick");
@@ -56,8 +56,14 @@ fn benches(c: &mut Criterion) {
     g.bench_function("ticks table + parquet encode, 1M tick rows", |b| {
         b.iter(|| {
             let batch = tables::ticks(&big).expect("table");
-            let out = write_parquet(Vec::with_capacity(200 << 20), "ticks", &batch, Vec::new(), Path::new("mem"))
-                .expect("parquet");
+            let out = write_parquet(
+                Vec::with_capacity(200 << 20),
+                "ticks",
+                &batch,
+                Vec::new(),
+                Path::new("mem"),
+            )
+            .expect("parquet");
             black_box(out.len())
         })
     });
@@ -74,13 +80,16 @@ fn benches(c: &mut Criterion) {
 
     let mut g = c.benchmark_group("outputs_60s");
     g.sample_size(10).measurement_time(Duration::from_secs(10));
-    g.bench_function("report of a 60 s log (load + identify + figures + html)", |b| {
-        let out = dir.path().join("report");
-        b.iter(|| {
-            let run = LoadedRun::open(&log60, "bench-60s".into()).expect("loads");
-            black_box(analysis::report::report(&[run], &out).expect("report"))
-        })
-    });
+    g.bench_function(
+        "report of a 60 s log (load + identify + figures + html)",
+        |b| {
+            let out = dir.path().join("report");
+            b.iter(|| {
+                let run = LoadedRun::open(&log60, "bench-60s".into()).expect("loads");
+                black_box(analysis::report::report(&[run], &out).expect("report"))
+            })
+        },
+    );
     g.bench_function("view --save of a 60 s log (load + rrd)", |b| {
         let out = dir.path().join("v.rrd");
         b.iter(|| {

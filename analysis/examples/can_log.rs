@@ -16,7 +16,11 @@ fn main() -> ExitCode {
         eprintln!("usage: can_log OUT.mcap");
         return ExitCode::from(2);
     };
-    let dir = out.parent().filter(|d| !d.as_os_str().is_empty()).map(PathBuf::from).unwrap_or_else(|| PathBuf::from("."));
+    let dir = out
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from("."));
     let stem = out
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())

@@ -71,12 +71,19 @@ fn load_strict(files: &[PathBuf]) -> Result<Vec<LoadedRun>> {
     let (runs, errors) = open_all(files);
     match errors.len() {
         0 => Ok(runs),
-        1 => Err(errors.into_iter().next().map(anyhow::Error::from).unwrap_or_else(|| anyhow::anyhow!("unreadable log"))),
+        1 => Err(errors
+            .into_iter()
+            .next()
+            .map(anyhow::Error::from)
+            .unwrap_or_else(|| anyhow::anyhow!("unreadable log"))),
         n => {
             for e in &errors {
                 eprintln!("error: {e}");
             }
-            bail!("{n} of {} logs cannot be read; nothing written", files.len())
+            bail!(
+                "{n} of {} logs cannot be read; nothing written",
+                files.len()
+            )
         }
     }
 }
@@ -148,7 +155,10 @@ pub fn run_report(a: ReportArgs) -> Result<ExitCode> {
 /// `excavlog identify`.
 pub fn run_identify(a: IdentifyArgs) -> Result<ExitCode> {
     if !(a.max_delay.is_finite() && a.max_delay > 0.0) {
-        bail!("--max-delay must be a positive number of seconds, got {}", a.max_delay);
+        bail!(
+            "--max-delay must be a positive number of seconds, got {}",
+            a.max_delay
+        );
     }
     let run = load_strict(std::slice::from_ref(&a.file))?
         .pop()

@@ -186,7 +186,10 @@ impl DbcDecoder {
                         format!("message {} signal {}: size {} bits", m.name, s.name, s.size)
                     })?;
                 let start_bit = u16::try_from(s.start_bit).map_err(|_| {
-                    format!("message {} signal {}: start bit {}", m.name, s.name, s.start_bit)
+                    format!(
+                        "message {} signal {}: start bit {}",
+                        m.name, s.name, s.start_bit
+                    )
                 })?;
                 let (mux_value, is_multiplexor) = match s.multiplexer_indicator {
                     MultiplexIndicator::Plain => (None, false),
@@ -241,7 +244,12 @@ impl DbcDecoder {
 
     /// Decodes a payload: every signal present in it (multiplexing honoured, signals that
     /// do not fit in `data` skipped), calling `out` for each.
-    pub fn decode<'a>(&'a self, msg: &'a MessageSpec, data: &[u8], mut out: impl FnMut(Decoded<'a>)) {
+    pub fn decode<'a>(
+        &'a self,
+        msg: &'a MessageSpec,
+        data: &[u8],
+        mut out: impl FnMut(Decoded<'a>),
+    ) {
         let mux = msg
             .signals
             .iter()
@@ -312,7 +320,9 @@ VAL_ 288 Status 0 "OK" 3 "Fault" ;
         data[2] = (raw >> 16) as u8;
         data[3] = 3;
         let mut got = Vec::new();
-        d.decode(g, &data, |x| got.push((x.signal.name.clone(), x.raw, x.value)));
+        d.decode(g, &data, |x| {
+            got.push((x.signal.name.clone(), x.raw, x.value))
+        });
         assert_eq!(got.len(), 2);
         assert_eq!(got[0].1, -500_000);
         assert!((got[0].2 + 0.5).abs() < 1e-12);
@@ -322,7 +332,9 @@ VAL_ 288 Status 0 "OK" 3 "Fault" ;
         // Big: Motorola 16 bits starting at bit 7 -> bytes 0 (MSB) and 1.
         let data = [0x01, 0x02, 2, 0xFF, 0, 0, 0, 0];
         let mut got = Vec::new();
-        d.decode(m, &data, |x| got.push((x.signal.name.clone(), x.raw, x.value)));
+        d.decode(m, &data, |x| {
+            got.push((x.signal.name.clone(), x.raw, x.value))
+        });
         assert_eq!(got[0], ("Big".into(), 0x0102, 0x0102 as f64 * 0.5 + 1.0));
         assert_eq!(got[1].0, "Mux");
         // Mux = 2 selects Bb (signed): 0xFF = -1.

@@ -84,7 +84,8 @@ pub fn write_parquet<W: Write + Send>(
         path: path_for_errors.to_path_buf(),
         source,
     };
-    let mut w = ArrowWriter::try_new(out, batch.schema(), Some(properties(table, kv))).map_err(perr)?;
+    let mut w =
+        ArrowWriter::try_new(out, batch.schema(), Some(properties(table, kv))).map_err(perr)?;
     w.write(batch).map_err(perr)?;
     w.into_inner().map_err(perr)
 }
@@ -104,8 +105,8 @@ pub fn write_file_atomic(
         .unwrap_or_else(|| "part".into());
     let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
     let result = (|| {
-        let file =
-            fs::File::create(&tmp).map_err(|e| AnalysisError::io(&tmp, "creating a temporary file", e))?;
+        let file = fs::File::create(&tmp)
+            .map_err(|e| AnalysisError::io(&tmp, "creating a temporary file", e))?;
         let buf = std::io::BufWriter::with_capacity(1 << 20, file);
         let buf = write_parquet(buf, table, batch, kv, path)?;
         let file = buf
@@ -113,7 +114,8 @@ pub fn write_file_atomic(
             .map_err(|e| AnalysisError::io(&tmp, "writing", e.into_error()))?;
         file.sync_all()
             .map_err(|e| AnalysisError::io(&tmp, "syncing", e))?;
-        fs::rename(&tmp, path).map_err(|e| AnalysisError::io(path, "renaming the finished file into place", e))
+        fs::rename(&tmp, path)
+            .map_err(|e| AnalysisError::io(path, "renaming the finished file into place", e))
     })();
     if result.is_err() {
         let _ = fs::remove_file(&tmp);

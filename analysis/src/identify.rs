@@ -153,8 +153,9 @@ fn solve<const N: usize>(mut a: [[f64; N]; N], mut b: [f64; N]) -> Option<[f64; 
         for r in col + 1..N {
             let f = a[r][col] / a[col][col];
             if f != 0.0 {
-                for c in col..N {
-                    a[r][c] -= f * a[col][c];
+                let pivot_row = a[col];
+                for (x, p) in a[r][col..].iter_mut().zip(&pivot_row[col..]) {
+                    *x -= f * p;
                 }
                 b[r] -= f * b[col];
             }
@@ -194,23 +195,16 @@ fn delayed(u: &[f64], tau: f64, period: f64, out: &mut Vec<f64>) {
     }));
 }
 
-fn fit_at(u: &[f64], v: &[f64], ub: &[f64], scale: &[f64; P]) -> Option<Fit> {
+fn fit_at(v: &[f64], ub: &[f64], scale: &[f64; P]) -> Option<Fit> {
     let n = v.len();
     let row = |k: usize| -> ([f64; P], f64) {
-        let x = [
-            v[k],
-            v[k] - v[k - 1],
-            ub[k],
-            ub[k] - ub[k - 1],
-            1.0,
-        ];
+        let x = [v[k], v[k] - v[k - 1], ub[k], ub[k] - ub[k - 1], 1.0];
         let mut xs = [0.0; P];
         for i in 0..P {
             xs[i] = x[i] / scale[i];
         }
         (xs, v[k + 1] - v[k])
     };
-    let _ = u;
     let mut ata = [[0.0; P]; P];
     let mut aty = [0.0; P];
     for k in 1..n - 1 {
@@ -222,9 +216,10 @@ fn fit_at(u: &[f64], v: &[f64], ub: &[f64], scale: &[f64; P]) -> Option<Fit> {
             }
         }
     }
-    for i in 0..P {
-        for j in 0..i {
-            ata[i][j] = ata[j][i];
+    for i in 1..P {
+        let (upper, lower) = ata.split_at_mut(i);
+        for (j, row) in upper.iter().enumerate() {
+            lower[0][j] = row[i];
         }
     }
     // A touch of ridge keeps a constant command (ub == 0 columns) solvable.
@@ -282,7 +277,9 @@ pub fn estimate_deadtime(
         return Err("series of different lengths".into());
     }
     if let Some(i) = (0..n).find(|&i| !(t[i].is_finite() && u[i].is_finite() && v[i].is_finite())) {
-        return Err(format!("tick {i} has a non-finite time, command or velocity"));
+        return Err(format!(
+            "tick {i} has a non-finite time, command or velocity"
+        ));
     }
     // The period to the microsecond: tick times are k T in floating point.
     let period = (period_of(t)? * 1e6).round() / 1e6;
@@ -301,10 +298,10 @@ pub fn estimate_deadtime(
         - u.iter().fold(f64::INFINITY, |a, &b| a.min(b));
     let v_span = v.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b))
         - v.iter().fold(f64::INFINITY, |a, &b| a.min(b));
-    if !(u_span > 1e-6) && u.iter().all(|x| x.abs() < 1e-9) {
+    if u_span.is_nan() || (u_span <= 1e-6 && u.iter().all(|x| x.abs() < 1e-9)) {
         return Err("the command is zero throughout: nothing excites the plant".into());
     }
-    if !(v_span > 1e-9) {
+    if v_span.is_nan() || v_span <= 1e-9 {
         return Err("the measured velocity never changes: the plant did not move".into());
     }
     // Column scales (RMS) for conditioning.
@@ -325,7 +322,7 @@ pub fn estimate_deadtime(
     for i in 0..=steps {
         let tau = tau_min + i as f64 * opts.step;
         delayed(u, tau, period, &mut ub);
-        let f = fit_at(u, v, &ub, &scale);
+        let f = fit_at(v, &ub, &scale);
         taus.push(tau);
         fits.push(f);
     }
@@ -350,7 +347,7 @@ pub fn estimate_deadtime(
     let rows = n - 2;
     let rho = best_fit.rho.clamp(-0.95, 0.95);
     let n_eff = (rows as f64 * (1.0 - rho) / (1.0 + rho)).max(P as f64 + 1.0);
-    if !(rss_min > 0.0) {
+    if rss_min.is_nan() || rss_min <= 0.0 {
         // A perfect fit: the grid is the only limit.
         return Ok(finish(
             td, opts.step, period, tau_min, tau_max, rows, n_eff, 1.0, &taus, &fits, 1.0,
@@ -462,7 +459,11 @@ pub fn predictor_error(p_hat: &[f64], p: &[f64], horizon: usize, period: f64) ->
         .collect();
     let (lo, hi) = (s[0], s[s.len() - 1]);
     let bins = 40usize;
-    let width = if hi > lo { (hi - lo) / bins as f64 } else { 1e-9 };
+    let width = if hi > lo {
+        (hi - lo) / bins as f64
+    } else {
+        1e-9
+    };
     let mut counts = vec![0u64; bins];
     for x in &e {
         let i = (((x - lo) / width) as usize).min(bins - 1);
@@ -480,15 +481,22 @@ pub fn identify(run: &LoadedRun, opts: &DeadtimeOptions) -> Result<Identificatio
     let r = run.require_run()?;
     let file = run.file();
     let v_meas: Vec<f64> = r.ticks.iter().map(|m| m.v).collect();
-    let fit = estimate_deadtime(&r.t, &r.u, &v_meas, opts)
-        .map_err(|why| AnalysisError::Identify { file: file.clone(), why })?;
+    let fit =
+        estimate_deadtime(&r.t, &r.u, &v_meas, opts).map_err(|why| AnalysisError::Identify {
+            file: file.clone(),
+            why,
+        })?;
     let predictor = predictor_error(&r.p_hat, &r.p, r.horizon, fit.period);
     Ok(Identification {
         file,
         td_estimate: fit.td_estimate,
         td_uncertainty: fit.td_uncertainty,
         td_hat_suggested: fit.td_hat_suggested,
-        td_hat_configured: r.identity.params.get("td_hat").and_then(serde_json::Value::as_f64),
+        td_hat_configured: r
+            .identity
+            .params
+            .get("td_hat")
+            .and_then(serde_json::Value::as_f64),
         plant_td: r.plant.as_ref().map(|p| p.params.td),
         fit,
         predictor,
@@ -511,7 +519,8 @@ mod tests {
         let (mut t, mut u, mut v) = (Vec::new(), Vec::new(), Vec::new());
         let mut w = 0.0f64;
         for k in 0..n {
-            let cmd = if (k / 150) % 2 == 0 { 1.0 } else { -0.5 } * (1.0 + 0.3 * ((k as f64) * 0.07).sin());
+            let cmd = if (k / 150) % 2 == 0 { 1.0 } else { -0.5 }
+                * (1.0 + 0.3 * ((k as f64) * 0.07).sin());
             t.push(k as f64 * period);
             v.push(w);
             u.push(cmd);
@@ -545,7 +554,9 @@ mod tests {
         let t: Vec<f64> = (0..500).map(|k| k as f64 * 0.01).collect();
         let z = vec![0.0; 500];
         assert!(estimate_deadtime(&t, &z, &z, &DeadtimeOptions::default()).is_err());
-        assert!(estimate_deadtime(&t[..10], &z[..10], &z[..10], &DeadtimeOptions::default()).is_err());
+        assert!(
+            estimate_deadtime(&t[..10], &z[..10], &z[..10], &DeadtimeOptions::default()).is_err()
+        );
     }
 
     #[test]

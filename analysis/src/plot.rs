@@ -72,7 +72,11 @@ fn range(xs: impl Iterator<Item = f64>) -> (f64, f64) {
     if !lo.is_finite() {
         return (-1.0, 1.0);
     }
-    let pad = if hi > lo { 0.05 * (hi - lo) } else { 0.5 * lo.abs().max(1e-3) };
+    let pad = if hi > lo {
+        0.05 * (hi - lo)
+    } else {
+        0.5 * lo.abs().max(1e-3)
+    };
     (lo - pad, hi + pad)
 }
 
@@ -134,9 +138,16 @@ fn time_panel(
 
 /// The phase portrait of several runs with the switching line of the first.
 fn phase_panel(area: &Area, runs: &[(RunSeries, RGBColor)]) -> Result<(), String> {
-    let xs = || runs.iter().flat_map(|(r, _)| r.p.iter().zip(r.p_d).map(|(p, d)| p - d));
+    let xs = || {
+        runs.iter()
+            .flat_map(|(r, _)| r.p.iter().zip(r.p_d).map(|(p, d)| p - d))
+    };
     let (x0, x1) = range(xs().chain([0.0]));
-    let (y0, y1) = range(runs.iter().flat_map(|(r, _)| r.v.iter().copied()).chain([0.0]));
+    let (y0, y1) = range(
+        runs.iter()
+            .flat_map(|(r, _)| r.v.iter().copied())
+            .chain([0.0]),
+    );
     let mut chart = ChartBuilder::on(area)
         .margin(10)
         .caption("phase portrait, switching line sigma = 0", (FONT, 15))
@@ -167,14 +178,19 @@ fn phase_panel(area: &Area, runs: &[(RunSeries, RGBColor)]) -> Result<(), String
                 .draw_series(LineSeries::new(pts, grey.stroke_width(1)))
                 .map_err(err)?
                 .label(format!("sigma = 0 (H = {h} s)"))
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], grey.stroke_width(2)));
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], grey.stroke_width(2))
+                });
         }
     }
     for (r, c) in runs {
         let c = *c;
         chart
             .draw_series(LineSeries::new(
-                r.p.iter().zip(r.p_d).zip(r.v).map(|((p, d), v)| (p - d, *v)),
+                r.p.iter()
+                    .zip(r.p_d)
+                    .zip(r.v)
+                    .map(|((p, d), v)| (p - d, *v)),
                 c.stroke_width(1),
             ))
             .map_err(err)?
@@ -234,7 +250,11 @@ fn lines_of<'a>(
     colored
         .iter()
         .map(|(r, c)| {
-            let label = if single { name.to_string() } else { r.label.to_string() };
+            let label = if single {
+                name.to_string()
+            } else {
+                r.label.to_string()
+            };
             (label, *c, r.t, f(r))
         })
         .collect()
@@ -258,9 +278,27 @@ pub fn runs_figure(runs: &[RunSeries], title: &str) -> Result<Vec<u8>, String> {
             angle.push(("p_d".into(), RGBColor(120, 120, 120), r.t, r.p_d));
         }
         time_panel(&rows[0], "swing angle", "p [rad]", &angle, true)?;
-        time_panel(&rows[1], "angular velocity", "v [rad/s]", &lines_of(&colored, |r| r.v, "v", single), !single)?;
-        time_panel(&rows[2], "control input", "u", &lines_of(&colored, |r| r.u, "u", single), false)?;
-        time_panel(&rows[3], "switching function", "sigma [rad]", &lines_of(&colored, |r| r.sigma, "sigma", single), false)?;
+        time_panel(
+            &rows[1],
+            "angular velocity",
+            "v [rad/s]",
+            &lines_of(&colored, |r| r.v, "v", single),
+            !single,
+        )?;
+        time_panel(
+            &rows[2],
+            "control input",
+            "u",
+            &lines_of(&colored, |r| r.u, "u", single),
+            false,
+        )?;
+        time_panel(
+            &rows[3],
+            "switching function",
+            "sigma [rad]",
+            &lines_of(&colored, |r| r.sigma, "sigma", single),
+            false,
+        )?;
         phase_panel(&right, &colored)
     })
 }
@@ -343,6 +381,10 @@ mod tests {
             h: 1.5,
         };
         let png = runs_figure(&[r], "test").expect("draws");
-        assert!(png.len() > 10_000, "a figure with lines and text, got {} bytes", png.len());
+        assert!(
+            png.len() > 10_000,
+            "a figure with lines and text, got {} bytes",
+            png.len()
+        );
     }
 }

@@ -57,8 +57,16 @@ pub fn base64(data: &[u8]) -> String {
         let n = (u32::from(b[0]) << 16) | (u32::from(b[1]) << 8) | u32::from(b[2]);
         o.push(A[(n >> 18) as usize & 63] as char);
         o.push(A[(n >> 12) as usize & 63] as char);
-        o.push(if ch.len() > 1 { A[(n >> 6) as usize & 63] as char } else { '=' });
-        o.push(if ch.len() > 2 { A[n as usize & 63] as char } else { '=' });
+        o.push(if ch.len() > 1 {
+            A[(n >> 6) as usize & 63] as char
+        } else {
+            '='
+        });
+        o.push(if ch.len() > 2 {
+            A[n as usize & 63] as char
+        } else {
+            '='
+        });
     }
     o
 }
@@ -99,7 +107,8 @@ fn num(x: Option<f64>) -> String {
     table::num(x)
 }
 
-const STYLE: &str = "body{font-family:system-ui,sans-serif;margin:24px;color:#222;max-width:1300px}\
+const STYLE: &str =
+    "body{font-family:system-ui,sans-serif;margin:24px;color:#222;max-width:1300px}\
 table{border-collapse:collapse;margin:8px 0 20px}th,td{border:1px solid #ccc;padding:3px 8px;\
 text-align:right;font-variant-numeric:tabular-nums}th{background:#f2f2f2}td.l,th.l{text-align:left}\
 img{max-width:100%;border:1px solid #ddd}code{background:#f4f4f4;padding:0 3px}\
@@ -254,12 +263,22 @@ style-src 'unsafe-inline'; script-src 'unsafe-inline'\">\
     };
     if !preds.is_empty() {
         let png = plot::predictor_figure(&preds).map_err(|w| plot_err("predictor.png", w))?;
-        figure(&mut html, "predictor.png", png, "predictor error distribution")?;
+        figure(
+            &mut html,
+            "predictor.png",
+            png,
+            "predictor error distribution",
+        )?;
     }
     // Figures.
     let sigmas: Vec<Vec<f64>> = runs
         .iter()
-        .map(|r| r.run.as_ref().map(|x| x.ticks.iter().map(|m| m.sigma).collect()).unwrap_or_default())
+        .map(|r| {
+            r.run
+                .as_ref()
+                .map(|x| x.ticks.iter().map(|m| m.sigma).collect())
+                .unwrap_or_default()
+        })
         .collect();
     let series: Vec<RunSeries> = runs
         .iter()
@@ -282,9 +301,17 @@ style-src 'unsafe-inline'; script-src 'unsafe-inline'\">\
             continue;
         };
         let name = format!("run-{}.png", r.run_id);
-        let png = plot::runs_figure(&[series_of(r, x, s)], &format!("{} ({})", r.run_id, r.file()))
-            .map_err(|w| plot_err(&name, w))?;
-        figure(&mut html, &name, png, &format!("figure of run {}", r.run_id))?;
+        let png = plot::runs_figure(
+            &[series_of(r, x, s)],
+            &format!("{} ({})", r.run_id, r.file()),
+        )
+        .map_err(|w| plot_err(&name, w))?;
+        figure(
+            &mut html,
+            &name,
+            png,
+            &format!("figure of run {}", r.run_id),
+        )?;
         html.push_str("<details><summary>metadata</summary><table>");
         for (k, v) in r.log.metadata() {
             let _ = write!(
@@ -321,6 +348,9 @@ mod tests {
 
     #[test]
     fn escapes_html() {
-        assert_eq!(esc("<a href=\"x\">&'"), "&lt;a href=&quot;x&quot;&gt;&amp;&#39;");
+        assert_eq!(
+            esc("<a href=\"x\">&'"),
+            "&lt;a href=&quot;x&quot;&gt;&amp;&#39;"
+        );
     }
 }

@@ -23,8 +23,8 @@ use crate::dbc::{dbc_attachment, DbcDecoder};
 use crate::error::{AnalysisError, Result};
 use crate::load::LoadedRun;
 use arrow::array::{
-    Array, ArrayRef, BinaryBuilder, BooleanArray, Float64Array, Int64Array, MapBuilder, StringArray,
-    StringBuilder, UInt32Array,
+    Array, ArrayRef, BinaryBuilder, BooleanArray, Float64Array, Int64Array, MapBuilder,
+    StringArray, StringBuilder, UInt32Array,
 };
 use arrow::datatypes::{DataType, Field, Schema};
 use arrow::record_batch::RecordBatch;
@@ -144,27 +144,127 @@ const LOG_TIME: Col = col(
 
 const TICK_COLS: [Col; 22] = [
     LOG_TIME,
-    col("tick", Int64, Some("1"), "tick index k, from 0 at the start of the run"),
-    col("t", Float64, Some("s"), "time of the tick on the run's clock"),
-    col("p", Float64, Some("rad"), "measured swing angle p_k the controller received"),
-    col("v", Float64, Some("rad/s"), "measured swing angular velocity v_k the controller received"),
+    col(
+        "tick",
+        Int64,
+        Some("1"),
+        "tick index k, from 0 at the start of the run",
+    ),
+    col(
+        "t",
+        Float64,
+        Some("s"),
+        "time of the tick on the run's clock",
+    ),
+    col(
+        "p",
+        Float64,
+        Some("rad"),
+        "measured swing angle p_k the controller received",
+    ),
+    col(
+        "v",
+        Float64,
+        Some("rad/s"),
+        "measured swing angular velocity v_k the controller received",
+    ),
     col("p_d", Float64, Some("rad"), "set-point in force this tick"),
-    col("u", Float64, Some("1"), "spool command actually sent, after the safety layer, in [-1, 1]"),
-    col("u_ctrl", Float64, Some("1"), "controller output u_k before any safety override"),
-    col("enabled", Boolean, None, "operator had enabled control this tick"),
-    col("overridden", Boolean, None, "the safety layer forced u = 0 this tick"),
-    col("p_hat", Float64, Some("rad"), "predicted swing angle at the end of the look-ahead"),
-    col("v_hat", Float64, Some("rad/s"), "predicted swing velocity at the end of the look-ahead"),
-    col("v_f", Float64, Some("rad/s"), "free velocity v_hat + g_hat T / M_c"),
-    col("v_s", Float64, Some("rad/s"), "velocity demanded by the sliding surface (p_d - p_hat)/(H + T)"),
-    col("f_star", Float64, Some("N m"), "unclamped force f* = (v_s - v_f) M_c / T"),
-    col("f_lo", Float64, Some("N m"), "lowest force the actuator can give, Gamma_s(T/M_c, v_f, -1)"),
-    col("f_hi", Float64, Some("N m"), "highest force the actuator can give, Gamma_s(T/M_c, v_f, +1)"),
-    col("f", Float64, Some("N m"), "commanded force clamp(f*, f_lo, f_hi)"),
-    col("sigma", Float64, Some("rad"), "switching function p - p_d + H v (measured state)"),
-    col("sigma_hat", Float64, Some("rad"), "switching function from the predicted state"),
-    col("fault", UInt32, None, "fault bits active this tick (FaultFlag OR); 0 = none"),
-    col("lateness", Float64, Some("s"), "how late the tick ran against its deadline (recorder; 0 in simulations)"),
+    col(
+        "u",
+        Float64,
+        Some("1"),
+        "spool command actually sent, after the safety layer, in [-1, 1]",
+    ),
+    col(
+        "u_ctrl",
+        Float64,
+        Some("1"),
+        "controller output u_k before any safety override",
+    ),
+    col(
+        "enabled",
+        Boolean,
+        None,
+        "operator had enabled control this tick",
+    ),
+    col(
+        "overridden",
+        Boolean,
+        None,
+        "the safety layer forced u = 0 this tick",
+    ),
+    col(
+        "p_hat",
+        Float64,
+        Some("rad"),
+        "predicted swing angle at the end of the look-ahead",
+    ),
+    col(
+        "v_hat",
+        Float64,
+        Some("rad/s"),
+        "predicted swing velocity at the end of the look-ahead",
+    ),
+    col(
+        "v_f",
+        Float64,
+        Some("rad/s"),
+        "free velocity v_hat + g_hat T / M_c",
+    ),
+    col(
+        "v_s",
+        Float64,
+        Some("rad/s"),
+        "velocity demanded by the sliding surface (p_d - p_hat)/(H + T)",
+    ),
+    col(
+        "f_star",
+        Float64,
+        Some("N m"),
+        "unclamped force f* = (v_s - v_f) M_c / T",
+    ),
+    col(
+        "f_lo",
+        Float64,
+        Some("N m"),
+        "lowest force the actuator can give, Gamma_s(T/M_c, v_f, -1)",
+    ),
+    col(
+        "f_hi",
+        Float64,
+        Some("N m"),
+        "highest force the actuator can give, Gamma_s(T/M_c, v_f, +1)",
+    ),
+    col(
+        "f",
+        Float64,
+        Some("N m"),
+        "commanded force clamp(f*, f_lo, f_hi)",
+    ),
+    col(
+        "sigma",
+        Float64,
+        Some("rad"),
+        "switching function p - p_d + H v (measured state)",
+    ),
+    col(
+        "sigma_hat",
+        Float64,
+        Some("rad"),
+        "switching function from the predicted state",
+    ),
+    col(
+        "fault",
+        UInt32,
+        None,
+        "fault bits active this tick (FaultFlag OR); 0 = none",
+    ),
+    col(
+        "lateness",
+        Float64,
+        Some("s"),
+        "how late the tick ran against its deadline (recorder; 0 in simulations)",
+    ),
 ];
 
 /// The `ticks` table: every `/controller/tick` message with every internal variable.
@@ -236,15 +336,55 @@ pub fn ticks(log: &schema::Log) -> Result<RecordBatch> {
 
 const PLANT_COLS: [Col; 10] = [
     LOG_TIME,
-    col("tick", Int64, Some("1"), "controller tick this state belongs to (sampled before u_k acts)"),
+    col(
+        "tick",
+        Int64,
+        Some("1"),
+        "controller tick this state belongs to (sampled before u_k acts)",
+    ),
     col("t", Float64, Some("s"), "plant time"),
-    col("x_c", Float64, Some("rad"), "cab swing angle (what the sensors read as p)"),
-    col("w_c", Float64, Some("rad/s"), "cab swing angular velocity (what the gyro reads as v)"),
-    col("x_l", Float64, Some("rad"), "front attachment angle; 0 when absent"),
-    col("w_l", Float64, Some("rad/s"), "front attachment angular velocity; 0 when absent"),
-    col("x_a", Float64, Some("rad"), "actuator output angle at the swing axis"),
-    col("f_act", Float64, Some("N m"), "torque delivered by the actuator"),
-    col("u_f", Float64, Some("1"), "valve input after the deadtime and the second-order lag"),
+    col(
+        "x_c",
+        Float64,
+        Some("rad"),
+        "cab swing angle (what the sensors read as p)",
+    ),
+    col(
+        "w_c",
+        Float64,
+        Some("rad/s"),
+        "cab swing angular velocity (what the gyro reads as v)",
+    ),
+    col(
+        "x_l",
+        Float64,
+        Some("rad"),
+        "front attachment angle; 0 when absent",
+    ),
+    col(
+        "w_l",
+        Float64,
+        Some("rad/s"),
+        "front attachment angular velocity; 0 when absent",
+    ),
+    col(
+        "x_a",
+        Float64,
+        Some("rad"),
+        "actuator output angle at the swing axis",
+    ),
+    col(
+        "f_act",
+        Float64,
+        Some("N m"),
+        "torque delivered by the actuator",
+    ),
+    col(
+        "u_f",
+        Float64,
+        Some("1"),
+        "valve input after the deadtime and the second-order lag",
+    ),
 ];
 
 /// The `plant_state` table: the simulated plant's true state per tick.
@@ -271,9 +411,19 @@ pub fn plant_state(log: &schema::Log) -> Result<RecordBatch> {
 
 const SETPOINT_COLS: [Col; 4] = [
     LOG_TIME,
-    col("t", Float64, Some("s"), "time from which the set-point holds"),
+    col(
+        "t",
+        Float64,
+        Some("s"),
+        "time from which the set-point holds",
+    ),
     col("p_d", Float64, Some("rad"), "set-point swing angle"),
-    col("source", Utf8, None, "who set it: scenario, operator, or a replay tag"),
+    col(
+        "source",
+        Utf8,
+        None,
+        "who set it: scenario, operator, or a replay tag",
+    ),
 ];
 
 /// The `setpoints` table.
@@ -286,7 +436,12 @@ pub fn setpoints(log: &schema::Log) -> Result<RecordBatch> {
             i64s(rows.iter().map(|(lt, _)| ns(*lt)).collect()),
             f64s(rows.iter().map(|(_, m)| m.t).collect()),
             f64s(rows.iter().map(|(_, m)| m.p_d).collect()),
-            strs(&rows.iter().map(|(_, m)| m.source.as_str()).collect::<Vec<_>>()),
+            strs(
+                &rows
+                    .iter()
+                    .map(|(_, m)| m.source.as_str())
+                    .collect::<Vec<_>>(),
+            ),
         ],
     )
 }
@@ -317,11 +472,26 @@ pub fn fault_names(code: u32) -> String {
 const FAULT_COLS: [Col; 7] = [
     LOG_TIME,
     col("t", Float64, Some("s"), "time of detection"),
-    col("tick", Int64, Some("1"), "tick on which the fault was detected (u = 0 from it on)"),
-    col("code", UInt32, None, "fault bits (FaultFlag OR); 0 marks the clearing of a latched fault"),
+    col(
+        "tick",
+        Int64,
+        Some("1"),
+        "tick on which the fault was detected (u = 0 from it on)",
+    ),
+    col(
+        "code",
+        UInt32,
+        None,
+        "fault bits (FaultFlag OR); 0 marks the clearing of a latched fault",
+    ),
     col("flags", Utf8, None, "names of the fault bits, |-separated"),
     col("cause", Utf8, None, "human-readable cause"),
-    col("latched", Boolean, None, "u stays 0 until the operator re-enables"),
+    col(
+        "latched",
+        Boolean,
+        None,
+        "u stays 0 until the operator re-enables",
+    ),
 ];
 
 /// The `faults` table.
@@ -335,8 +505,18 @@ pub fn faults(log: &schema::Log) -> Result<RecordBatch> {
             f64s(rows.iter().map(|(_, m)| m.t).collect()),
             i64s(rows.iter().map(|(_, m)| ns(m.tick)).collect()),
             u32s(rows.iter().map(|(_, m)| m.code).collect()),
-            strs(&rows.iter().map(|(_, m)| fault_names(m.code)).collect::<Vec<_>>()),
-            strs(&rows.iter().map(|(_, m)| m.cause.as_str()).collect::<Vec<_>>()),
+            strs(
+                &rows
+                    .iter()
+                    .map(|(_, m)| fault_names(m.code))
+                    .collect::<Vec<_>>(),
+            ),
+            strs(
+                &rows
+                    .iter()
+                    .map(|(_, m)| m.cause.as_str())
+                    .collect::<Vec<_>>(),
+            ),
             bools(rows.iter().map(|(_, m)| m.latched).collect()),
         ],
     )
@@ -395,8 +575,18 @@ pub fn all_frames(log: &schema::Log) -> Vec<(&'static str, u64, &pb::CanFrame)> 
 
 const FRAME_COLS: [Col; 16] = [
     LOG_TIME,
-    col("t", Float64, Some("s"), "run clock derived from the log time (aligned with the ticks' t)"),
-    col("direction", Utf8, None, "rx: received by the recorder; tx: sent by it"),
+    col(
+        "t",
+        Float64,
+        Some("s"),
+        "run clock derived from the log time (aligned with the ticks' t)",
+    ),
+    col(
+        "direction",
+        Utf8,
+        None,
+        "rx: received by the recorder; tx: sent by it",
+    ),
     col("bus", Utf8, None, "bus (interface) name"),
     col("id", UInt32, None, "arbitration identifier"),
     col("extended", Boolean, None, "29-bit identifier"),
@@ -407,9 +597,24 @@ const FRAME_COLS: [Col; 16] = [
     col("error", Boolean, None, "error frame"),
     col("dlc", Int64, Some("bytes"), "payload length"),
     col("data", Binary, None, "payload bytes"),
-    col("hw_timestamp_ns", Int64, Some("ns"), "hardware timestamp since the Unix epoch; 0 when absent"),
-    col("kernel_timestamp_ns", Int64, Some("ns"), "kernel receive timestamp since the Unix epoch; 0 when absent"),
-    ncol("message", Utf8, None, "DBC message name; null when the DBC has no such identifier (or there is no DBC)"),
+    col(
+        "hw_timestamp_ns",
+        Int64,
+        Some("ns"),
+        "hardware timestamp since the Unix epoch; 0 when absent",
+    ),
+    col(
+        "kernel_timestamp_ns",
+        Int64,
+        Some("ns"),
+        "kernel receive timestamp since the Unix epoch; 0 when absent",
+    ),
+    ncol(
+        "message",
+        Utf8,
+        None,
+        "DBC message name; null when the DBC has no such identifier (or there is no DBC)",
+    ),
 ];
 
 /// The DBC attached to `run`'s log, compiled; `Ok(None)` when the log has none.
@@ -442,7 +647,12 @@ pub fn can_frames(log: &schema::Log, dbc: Option<&DbcDecoder>) -> Result<RecordB
             i64s(frames.iter().map(|(_, lt, _)| ns(*lt)).collect()),
             f64s(frames.iter().map(|(_, lt, _)| clock.t(*lt)).collect()),
             strs(&frames.iter().map(|(d, _, _)| *d).collect::<Vec<_>>()),
-            strs(&frames.iter().map(|(_, _, f)| f.bus.as_str()).collect::<Vec<_>>()),
+            strs(
+                &frames
+                    .iter()
+                    .map(|(_, _, f)| f.bus.as_str())
+                    .collect::<Vec<_>>(),
+            ),
             u32s(frames.iter().map(|(_, _, f)| f.id).collect()),
             b(|f| f.extended),
             b(|f| f.fd),
@@ -452,8 +662,18 @@ pub fn can_frames(log: &schema::Log, dbc: Option<&DbcDecoder>) -> Result<RecordB
             b(|f| f.error),
             i64s(frames.iter().map(|(_, _, f)| f.data.len() as i64).collect()),
             Arc::new(data.finish()),
-            i64s(frames.iter().map(|(_, _, f)| ns(f.hw_timestamp_ns)).collect()),
-            i64s(frames.iter().map(|(_, _, f)| ns(f.kernel_timestamp_ns)).collect()),
+            i64s(
+                frames
+                    .iter()
+                    .map(|(_, _, f)| ns(f.hw_timestamp_ns))
+                    .collect(),
+            ),
+            i64s(
+                frames
+                    .iter()
+                    .map(|(_, _, f)| ns(f.kernel_timestamp_ns))
+                    .collect(),
+            ),
             opt_strs(
                 frames
                     .iter()
@@ -469,16 +689,41 @@ pub fn can_frames(log: &schema::Log, dbc: Option<&DbcDecoder>) -> Result<RecordB
 
 const SIGNAL_COLS: [Col; 11] = [
     LOG_TIME,
-    col("t", Float64, Some("s"), "run clock derived from the log time (aligned with the ticks' t)"),
-    col("direction", Utf8, None, "rx: received by the recorder; tx: sent by it"),
+    col(
+        "t",
+        Float64,
+        Some("s"),
+        "run clock derived from the log time (aligned with the ticks' t)",
+    ),
+    col(
+        "direction",
+        Utf8,
+        None,
+        "rx: received by the recorder; tx: sent by it",
+    ),
     col("bus", Utf8, None, "bus (interface) name"),
     col("id", UInt32, None, "arbitration identifier"),
     col("message", Utf8, None, "DBC message name"),
     col("signal", Utf8, None, "DBC signal name"),
-    col("value", Float64, None, "physical value raw * factor + offset, in the unit of column `unit`"),
-    col("raw", Int64, None, "raw integer (sign-extended; the bits for IEEE floats)"),
+    col(
+        "value",
+        Float64,
+        None,
+        "physical value raw * factor + offset, in the unit of column `unit`",
+    ),
+    col(
+        "raw",
+        Int64,
+        None,
+        "raw integer (sign-extended; the bits for IEEE floats)",
+    ),
     col("unit", Utf8, None, "the signal's unit as the DBC gives it"),
-    ncol("label", Utf8, None, "value-table (VAL_) description of the raw value, if any"),
+    ncol(
+        "label",
+        Utf8,
+        None,
+        "value-table (VAL_) description of the raw value, if any",
+    ),
 ];
 
 /// The `can_signals` table (long format): one row per signal of each frame the DBC
@@ -544,13 +789,43 @@ const STATUS_COLS: [Col; 12] = [
     col("ticks", Int64, Some("1"), "controller ticks run so far"),
     col("frames_rx", Int64, Some("1"), "CAN frames received so far"),
     col("frames_tx", Int64, Some("1"), "CAN frames sent so far"),
-    col("queue_depth", Int64, Some("1"), "messages waiting in the logging queue"),
-    col("dropped", Int64, Some("1"), "log messages dropped because the queue was full (cumulative)"),
-    col("deadline_misses", Int64, Some("1"), "ticks that missed their deadline (cumulative)"),
-    col("lateness_last", Float64, Some("s"), "lateness of the latest tick"),
-    col("lateness_max", Float64, Some("s"), "largest lateness so far"),
+    col(
+        "queue_depth",
+        Int64,
+        Some("1"),
+        "messages waiting in the logging queue",
+    ),
+    col(
+        "dropped",
+        Int64,
+        Some("1"),
+        "log messages dropped because the queue was full (cumulative)",
+    ),
+    col(
+        "deadline_misses",
+        Int64,
+        Some("1"),
+        "ticks that missed their deadline (cumulative)",
+    ),
+    col(
+        "lateness_last",
+        Float64,
+        Some("s"),
+        "lateness of the latest tick",
+    ),
+    col(
+        "lateness_max",
+        Float64,
+        Some("s"),
+        "largest lateness so far",
+    ),
     col("faults", Int64, Some("1"), "faults raised so far"),
-    col("bytes_written", Int64, Some("bytes"), "bytes written to the log so far"),
+    col(
+        "bytes_written",
+        Int64,
+        Some("bytes"),
+        "bytes written to the log so far",
+    ),
 ];
 
 /// The `recorder_status` table.
@@ -582,7 +857,12 @@ const OPERATOR_COLS: [Col; 6] = [
     col("t", Float64, Some("s"), "time of the event"),
     col("enable", Boolean, None, "control enabled by the operator"),
     col("deadman", Boolean, None, "dead-man switch held"),
-    col("p_d", Float64, Some("rad"), "set-point requested by the operator"),
+    col(
+        "p_d",
+        Float64,
+        Some("rad"),
+        "set-point requested by the operator",
+    ),
     col("what", Utf8, None, "short description of the change"),
 ];
 
@@ -598,7 +878,12 @@ pub fn operator_events(log: &schema::Log) -> Result<RecordBatch> {
             bools(rows.iter().map(|(_, m)| m.enable).collect()),
             bools(rows.iter().map(|(_, m)| m.deadman).collect()),
             f64s(rows.iter().map(|(_, m)| m.p_d).collect()),
-            strs(&rows.iter().map(|(_, m)| m.what.as_str()).collect::<Vec<_>>()),
+            strs(
+                &rows
+                    .iter()
+                    .map(|(_, m)| m.what.as_str())
+                    .collect::<Vec<_>>(),
+            ),
         ],
     )
 }
@@ -606,23 +891,55 @@ pub fn operator_events(log: &schema::Log) -> Result<RecordBatch> {
 /// Unit and description of each SPEC §7 score, by key of [`scores::SegmentScores::fields`].
 const SCORE_UNITS: [(&str, &str, &str); 11] = [
     ("p_d", "rad", "set-point of the segment"),
-    ("t_reach", "s", "time to the first tick with |sigma| <= 0.01 rad; null if never"),
-    ("sigma_rms", "rad", "RMS of sigma from t_reach on (primary score, lower is better)"),
+    (
+        "t_reach",
+        "s",
+        "time to the first tick with |sigma| <= 0.01 rad; null if never",
+    ),
+    (
+        "sigma_rms",
+        "rad",
+        "RMS of sigma from t_reach on (primary score, lower is better)",
+    ),
     ("sigma_max", "rad", "max |sigma| from t_reach on"),
-    ("penetration", "rad", "max of sign(p_d - p_0) sigma from t_reach on"),
-    ("final_error", "rad", "|p_K - p_d| at the segment's last tick"),
-    ("settle_time", "s", "time after which |p - p_d| stays within 0.5 deg"),
-    ("overshoot", "rad", "max of sign(p_d - p_0)(p - p_d), floored at 0"),
+    (
+        "penetration",
+        "rad",
+        "max of sign(p_d - p_0) sigma from t_reach on",
+    ),
+    (
+        "final_error",
+        "rad",
+        "|p_K - p_d| at the segment's last tick",
+    ),
+    (
+        "settle_time",
+        "s",
+        "time after which |p - p_d| stays within 0.5 deg",
+    ),
+    (
+        "overshoot",
+        "rad",
+        "max of sign(p_d - p_0)(p - p_d), floored at 0",
+    ),
     ("u_tv", "1", "total variation of u (chattering)"),
     ("u_sign_changes", "1", "number of sign changes of u"),
-    ("pred_rmse", "rad", "RMS of p_hat_k - p_{k+n} (predictor error over its horizon)"),
+    (
+        "pred_rmse",
+        "rad",
+        "RMS of p_hat_k - p_{k+n} (predictor error over its horizon)",
+    ),
 ];
 
 fn score_fields() -> Vec<Field> {
     SCORE_UNITS
         .iter()
         .map(|(k, u, d)| {
-            let dt = if *k == "u_sign_changes" { Int64 } else { Float64 };
+            let dt = if *k == "u_sign_changes" {
+                Int64
+            } else {
+                Float64
+            };
             let mut md = HashMap::new();
             md.insert("unit".to_string(), u.to_string());
             md.insert("description".to_string(), d.to_string());
@@ -643,7 +960,11 @@ fn score_columns(rows: &[Option<&scores::SegmentScores>]) -> Vec<ArrayRef> {
                         .collect(),
                 )
             } else {
-                opt_f64s(rows.iter().map(|s| s.and_then(|s| s.fields()[i].1)).collect())
+                opt_f64s(
+                    rows.iter()
+                        .map(|s| s.and_then(|s| s.fields()[i].1))
+                        .collect(),
+                )
             }
         })
         .collect()
@@ -770,42 +1091,116 @@ pub fn runs_table(runs: &[&LoadedRun]) -> Result<RecordBatch> {
         )
     };
     let cols: Vec<Col> = vec![
-        col("run_id", Utf8, None, "run identifier (the log's file stem, made safe)"),
+        col(
+            "run_id",
+            Utf8,
+            None,
+            "run identifier (the log's file stem, made safe)",
+        ),
         col("source_file", Utf8, None, "the log file as given to export"),
-        ncol("kind", Utf8, None, "what produced the log: sim, record or replay"),
+        ncol(
+            "kind",
+            Utf8,
+            None,
+            "what produced the log: sim, record or replay",
+        ),
         ncol("schema_version", Utf8, None, "log format version"),
-        ncol("software_version", Utf8, None, "version of the software that wrote the log"),
+        ncol(
+            "software_version",
+            Utf8,
+            None,
+            "version of the software that wrote the log",
+        ),
         ncol("controller_name", Utf8, None, "controller registry name"),
-        ncol("controller_version", Int64, None, "controller version under that name"),
-        ncol("controller_params_hash", Utf8, None, "FNV-1a 64 of the canonical parameter JSON"),
+        ncol(
+            "controller_version",
+            Int64,
+            None,
+            "controller version under that name",
+        ),
+        ncol(
+            "controller_params_hash",
+            Utf8,
+            None,
+            "FNV-1a 64 of the canonical parameter JSON",
+        ),
         ncol("period", Float64, Some("s"), "controller sampling period T"),
         ncol("h", Float64, Some("s"), "switching-surface time constant H"),
         ncol("m_c", Float64, Some("kg m^2"), "controller inertia M_c"),
         ncol("m_p", Float64, Some("kg m^2"), "predictor inertia M_p"),
         ncol("td_hat", Float64, Some("s"), "predictor look-ahead Td_hat"),
-        ncol("horizon", Int64, Some("1"), "predictor horizon n = floor(Td_hat/T)"),
+        ncol(
+            "horizon",
+            Int64,
+            Some("1"),
+            "predictor horizon n = floor(Td_hat/T)",
+        ),
         ncol("plant_name", Utf8, None, "simulated plant name"),
-        ncol("plant_td", Float64, Some("s"), "simulated plant's true valve deadtime T_d"),
+        ncol(
+            "plant_td",
+            Float64,
+            Some("s"),
+            "simulated plant's true valve deadtime T_d",
+        ),
         ncol("scenario_name", Utf8, None, "scenario name"),
         col("n_ticks", Int64, Some("1"), "controller ticks in the log"),
         ncol("t_start", Float64, Some("s"), "first tick time"),
         ncol("t_end", Float64, Some("s"), "last tick time"),
-        col("n_segments", Int64, Some("1"), "set-point segments scored (see table scores)"),
-        ncol("plant_truth", Boolean, None, "scores use the plant's true state (simulation) rather than measurements"),
-        ncol("problem", Utf8, None, "why the run has no scores, if it has none"),
-        ncol("controller", Utf8, None, "controller identity and parameters (JSON, metadata key controller)"),
-        ncol("plant", Utf8, None, "plant name and parameters (JSON, metadata key plant)"),
-        ncol("scenario", Utf8, None, "scenario (JSON, metadata key scenario)"),
+        col(
+            "n_segments",
+            Int64,
+            Some("1"),
+            "set-point segments scored (see table scores)",
+        ),
+        ncol(
+            "plant_truth",
+            Boolean,
+            None,
+            "scores use the plant's true state (simulation) rather than measurements",
+        ),
+        ncol(
+            "problem",
+            Utf8,
+            None,
+            "why the run has no scores, if it has none",
+        ),
+        ncol(
+            "controller",
+            Utf8,
+            None,
+            "controller identity and parameters (JSON, metadata key controller)",
+        ),
+        ncol(
+            "plant",
+            Utf8,
+            None,
+            "plant name and parameters (JSON, metadata key plant)",
+        ),
+        ncol(
+            "scenario",
+            Utf8,
+            None,
+            "scenario (JSON, metadata key scenario)",
+        ),
     ];
     let mut arrays: Vec<ArrayRef> = vec![
         strs(&sums.iter().map(|s| s.run_id.as_str()).collect::<Vec<_>>()),
-        strs(&sums.iter().map(|s| s.source_file.as_str()).collect::<Vec<_>>()),
+        strs(
+            &sums
+                .iter()
+                .map(|s| s.source_file.as_str())
+                .collect::<Vec<_>>(),
+        ),
         opt_strs(sums.iter().map(|s| s.kind.clone()).collect()),
         meta_str(schema::keys::SCHEMA_VERSION),
         meta_str(schema::keys::SOFTWARE_VERSION),
         opt_strs(sums.iter().map(|s| s.controller_name.clone()).collect()),
         opt_i64s(sums.iter().map(|s| s.controller_version).collect()),
-        opt_strs(sums.iter().map(|s| s.controller_params_hash.clone()).collect()),
+        opt_strs(
+            sums.iter()
+                .map(|s| s.controller_params_hash.clone())
+                .collect(),
+        ),
         opt_f64s(sums.iter().map(|s| s.period).collect()),
         opt_f64s(sums.iter().map(|s| s.h).collect()),
         opt_f64s(sums.iter().map(|s| s.m_c).collect()),
@@ -884,8 +1279,10 @@ mod tests {
 
     #[test]
     fn fault_bits_have_names() {
+        use schema::pb::FaultFlag;
         assert_eq!(fault_names(0), "");
-        assert_eq!(fault_names(1 | 128), "GYRO_STALE|TX");
-        assert_eq!(fault_names(1 << 20), "BIT20");
+        let code = FaultFlag::GyroStale as u32 | FaultFlag::Tx as u32;
+        assert_eq!(fault_names(code), "GYRO_STALE|TX");
+        assert_eq!(fault_names(1 << 30), "BIT30");
     }
 }

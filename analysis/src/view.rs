@@ -109,7 +109,11 @@ pub struct LogClock {
 impl LogClock {
     /// The timeline value of a log time.
     pub fn ns(&self, lt: u64) -> i64 {
-        let x = if self.wall { lt } else { lt.saturating_sub(self.origin) };
+        let x = if self.wall {
+            lt
+        } else {
+            lt.saturating_sub(self.origin)
+        };
         i64::try_from(x).unwrap_or(i64::MAX)
     }
 }
@@ -204,27 +208,101 @@ pub fn log_run(rec: &RecordingStream, run: &LoadedRun, idx: usize, wall: bool) -
     let tt = Times {
         tick: tick_idx.clone(),
         time: ticks.iter().map(|(_, m)| m.t).collect(),
-        log_time: tick_times
-            .iter()
-            .map(|x| lc.ns(*x))
-            .collect(),
+        log_time: tick_times.iter().map(|x| lc.ns(*x)).collect(),
         wall,
     };
     let (c, l) = (color(idx), light(idx));
     let col = |f: fn(&schema::pb::Tick) -> f64| ticks.iter().map(|(_, m)| f(m)).collect::<Vec<_>>();
     if !ticks.is_empty() {
         let label = |s: &str| format!("{s} ({id})");
-        series(rec, &tt, path(id, &["angle", "p"]), &label("p"), c, col(|m| m.p))?;
-        series(rec, &tt, path(id, &["angle", "p_d"]), &label("p_d"), l, col(|m| m.p_d))?;
-        series(rec, &tt, path(id, &["velocity", "v"]), &label("v"), c, col(|m| m.v))?;
-        series(rec, &tt, path(id, &["input", "u"]), &label("u"), c, col(|m| m.u))?;
-        series(rec, &tt, path(id, &["input", "u_ctrl"]), &label("u_ctrl"), l, col(|m| m.u_ctrl))?;
-        series(rec, &tt, path(id, &["sigma", "sigma"]), &label("sigma"), c, col(|m| m.sigma))?;
-        series(rec, &tt, path(id, &["sigma", "sigma_hat"]), &label("sigma_hat"), l, col(|m| m.sigma_hat))?;
-        series(rec, &tt, path(id, &["force", "f"]), &label("f"), c, col(|m| m.f))?;
-        series(rec, &tt, path(id, &["force", "f_lo"]), &label("f_lo"), l, col(|m| m.f_lo))?;
-        series(rec, &tt, path(id, &["force", "f_hi"]), &label("f_hi"), l, col(|m| m.f_hi))?;
-        series(rec, &tt, path(id, &["recorder", "lateness"]), &label("tick lateness [s]"), c, col(|m| m.lateness))?;
+        series(
+            rec,
+            &tt,
+            path(id, &["angle", "p"]),
+            &label("p"),
+            c,
+            col(|m| m.p),
+        )?;
+        series(
+            rec,
+            &tt,
+            path(id, &["angle", "p_d"]),
+            &label("p_d"),
+            l,
+            col(|m| m.p_d),
+        )?;
+        series(
+            rec,
+            &tt,
+            path(id, &["velocity", "v"]),
+            &label("v"),
+            c,
+            col(|m| m.v),
+        )?;
+        series(
+            rec,
+            &tt,
+            path(id, &["input", "u"]),
+            &label("u"),
+            c,
+            col(|m| m.u),
+        )?;
+        series(
+            rec,
+            &tt,
+            path(id, &["input", "u_ctrl"]),
+            &label("u_ctrl"),
+            l,
+            col(|m| m.u_ctrl),
+        )?;
+        series(
+            rec,
+            &tt,
+            path(id, &["sigma", "sigma"]),
+            &label("sigma"),
+            c,
+            col(|m| m.sigma),
+        )?;
+        series(
+            rec,
+            &tt,
+            path(id, &["sigma", "sigma_hat"]),
+            &label("sigma_hat"),
+            l,
+            col(|m| m.sigma_hat),
+        )?;
+        series(
+            rec,
+            &tt,
+            path(id, &["force", "f"]),
+            &label("f"),
+            c,
+            col(|m| m.f),
+        )?;
+        series(
+            rec,
+            &tt,
+            path(id, &["force", "f_lo"]),
+            &label("f_lo"),
+            l,
+            col(|m| m.f_lo),
+        )?;
+        series(
+            rec,
+            &tt,
+            path(id, &["force", "f_hi"]),
+            &label("f_hi"),
+            l,
+            col(|m| m.f_hi),
+        )?;
+        series(
+            rec,
+            &tt,
+            path(id, &["recorder", "lateness"]),
+            &label("tick lateness [s]"),
+            c,
+            col(|m| m.lateness),
+        )?;
     }
     if let Some(r) = &run.run {
         // p_hat[k] against p[k+n], both at tick k, where k + n is in the run.
@@ -238,10 +316,31 @@ pub fn log_run(rec: &RecordingStream, run: &LoadedRun, idx: usize, wall: bool) -
                 wall,
             };
             let label = |s: &str| format!("{s} ({id})");
-            series(rec, &sub, path(id, &["predictor", "p_hat"]), &label("p_hat[k]"), c, r.p_hat[..k_max].to_vec())?;
-            series(rec, &sub, path(id, &["predictor", "p_realised"]), &label("p[k+n]"), l, r.p[n..].to_vec())?;
+            series(
+                rec,
+                &sub,
+                path(id, &["predictor", "p_hat"]),
+                &label("p_hat[k]"),
+                c,
+                r.p_hat[..k_max].to_vec(),
+            )?;
+            series(
+                rec,
+                &sub,
+                path(id, &["predictor", "p_realised"]),
+                &label("p[k+n]"),
+                l,
+                r.p[n..].to_vec(),
+            )?;
             let err: Vec<f64> = (0..k_max).map(|k| r.p_hat[k] - r.p[k + n]).collect();
-            series(rec, &sub, path(id, &["predictor", "error"]), &label("p_hat[k]-p[k+n]"), color(idx + 3), err)?;
+            series(
+                rec,
+                &sub,
+                path(id, &["predictor", "error"]),
+                &label("p_hat[k]-p[k+n]"),
+                color(idx + 3),
+                err,
+            )?;
         }
         log_phase(rec, &tt, id, r, c)?;
     }
@@ -249,17 +348,50 @@ pub fn log_run(rec: &RecordingStream, run: &LoadedRun, idx: usize, wall: bool) -
     let st = log.recorder_statuses();
     if !st.is_empty() {
         let stt = Times {
-            tick: st.iter().map(|(lt, _)| tick_at(&tick_times, &tick_idx, *lt)).collect(),
+            tick: st
+                .iter()
+                .map(|(lt, _)| tick_at(&tick_times, &tick_idx, *lt))
+                .collect(),
             time: st.iter().map(|(lt, _)| clock.t(*lt)).collect(),
             log_time: st.iter().map(|(lt, _)| lc.ns(*lt)).collect(),
             wall,
         };
         let label = |s: &str| format!("{s} ({id})");
-        let g = |f: fn(&schema::pb::RecorderStatus) -> f64| st.iter().map(|(_, m)| f(m)).collect::<Vec<_>>();
-        series(rec, &stt, path(id, &["recorder", "lateness_max"]), &label("lateness_max [s]"), l, g(|m| m.lateness_max))?;
-        series(rec, &stt, path(id, &["recorder", "dropped"]), &label("dropped"), color(idx + 1), g(|m| m.dropped as f64))?;
-        series(rec, &stt, path(id, &["recorder", "deadline_misses"]), &label("deadline misses"), color(idx + 2), g(|m| m.deadline_misses as f64))?;
-        series(rec, &stt, path(id, &["recorder", "queue_depth"]), &label("queue depth"), color(idx + 4), g(|m| f64::from(m.queue_depth)))?;
+        let g = |f: fn(&schema::pb::RecorderStatus) -> f64| {
+            st.iter().map(|(_, m)| f(m)).collect::<Vec<_>>()
+        };
+        series(
+            rec,
+            &stt,
+            path(id, &["recorder", "lateness_max"]),
+            &label("lateness_max [s]"),
+            l,
+            g(|m| m.lateness_max),
+        )?;
+        series(
+            rec,
+            &stt,
+            path(id, &["recorder", "dropped"]),
+            &label("dropped"),
+            color(idx + 1),
+            g(|m| m.dropped as f64),
+        )?;
+        series(
+            rec,
+            &stt,
+            path(id, &["recorder", "deadline_misses"]),
+            &label("deadline misses"),
+            color(idx + 2),
+            g(|m| m.deadline_misses as f64),
+        )?;
+        series(
+            rec,
+            &stt,
+            path(id, &["recorder", "queue_depth"]),
+            &label("queue depth"),
+            color(idx + 4),
+            g(|m| f64::from(m.queue_depth)),
+        )?;
     }
     log_can_rates(rec, run, idx, &tick_times, &tick_idx, lc)?;
     // Faults.
@@ -270,14 +402,21 @@ pub fn log_run(rec: &RecordingStream, run: &LoadedRun, idx: usize, wall: bool) -
         if wall {
             rec.set_timestamp_nanos_since_epoch("log_time", lt_i);
         } else {
-            rec.set_time("log_time", std::time::Duration::from_nanos(lt_i.max(0) as u64));
+            rec.set_time(
+                "log_time",
+                std::time::Duration::from_nanos(lt_i.max(0) as u64),
+            );
         }
         let text = if f.code == 0 {
             format!("fault cleared: {}", f.cause)
         } else {
             format!("{}: {}", fault_names(f.code), f.cause)
         };
-        let level = if f.code == 0 { TextLogLevel::INFO } else { TextLogLevel::ERROR };
+        let level = if f.code == 0 {
+            TextLogLevel::INFO
+        } else {
+            TextLogLevel::ERROR
+        };
         rec.log(path(id, &["faults"]), &TextLog::new(text).with_level(level))
             .map_err(|e| rerr("logging a fault", e))?;
     }
@@ -376,7 +515,10 @@ fn log_can_rates(
         .take_while(|&t| t <= t1.max(t0 + WINDOW.min(t1 - t0)))
         .collect();
     let times = Times {
-        tick: samples.iter().map(|&t| tick_at(tick_times, tick_idx, t)).collect(),
+        tick: samples
+            .iter()
+            .map(|&t| tick_at(tick_times, tick_idx, t))
+            .collect(),
         time: samples.iter().map(|&t| clock.t(t)).collect(),
         log_time: samples.iter().map(|&t| lc.ns(t)).collect(),
         wall: lc.wall,
@@ -427,7 +569,11 @@ pub fn blueprint(runs: &[LoadedRun]) -> Blueprint {
         .with_contents(runs.iter().map(|r| format!("+ /{}/faults", r.run_id)))
         .into();
     Blueprint::new(Vertical::new([
-        Horizontal::new([ts("angle p, p_d [rad]", &["angle"]), ts("velocity v [rad/s]", &["velocity"])]).into(),
+        Horizontal::new([
+            ts("angle p, p_d [rad]", &["angle"]),
+            ts("velocity v [rad/s]", &["velocity"]),
+        ])
+        .into(),
         Horizontal::new([ts("input u", &["input"]), ts("sigma [rad]", &["sigma"])]).into(),
         Horizontal::new([
             ts("force f, f_lo, f_hi [N m]", &["force"]),
@@ -459,7 +605,10 @@ pub fn view(runs: &[LoadedRun], sink: &Sink) -> Result<()> {
         .with_blueprint(blueprint(runs));
     match sink {
         Sink::Save(out) => {
-            let dir = out.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+            let dir = out
+                .parent()
+                .filter(|d| !d.as_os_str().is_empty())
+                .unwrap_or(Path::new("."));
             std::fs::create_dir_all(dir)
                 .map_err(|e| AnalysisError::io(dir, "creating the output directory", e))?;
             let name = out
@@ -475,8 +624,9 @@ pub fn view(runs: &[LoadedRun], sink: &Sink) -> Result<()> {
                 rec.flush_blocking()
                     .map_err(|e| rerr(&format!("writing {}", out.display()), e))?;
                 drop(rec);
-                std::fs::rename(&tmp, out)
-                    .map_err(|e| AnalysisError::io(out, "renaming the finished recording into place", e))
+                std::fs::rename(&tmp, out).map_err(|e| {
+                    AnalysisError::io(out, "renaming the finished recording into place", e)
+                })
             })();
             if result.is_err() {
                 let _ = std::fs::remove_file(&tmp);

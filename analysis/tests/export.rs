@@ -24,7 +24,11 @@ fn read(path: &Path) -> (RecordBatch, Vec<(String, String)>) {
         })
         .unwrap_or_default();
     let schema = b.schema().clone();
-    let batches: Vec<RecordBatch> = b.build().expect("reader").map(|r| r.expect("batch")).collect();
+    let batches: Vec<RecordBatch> = b
+        .build()
+        .expect("reader")
+        .map(|r| r.expect("batch"))
+        .collect();
     let batch = arrow::compute::concat_batches(&schema, &batches).expect("concat");
     (batch, kv)
 }
@@ -44,16 +48,32 @@ fn sim_and_recorder_logs_export_with_values_units_and_metadata() {
     let log = schema::Log::open(&sim).expect("log");
     let (ticks, kv) = read(&partition_file(&out, "ticks", "sim-a"));
     assert_eq!(ticks.num_rows(), log.ticks().len());
-    let col = |name: &str| ticks.column_by_name(name).unwrap_or_else(|| panic!("column {name}")).as_primitive::<Float64Type>().clone();
+    let col = |name: &str| {
+        ticks
+            .column_by_name(name)
+            .unwrap_or_else(|| panic!("column {name}"))
+            .as_primitive::<Float64Type>()
+            .clone()
+    };
     for (i, (lt, m)) in log.ticks().iter().enumerate().step_by(37) {
         assert_eq!(col("p").value(i).to_bits(), m.p.to_bits());
         assert_eq!(col("f_hi").value(i).to_bits(), m.f_hi.to_bits());
         assert_eq!(col("sigma_hat").value(i).to_bits(), m.sigma_hat.to_bits());
-        let lts = ticks.column_by_name("log_time_ns").expect("lt").as_primitive::<Int64Type>();
+        let lts = ticks
+            .column_by_name("log_time_ns")
+            .expect("lt")
+            .as_primitive::<Int64Type>();
         assert_eq!(lts.value(i) as u64, *lt);
     }
     let schema = ticks.schema();
-    let unit = |c: &str| schema.field_with_name(c).expect("field").metadata().get("unit").cloned();
+    let unit = |c: &str| {
+        schema
+            .field_with_name(c)
+            .expect("field")
+            .metadata()
+            .get("unit")
+            .cloned()
+    };
     assert_eq!(unit("p").as_deref(), Some("rad"));
     assert_eq!(unit("v").as_deref(), Some("rad/s"));
     assert_eq!(unit("f").as_deref(), Some("N m"));
@@ -61,8 +81,14 @@ fn sim_and_recorder_logs_export_with_values_units_and_metadata() {
     let kv: std::collections::HashMap<_, _> = kv.into_iter().collect();
     assert_eq!(kv.get("excavlog.run_id").map(String::as_str), Some("sim-a"));
     assert_eq!(kv.get("kind").map(String::as_str), Some("sim"));
-    assert!(kv.get("controller").is_some_and(|c| c.contains("\"td_hat\"")));
-    assert!(kv.contains_key("scenario") && kv.contains_key("plant") && kv.contains_key("schema_version"));
+    assert!(kv
+        .get("controller")
+        .is_some_and(|c| c.contains("\"td_hat\"")));
+    assert!(
+        kv.contains_key("scenario")
+            && kv.contains_key("plant")
+            && kv.contains_key("schema_version")
+    );
     let (plant, _) = read(&partition_file(&out, "plant_state", "sim-a"));
     assert_eq!(plant.num_rows(), log.plant_states().len());
 
@@ -70,12 +96,24 @@ fn sim_and_recorder_logs_export_with_values_units_and_metadata() {
     let rlog = schema::Log::open(&rec).expect("log");
     let (frames, _) = read(&partition_file(&out, "can_frames", "trial-1"));
     assert_eq!(frames.num_rows(), 2 * n_rec);
-    let msg = frames.column_by_name("message").expect("message").as_string::<i32>();
+    let msg = frames
+        .column_by_name("message")
+        .expect("message")
+        .as_string::<i32>();
     assert!((0..frames.num_rows()).all(|i| matches!(msg.value(i), "SwingGyro" | "SpoolCommand")));
     let (sig, _) = read(&partition_file(&out, "can_signals", "trial-1"));
-    let names = sig.column_by_name("signal").expect("signal").as_string::<i32>();
-    let vals = sig.column_by_name("value").expect("value").as_primitive::<Float64Type>();
-    let ids = sig.column_by_name("id").expect("id").as_primitive::<UInt32Type>();
+    let names = sig
+        .column_by_name("signal")
+        .expect("signal")
+        .as_string::<i32>();
+    let vals = sig
+        .column_by_name("value")
+        .expect("value")
+        .as_primitive::<Float64Type>();
+    let ids = sig
+        .column_by_name("id")
+        .expect("id")
+        .as_primitive::<UInt32Type>();
     let yaw: Vec<f64> = (0..sig.num_rows())
         .filter(|&i| names.value(i) == "YawRate")
         .map(|i| vals.value(i))
@@ -86,32 +124,58 @@ fn sim_and_recorder_logs_export_with_values_units_and_metadata() {
         assert!(y.is_finite());
     }
     for (k, (_, t)) in rlog.ticks().iter().enumerate().step_by(29) {
-        assert!((yaw[k] - t.v).abs() <= 0.6e-6, "tick {k}: {} vs {}", yaw[k], t.v);
+        assert!(
+            (yaw[k] - t.v).abs() <= 0.6e-6,
+            "tick {k}: {} vs {}",
+            yaw[k],
+            t.v
+        );
     }
     assert!((0..sig.num_rows()).all(|i| ids.value(i) == 0x120 || ids.value(i) == 0x200));
     let units = sig.column_by_name("unit").expect("unit").as_string::<i32>();
-    let i = (0..sig.num_rows()).find(|&i| names.value(i) == "YawRate").expect("yaw");
+    let i = (0..sig.num_rows())
+        .find(|&i| names.value(i) == "YawRate")
+        .expect("yaw");
     assert_eq!(units.value(i), "rad/s");
     let (status, _) = read(&partition_file(&out, "recorder_status", "trial-1"));
     assert_eq!(status.num_rows(), rlog.recorder_statuses().len());
     let (faults, _) = read(&partition_file(&out, "faults", "trial-1"));
     assert_eq!(faults.num_rows(), 1);
-    assert_eq!(faults.column_by_name("flags").expect("flags").as_string::<i32>().value(0), "GYRO_COUNTER");
+    assert_eq!(
+        faults
+            .column_by_name("flags")
+            .expect("flags")
+            .as_string::<i32>()
+            .value(0),
+        "GYRO_COUNTER"
+    );
 
     let (runs_t, _) = read(&partition_file(&out, "runs", "trial-1"));
     assert_eq!(runs_t.num_rows(), 1);
-    let kind = runs_t.column_by_name("kind").expect("kind").as_string::<i32>();
+    let kind = runs_t
+        .column_by_name("kind")
+        .expect("kind")
+        .as_string::<i32>();
     assert_eq!(kind.value(0), "record");
-    let sr = runs_t.column_by_name("sigma_rms").expect("sigma_rms").as_primitive::<Float64Type>();
+    let sr = runs_t
+        .column_by_name("sigma_rms")
+        .expect("sigma_rms")
+        .as_primitive::<Float64Type>();
     let r = LoadedRun::open(&rec, "x".into()).expect("loads");
     assert_eq!(Some(sr.value(0)), r.scores[0].sigma_rms);
-    let md = runs_t.column_by_name("metadata").expect("metadata").as_map();
+    let md = runs_t
+        .column_by_name("metadata")
+        .expect("metadata")
+        .as_map();
     let keys = md.keys().as_string::<i32>();
     let found: Vec<&str> = (0..keys.len()).map(|i| keys.value(i)).collect();
     assert!(found.contains(&"machine") && found.contains(&"trial"));
     // Nothing temporary is left behind.
     for e in walk(&out) {
-        let name = e.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let name = e
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
         assert!(!name.starts_with('.'), "left over: {}", e.display());
     }
 }

@@ -21,8 +21,16 @@ fn deadtime_within_20_ms_of_the_plants() {
             id.td_estimate,
             id.td_uncertainty
         );
-        assert!(id.td_uncertainty > 0.0 && id.td_uncertainty < 0.02, "{name}: ± {}", id.td_uncertainty);
-        assert!((id.td_hat_suggested - td).abs() < 0.0101, "{name}: suggests {}", id.td_hat_suggested);
+        assert!(
+            id.td_uncertainty > 0.0 && id.td_uncertainty < 0.02,
+            "{name}: ± {}",
+            id.td_uncertainty
+        );
+        assert!(
+            (id.td_hat_suggested - td).abs() < 0.0101,
+            "{name}: suggests {}",
+            id.td_hat_suggested
+        );
         // The predictor's error distribution is there and agrees with SPEC §7 pred_rmse.
         let p = &id.predictor;
         assert_eq!(p.horizon, (td_hat / 0.01 + 1e-9).floor() as usize);
@@ -30,7 +38,10 @@ fn deadtime_within_20_ms_of_the_plants() {
         if p.horizon > 0 {
             let spec = run.scores[0].pred_rmse.expect("pred_rmse");
             let ours = p.pred_rmse.expect("rmse");
-            assert!((spec - ours).abs() <= 1e-9 * spec.max(1e-12) + 1e-15, "{spec} vs {ours}");
+            assert!(
+                (spec - ours).abs() <= 1e-9 * spec.max(1e-12) + 1e-15,
+                "{spec} vs {ours}"
+            );
         }
     }
 }

@@ -37,7 +37,10 @@ fn report_writes_a_self_contained_page_and_figures() {
     let html = std::fs::read_to_string(&r.index).expect("html");
     assert!(html.contains("sigma_rms") && html.contains("r-a") && html.contains("r-b"));
     assert!(html.contains("data:image/png;base64,"));
-    assert!(!html.contains("http://") && !html.contains("https://"), "no network references");
+    assert!(
+        !html.contains("http://") && !html.contains("https://"),
+        "no network references"
+    );
     // overlay + two runs + predictor histogram
     assert_eq!(r.figures.len(), 4, "{:?}", r.figures);
     for f in &r.figures {
@@ -72,15 +75,23 @@ fn bad_inputs_name_the_file_and_say_what_is_wrong() {
     }
     // A DBC that does not parse is an error naming the log and the attachment.
     let path = dir.path().join("bad-dbc.mcap");
-    let mut w = schema::LogWriter::create(&path, &schema::RunMetadata::with_kind(schema::RunKind::Record)).expect("create");
+    let mut w = schema::LogWriter::create(
+        &path,
+        &schema::RunMetadata::with_kind(schema::RunKind::Record),
+    )
+    .expect("create");
     w.write_can_rx(1, &common::gyro_frame(0.1, 0)).expect("rx");
-    w.attach("machine.dbc", "text/plain", b"BO_ nonsense here").expect("attach");
+    w.attach("machine.dbc", "text/plain", b"BO_ nonsense here")
+        .expect("attach");
     w.finish().expect("finish");
     let run = LoadedRun::open(&path, "bad-dbc".into()).expect("loads: no ticks is not an error");
     assert!(run.run.is_none());
     let e = analysis::export::export_run(&run, &dir.path().join("ds")).expect_err("refused");
     let msg = e.to_string();
-    assert!(msg.contains("bad-dbc.mcap") && msg.contains("machine.dbc"), "{msg}");
+    assert!(
+        msg.contains("bad-dbc.mcap") && msg.contains("machine.dbc"),
+        "{msg}"
+    );
     // Identify on a log with no ticks says so.
     let e = analysis::identify::identify(&run, &Default::default()).expect_err("refused");
     assert!(e.to_string().contains("not a controlled run"), "{e}");

@@ -29,8 +29,11 @@ pub fn sim_log(dir: &Path, name: &str, plant_td: f64, td_hat: f64, duration: f64
 
 /// The trial machine's DBC (recorder/dbc/excavator.dbc).
 pub fn machine_dbc() -> String {
-    std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../recorder/dbc/excavator.dbc"))
-        .expect("the project's DBC")
+    std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../recorder/dbc/excavator.dbc"
+    ))
+    .expect("the project's DBC")
 }
 
 /// A gyro frame (ID 0x120) with yaw rate `v` rad/s and counter `c`.
@@ -51,7 +54,7 @@ pub fn gyro_frame(v: f64, c: u8) -> pb::CanFrame {
 
 /// A spool command frame (ID 0x200) with `u` and enable.
 pub fn spool_frame(u: f64) -> pb::CanFrame {
-    let raw = ((u / 3.0518509475997192e-05).round() as i16) as u16;
+    let raw = ((u * 32767.0).round() as i16) as u16;
     let mut data = vec![0u8; 8];
     data[0] = raw as u8;
     data[1] = (raw >> 8) as u8;
@@ -72,7 +75,8 @@ pub fn recorder_like_log(dir: &Path, name: &str) -> (PathBuf, usize) {
     let log = schema::Log::open(&src).expect("reads");
     let mut meta = schema::RunMetadata::with_kind(RunKind::Record);
     for (k, v) in log.metadata() {
-        if k != schema::keys::SCHEMA_VERSION && k != schema::keys::KIND && k != schema::keys::PLANT {
+        if k != schema::keys::SCHEMA_VERSION && k != schema::keys::KIND && k != schema::keys::PLANT
+        {
             meta.set(k.clone(), v.clone());
         }
     }
@@ -83,8 +87,9 @@ pub fn recorder_like_log(dir: &Path, name: &str) -> (PathBuf, usize) {
     let t0: u64 = 1_700_000_000_000_000_000;
     for (i, (_, t)) in log.ticks().iter().enumerate() {
         let lt = t0 + (t.t * 1e9).round() as u64;
-        w.write_can_rx(lt - 1_000_000, &gyro_frame(t.v, (i % 16) as u8)).expect("rx");
-        let mut tick = t.clone();
+        w.write_can_rx(lt - 1_000_000, &gyro_frame(t.v, (i % 16) as u8))
+            .expect("rx");
+        let mut tick = *t;
         tick.lateness = 1e-4 * (i % 7) as f64;
         w.write_tick(lt, &tick).expect("tick");
         w.write_can_tx(lt + 200_000, &spool_frame(t.u)).expect("tx");
@@ -109,7 +114,7 @@ pub fn recorder_like_log(dir: &Path, name: &str) -> (PathBuf, usize) {
                 &pb::Fault {
                     t: t.t,
                     tick: t.tick,
-                    code: 2,
+                    code: pb::FaultFlag::GyroCounter as u32,
                     cause: "gyro counter jumped from 3 to 5".into(),
                     latched: true,
                 },
