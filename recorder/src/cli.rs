@@ -188,9 +188,6 @@ fn status_line(c: &Counters, depth: usize, dir: &Path, tty: bool) {
 
 fn print_summary(s: &RecordSummary) {
     eprintln!();
-    for w in &s.warnings {
-        eprintln!("warning: {w}");
-    }
     println!(
         "recorded {} ticks, {} frames received, {} sent, {} faults, {} records dropped, \
          {} deadline misses, max lateness {:.3} ms",

@@ -257,15 +257,17 @@ pub fn record(
     let writer = WriterHandle::start(&queue, sink)
         .map_err(|e| format!("output directory {}: {e}", opts.out_dir.display()))?;
 
+    // Real-time settings: a clear warning now (not at the end) when not permitted.
+    let mut rt_results = Vec::new();
     if cfg.rt.mlockall {
-        if let Err(w) = crate::rt::lock_memory() {
-            summary.warnings.push(w);
-        }
+        rt_results.push(crate::rt::lock_memory());
     }
     if cfg.rt.fifo_priority > 0 {
-        if let Err(w) = crate::rt::set_fifo(cfg.rt.fifo_priority) {
-            summary.warnings.push(w);
-        }
+        rt_results.push(crate::rt::set_fifo(cfg.rt.fifo_priority));
+    }
+    for w in rt_results.into_iter().filter_map(Result::err) {
+        eprintln!("warning: {w}");
+        summary.warnings.push(w);
     }
 
     let mut safety = Safety::new(SafetyConfig {

@@ -179,6 +179,12 @@ impl LogQueue {
         }
     }
 
+    /// Pushes a record if there is room; `false` (nothing counted) when full. For
+    /// producers that may wait (benchmarks, imports), never the control thread.
+    pub fn try_push(&self, log_ns: u64, rec: Record) -> bool {
+        self.q.push(Stamped { log_ns, rec }).is_ok()
+    }
+
     /// Records waiting.
     pub fn depth(&self) -> usize {
         self.q.len()
