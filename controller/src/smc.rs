@@ -221,7 +221,9 @@ impl Controller for Smc {
         let f_star = (v_s - v_f) * m_c / t;
         let f_lo = self.model.gamma_s(self.eta_c, v_f, -1.0);
         let f_hi = self.model.gamma_s(self.eta_c, v_f, 1.0);
-        let f = f_star.clamp(f_lo, f_hi);
+        // max/min, not clamp: never panics, whatever the bounds (same value when
+        // f_lo <= f_hi, which Γ_s guarantees).
+        let f = f_star.max(f_lo).min(f_hi);
         let raw = self.model.theta_s(v_f + f * self.eta_c, f);
         // Θ_s is in [-1, 1] by construction; the guard keeps the invariant whatever happens.
         let (u, fault) = if raw.is_finite() {
@@ -373,6 +375,44 @@ mod tests {
             p.set(key, val).unwrap();
             let e = Smc::new(p).unwrap_err().to_string();
             assert!(e.contains(key), "{key}: {e}");
+        }
+    }
+}
+
+#[cfg(test)]
+mod robustness {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn any_float() -> impl Strategy<Value = f64> {
+        prop_oneof![
+            -10.0f64..10.0,
+            proptest::num::f64::ANY,
+            Just(f64::MAX),
+            Just(-f64::MAX),
+            Just(1e308),
+            Just(-1e308),
+            Just(f64::MIN_POSITIVE),
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(5_000))]
+
+        /// Whatever comes in (huge, tiny, NaN, inf), a tick neither panics nor sends
+        /// anything but a finite command in [-1, 1]; non-finite inputs give 0 and a fault.
+        #[test]
+        fn tick_is_total(p in any_float(), v in any_float(), p_d in any_float(), n in 0usize..40) {
+            let mut c = Smc::new(SmcParams::default()).unwrap();
+            for _ in 0..n {
+                c.tick(&TickInput { p: 0.1, v: 0.2, p_d: 1.0 });
+            }
+            let o = c.tick(&TickInput { p, v, p_d });
+            prop_assert!(o.u.is_finite() && (-1.0..=1.0).contains(&o.u), "{o:?}");
+            if !(p.is_finite() && v.is_finite() && p_d.is_finite()) {
+                prop_assert_eq!(o.u, 0.0);
+                prop_assert!(o.fault != 0);
+            }
         }
     }
 }

@@ -366,15 +366,7 @@ impl Actuator {
     /// piece at `w` returned (`Γ(w, u)`, or `(w - v)/η` where Γ is steeper than `1/η`).
     #[inline]
     pub fn gamma_s(&self, eta: f64, v: f64, u: f64) -> f64 {
-        let rest = self.gamma_at_rest(u);
-        let f0 = -v / eta;
-        if f0 < rest.lo {
-            self.pos.root_plus(eta, v, u).f
-        } else if f0 > rest.hi {
-            -self.neg.root_plus(eta, -v, -u).f
-        } else {
-            f0
-        }
+        self.gamma_s_with_velocity(eta, v, u).0
     }
 
     /// Like [`Actuator::gamma_s`] but also returns the actuator velocity `w` at the
@@ -383,7 +375,7 @@ impl Actuator {
     pub fn gamma_s_with_velocity(&self, eta: f64, v: f64, u: f64) -> (f64, f64) {
         let rest = self.gamma_at_rest(u);
         let f0 = -v / eta;
-        if f0 < rest.lo {
+        let (f, w) = if f0 < rest.lo {
             let r = self.pos.root_plus(eta, v, u);
             (r.f, r.w)
         } else if f0 > rest.hi {
@@ -391,7 +383,10 @@ impl Actuator {
             (-r.f, -r.w)
         } else {
             (f0, 0.0)
-        }
+        };
+        // Γ is bounded by [-F_rM, F_hM]; for physically impossible inputs (|v| near
+        // f64::MAX) the quadratics overflow, and the bound is the exact answer there.
+        (f.max(-self.pos.f_rm).min(self.pos.f_hm), w)
     }
 }
 
