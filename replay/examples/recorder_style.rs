@@ -45,7 +45,7 @@ fn main() -> Result<()> {
         (Some(tick), Some(reenable_tick)) => Some(InjectedFault {
             tick,
             reenable_tick,
-            code: schema::pb::FaultFlag::GyroCrc as u32,
+            code: controller::faults::BAD_CRC | controller::faults::LATCHED,
             cause: format!("gyro frame CRC mismatch at tick {tick}"),
         }),
         (None, None) => None,

@@ -11,8 +11,9 @@
 //! Comparison rule, per variable: a tick differs when `|a-b| > max(tol, tol*max(|a|,|b|))`;
 //! NaN equals NaN (a faulted tick's internals are NaN); an infinity equals only itself.
 //! With the default `tol = 0` any difference counts, which is bit-exactness up to the sign
-//! of zero. The safety layer owns the `fault` field on overridden ticks, so `fault` is
-//! compared on the other ticks only.
+//! of zero. A tick's `fault` field ORs the safety layer's bits with the controller's own
+//! ([`controller::faults::NON_FINITE_INPUT`], the only one a controller sets): `fault` is
+//! compared on that bit, on the ticks the safety layer did not override.
 
 use crate::error::{guard, Result};
 use crate::recording::Recording;
@@ -36,6 +37,9 @@ pub const VARIABLES: [&str; 13] = [
     "sigma_hat",
     "fault",
 ];
+
+/// The fault bits a controller sets itself (the safety layer sets the others).
+pub const CONTROLLER_FAULT_BITS: u32 = controller::faults::NON_FINITE_INPUT;
 
 /// Whether two values differ under tolerance `tol` (see the [module documentation](self)).
 #[inline]
@@ -185,7 +189,10 @@ fn pairs(t: &pb::Tick, out: &TickOutput, sent: f64) -> [(f64, f64); 13] {
         (t.f, out.f),
         (t.sigma, out.sigma),
         (t.sigma_hat, out.sigma_hat),
-        (f64::from(t.fault), f64::from(out.fault)),
+        (
+            f64::from(t.fault & CONTROLLER_FAULT_BITS),
+            f64::from(out.fault & CONTROLLER_FAULT_BITS),
+        ),
     ]
 }
 

@@ -7,7 +7,8 @@
 //! an injected fault (a rejected gyro frame) that holds the last good sample for that tick,
 //! forces `u = 0` from that same tick, is latched until the operator re-enables, and is
 //! logged on `/fault` (raised, then cleared with code 0) and in each tick's `fault` bits
-//! (the `FaultFlag` bits of the log format); operator events on `/operator/event`. The
+//! (ORed with the controller's, in [`controller::faults`] bits as the recorder writes
+//! them); operator events on `/operator/event`. The
 //! controller ticks every period and is told of every override, as SPEC §5 requires.
 //!
 //! Metadata: `kind = sim` (it is a simulation), `controller`, `plant`, `seed`,
@@ -28,7 +29,7 @@ pub struct InjectedFault {
     pub tick: u64,
     /// Tick on which the operator re-enables (the latch clears; control resumes).
     pub reenable_tick: u64,
-    /// Fault bits (`pb::FaultFlag` values).
+    /// Fault bits ([`controller::faults`] values, as the recorder writes them).
     pub code: u32,
     /// Human-readable cause.
     pub cause: String,
@@ -164,7 +165,7 @@ impl Trial {
                 f: out.f,
                 sigma: out.sigma,
                 sigma_hat: out.sigma_hat,
-                fault: if overridden { fault_bits } else { out.fault },
+                fault: fault_bits | out.fault,
                 lateness: 0.0,
             });
             if k < last {

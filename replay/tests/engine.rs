@@ -250,7 +250,7 @@ fn overrides_and_faults_are_replayed() {
         fault: Some(InjectedFault {
             tick: 250,
             reenable_tick: 320,
-            code: pb::FaultFlag::GyroCrc as u32,
+            code: controller::faults::BAD_CRC,
             cause: "test".into(),
         }),
     };
