@@ -301,20 +301,21 @@ pub fn report_json(r: &CheckReport) -> serde_json::Value {
 /// The report as text: a verdict line and one row per variable.
 pub fn report_text(r: &CheckReport) -> String {
     use scores::table::{num, render};
+    let ran = if r.same_as_recorded && r.label != "the controller that ran" {
+        ", the controller that ran"
+    } else {
+        ""
+    };
+    let tol = if r.tol == 0.0 {
+        "0 (bit-exact)".to_string()
+    } else {
+        format!("{}", r.tol)
+    };
     let mut s = format!(
-        "{}: {} {}, tol {}\n",
+        "{}: {} ({}{ran}), tol {tol}\n",
         r.file,
         r.label,
-        if r.same_as_recorded {
-            "(the controller that ran)".to_string()
-        } else {
-            format!("({})", r.identity.label())
-        },
-        if r.tol == 0.0 {
-            "0 (bit-exact)".to_string()
-        } else {
-            format!("{}", r.tol)
-        }
+        r.identity.label()
     );
     for w in &r.warnings {
         s.push_str(&format!("warning: {w}\n"));

@@ -20,6 +20,8 @@
 //! Data flow: log → [`Recording`] (checked once) → engines → reports (text, JSON, CSV,
 //! JUnit, markdown) and logs.
 
+#![warn(missing_docs)]
+
 pub mod check;
 pub mod ci;
 pub mod cli;
