@@ -2,20 +2,16 @@
 # Regenerates every golden log in logs/ and the expectations in logs/manifest.toml, from the
 # CLI only, so that the set is reproducible: `logs/make_golden.sh`.
 #
-# The set (both poses; Settings A, B, C; noise, bias and integrated-gyro position as on the
-# real machine; several set-points in both directions; the saturated-velocity variant; a
-# trial with operator enable, an injected fault and re-enable):
+# The golden trials are recorded by `excavlog record` against the simulated machine, in
+# virtual time (`--bus sim --fast`: deterministic), from the trial configs in
+# logs/trials/: both poses; Settings A, B, C; gyro noise and bias with the position
+# integrated from the gyro as on the real machine (the recorder always integrates it);
+# several set-points in both directions; the saturated-velocity variant; an injected,
+# latched gyro fault with operator release and re-enable. Every trial starts with the
+# operator enabling at 0.5 s (u = 0 and the set-point held before). One log of
+# `excavlog sim` completes the set: it has the plant's truth, and its closed-loop baseline
+# must reproduce it bit for bit.
 #
-#   extended-{A,B,C}-td300   the paper's settings, extended pose (B is SPEC §6's check value)
-#   flexed-A-td300, flexed-B-td150, flexed-C-td450
-#   extended-B-realism       gyro noise, bias, 1e-6 rad/s quantisation, integrated position
-#   flexed-B-multi           60°, -30°, 15° set-points, 24 s
-#   extended-B-satvel        smc-satvel@1 (v_max = 0.5 rad/s)
-#   extended-B-fault         recorder-style: no /plant/state, u = 0 until enable, a latched
-#                            gyro CRC fault and re-enable, realism as above
-#
-# Until `excavlog record` can record trials against `excavlog machine`, the logs are made by
-# `excavlog sim` and, for the recorder-style one, by replay/examples/recorder_style.rs.
 # The manifest skeleton below (descriptions, tolerances) is the source of truth: this script
 # overwrites logs/manifest.toml, then `excavlog replay ci logs --bless` fills in the
 # expectations and prints them.
@@ -23,24 +19,24 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 cargo build --release --bin excavlog
-cargo build --release -p replay --example recorder_style
 target="${CARGO_TARGET_DIR:-target}"
 x="$target/release/excavlog"
-gen="$target/release/examples/recorder_style"
 
 rm -f logs/*.mcap logs/*.mcap.partial
-$x sim --pose extended --setting A --td-hat 0.3 --out logs/extended-A-td300.mcap
-$x sim --pose extended --setting B --td-hat 0.3 --out logs/extended-B-td300.mcap
-$x sim --pose extended --setting C --td-hat 0.3 --out logs/extended-C-td300.mcap
-$x sim --pose flexed --setting A --td-hat 0.3 --out logs/flexed-A-td300.mcap
-$x sim --pose flexed --setting B --td-hat 0.15 --out logs/flexed-B-td150.mcap
-$x sim --pose flexed --setting C --td-hat 0.45 --out logs/flexed-C-td450.mcap
-$x sim --config logs/scenarios/extended-B-realism.toml --out logs/extended-B-realism.mcap
-$x sim --config logs/scenarios/flexed-B-multi.toml --out logs/flexed-B-multi.mcap
-$x sim --pose extended --setting B --td-hat 0.3 --controller smc-satvel@1,v_max=0.5 \
-    --out logs/extended-B-satvel.mcap
-$gen --config logs/scenarios/extended-B-fault.toml --enable-tick 20 --fault-tick 400 \
-    --reenable-tick 500 --out logs/extended-B-fault.mcap
+tmp="$(mktemp -d)"
+trap 'rm -rf "$tmp"' EXIT
+for cfg in logs/trials/*.toml; do
+    name="$(basename "$cfg" .toml)"
+    duration="$(sed -n 's/^duration = //p' "$cfg")"
+    "$x" record --bus sim --fast --config "$cfg" --duration "$duration" --out "$tmp/$name"
+    files=("$tmp/$name"/*.mcap)
+    if [ "${#files[@]}" -ne 1 ]; then
+        echo "make_golden.sh: $name: expected one log, got ${#files[@]}" >&2
+        exit 1
+    fi
+    mv "${files[0]}" "logs/$name.mcap"
+done
+"$x" sim --pose extended --setting B --td-hat 0.3 --out logs/sim-extended-B-td300.mcap
 
 cat > logs/manifest.toml <<'TOML'
 version = 1
@@ -62,44 +58,48 @@ abs = 2.0
 
 [[log]]
 file = "extended-A-td300.mcap"
-description = "extended pose, Setting A (M_c = M_p = J_cab), Td_hat = 0.3 s, 90°, 12 s"
+description = "recorded: Extended pose, Setting A (M_c = M_p = J_cab), Td_hat = 0.3 s, 90 degrees."
 
 [[log]]
 file = "extended-B-td300.mcap"
-description = "the reference: extended pose, Setting B, Td_hat = 0.3 s, 90°, 12 s (SPEC §6 check value)"
+description = "recorded: The reference: extended pose, Setting B, Td_hat = 0.3 s, 90 degrees (SPEC 6 check value)."
 
 [[log]]
 file = "extended-C-td300.mcap"
-description = "extended pose, Setting C (M_c = M_p = J_up), Td_hat = 0.3 s, 90°, 12 s"
+description = "recorded: Extended pose, Setting C (M_c = M_p = J_up), Td_hat = 0.3 s, 90 degrees."
 
 [[log]]
 file = "flexed-A-td300.mcap"
-description = "flexed pose, Setting A, Td_hat = 0.3 s, 90°, 12 s"
+description = "recorded: Flexed pose, Setting A, Td_hat = 0.3 s, 90 degrees."
 
 [[log]]
 file = "flexed-B-td150.mcap"
-description = "flexed pose, Setting B, Td_hat = 0.15 s (half the plant's deadtime), 90°, 12 s"
+description = "recorded: Flexed pose, Setting B, Td_hat = 0.15 s (half the plant's deadtime), 90 degrees."
 
 [[log]]
 file = "flexed-C-td450.mcap"
-description = "flexed pose, Setting C, Td_hat = 0.45 s (over-predicting), 90°, 12 s"
+description = "recorded: Flexed pose, Setting C, Td_hat = 0.45 s (over-predicting), 90 degrees."
 
 [[log]]
 file = "extended-B-realism.mcap"
-description = "reference scenario with gyro noise 2e-3 rad/s, bias 5e-4 rad/s, 1e-6 rad/s quantisation, position integrated from the gyro"
+description = "recorded: Reference scenario with gyro white noise 2e-3 rad/s and bias 5e-4 rad/s (the recorder integrates the gyro for the position, so the bias drifts it)."
 
 [[log]]
 file = "flexed-B-multi.mcap"
-description = "flexed pose, Setting B: set-points 60°, -30°, 15° (both directions), 24 s"
+description = "recorded: Several set-points in both directions: 60, then -30, then 15 degrees, 24 s."
 
 [[log]]
 file = "extended-B-satvel.mcap"
-description = "smc-satvel@1 (surface velocity saturated at 0.5 rad/s), extended pose, Setting B, 12 s"
+description = "recorded: The saturated-velocity surface smc-satvel@1 (v_max = 0.5 rad/s), extended pose, Setting B."
 
 [[log]]
 file = "extended-B-fault.mcap"
-description = "recorder-style: no plant truth, u = 0 until operator enable (tick 20), gyro CRC fault at tick 400 latched until re-enable at tick 500, realistic gyro"
+description = "recorded: A gyro frame with a bad CRC at 4 s (u = 0 on that tick, latched), the operator releases and re-enables at 5 s; realistic gyro."
+
+[[log]]
+file = "sim-extended-B-td300.mcap"
+description = "excavlog sim of the reference scenario (plant truth in /plant/state): its closed-loop baseline must reproduce it bit for bit, fidelity exactly 0"
 TOML
 
-$x replay ci logs --bless
+"$x" replay ci logs --bless
 du -ch logs/*.mcap | tail -1

@@ -11,7 +11,7 @@
 //!   ([`window`]) on the baseline's window, with the plant's fidelity on the log;
 //! * [`sweep`]: parameter grids and Monte Carlo over the plant, in parallel;
 //! * [`ci`]: the regression gate over the golden logs in `logs/` and their manifest;
-//! * [`synthetic`]: recorder-style logs made in simulation (overrides, injected faults).
+//! * [`synthetic`]: recorder-style logs made in simulation, for tests (overrides, faults).
 //!
 //! Controller versions are addressed as `NAME@VERSION[,KEY=VALUE…]` ([`variants`]) and
 //! built from the compiled-in registry on top of the parameters of the controller that

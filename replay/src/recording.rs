@@ -40,6 +40,9 @@ pub struct Recording {
 /// Largest magnitude of a recorded `p` [rad], `v` [rad/s] or `p_d` [rad] replay accepts.
 pub const MAX_ABS_INPUT: f64 = 1e6;
 
+/// Velocity [rad/s] above which a run is taken to start in motion (a warning).
+pub const MOVING_AT_START: f64 = 0.02;
+
 /// Most plant substeps per controller tick a log may ask for (the reference is 100).
 pub const MAX_SUBSTEPS_PER_TICK: f64 = 100_000.0;
 /// Longest deadtime line, in substeps, a log may ask for (the reference is 3000).
@@ -134,8 +137,26 @@ impl Recording {
             None if first.p.is_finite() => first.p,
             None => 0.0,
         };
-        let v0 = log.plant_states().first().map_or(first.v, |(_, s)| s.w_c);
-        if v0.is_finite() && v0.abs() > 1e-3 {
+        // Moving at the start? The plant's truth when the log has it, else the mean
+        // measured velocity of the first ticks (one noisy sample says little).
+        let v0 = match log.plant_states().first() {
+            Some((_, s)) => s.w_c,
+            None => {
+                let first: Vec<f64> = run
+                    .ticks
+                    .iter()
+                    .take(10)
+                    .map(|t| t.v)
+                    .filter(|v| v.is_finite())
+                    .collect();
+                if first.is_empty() {
+                    0.0
+                } else {
+                    first.iter().sum::<f64>() / first.len() as f64
+                }
+            }
+        };
+        if v0.abs() > MOVING_AT_START {
             warnings.push(format!(
                 "the swing moves at the first tick (v = {v0:.4} rad/s): the built-in plant \
                  starts at rest, so closed-loop replay differs from the start"

@@ -1,6 +1,6 @@
-//! Recorder-style logs made in simulation, a stand-in until `excavlog record` against the
-//! simulated machine can make them: the same channels as a recorded trial, and none it
-//! would not have.
+//! Recorder-style logs made in simulation, in process and in milliseconds, for tests (the
+//! golden logs themselves are recorded by `excavlog record` against the simulated
+//! machine): the same channels as a recorded trial, and none it would not have.
 //!
 //! What makes them recorder-like: no `/plant/state` (scores then use the measured `p`,
 //! `v`); `u = 0` with `overridden` and `enabled = false` until the operator enables;
