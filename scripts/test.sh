@@ -31,3 +31,8 @@ if [ -f logs/manifest.toml ] && ./target/release/excavlog replay --help >/dev/nu
   mkdir -p target/ci
   ./target/release/excavlog replay ci logs/ --junit target/ci/replay.xml --markdown target/ci/replay.md
 fi
+
+echo "== fuzzing the log reader (bounded: FUZZ_SECONDS, default 60)"
+# libFuzzer via cargo-fuzz when a nightly toolchain is present (installs cargo-fuzz if
+# missing), else the deterministic stable harness replay/tests/fuzz_reader.rs.
+bash fuzz/run.sh "${FUZZ_SECONDS:-60}"
