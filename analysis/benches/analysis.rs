@@ -53,18 +53,31 @@ fn benches(c: &mut Criterion) {
     let mut g = c.benchmark_group("export");
     g.sample_size(10).measurement_time(Duration::from_secs(8));
     g.throughput(Throughput::Elements(n as u64));
-    g.bench_function("ticks table + parquet encode, 1M tick rows", |b| {
+    g.bench_function("ticks table + parquet file, 1M tick rows", |b| {
+        let path = dir.path().join("ticks.parquet");
         b.iter(|| {
             let batch = tables::ticks(&big).expect("table");
-            let out = write_parquet(
-                Vec::with_capacity(200 << 20),
-                "ticks",
-                &batch,
-                Vec::new(),
-                Path::new("mem"),
+            let f = std::io::BufWriter::with_capacity(
+                1 << 20,
+                std::fs::File::create(&path).expect("file"),
+            );
+            let f = write_parquet(f, "ticks", &batch, Vec::new(), &path).expect("parquet");
+            black_box(f.into_inner().expect("flush"))
+        })
+    });
+    let batch = tables::ticks(&big).expect("table");
+    g.bench_function("parquet encode only (to io::sink), 1M tick rows", |b| {
+        b.iter(|| {
+            black_box(
+                write_parquet(
+                    std::io::sink(),
+                    "ticks",
+                    &batch,
+                    Vec::new(),
+                    Path::new("sink"),
+                )
+                .expect("parquet"),
             )
-            .expect("parquet");
-            black_box(out.len())
         })
     });
     g.bench_function("ticks table only, 1M tick rows", |b| {

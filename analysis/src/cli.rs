@@ -6,6 +6,7 @@
 //! exported) and still exits 2 naming each bad file; `view`, `report` and `identify`
 //! write nothing when any input is bad.
 
+use crate::error::AnalysisError;
 use crate::export::export_run;
 use crate::identify::{identify, DeadtimeOptions};
 use crate::load::{open_all, LoadedRun};
@@ -66,6 +67,12 @@ pub struct IdentifyArgs {
     pub max_delay: f64,
 }
 
+/// An analysis error for the binary's one `{:#}` print: its message already names the
+/// file and the cause, so the chain is not repeated.
+fn flat(e: AnalysisError) -> anyhow::Error {
+    anyhow::anyhow!("{e}")
+}
+
 /// Loads every log, or fails naming each one that cannot be read.
 fn load_strict(files: &[PathBuf]) -> Result<Vec<LoadedRun>> {
     let (runs, errors) = open_all(files);
@@ -74,7 +81,7 @@ fn load_strict(files: &[PathBuf]) -> Result<Vec<LoadedRun>> {
         1 => Err(errors
             .into_iter()
             .next()
-            .map(anyhow::Error::from)
+            .map(flat)
             .unwrap_or_else(|| anyhow::anyhow!("unreadable log"))),
         n => {
             for e in &errors {
@@ -133,7 +140,7 @@ pub fn run_view(a: ViewArgs) -> Result<ExitCode> {
         Some(p) => Sink::Save(p),
         None => Sink::Spawn,
     };
-    view(&runs, &sink)?;
+    view(&runs, &sink).map_err(flat)?;
     if let Sink::Save(p) = &sink {
         println!("wrote {}", p.display());
     }
@@ -143,7 +150,7 @@ pub fn run_view(a: ViewArgs) -> Result<ExitCode> {
 /// `excavlog report`.
 pub fn run_report(a: ReportArgs) -> Result<ExitCode> {
     let runs = load_strict(&a.files)?;
-    let out = report(&runs, &a.out)?;
+    let out = report(&runs, &a.out).map_err(flat)?;
     println!(
         "wrote {} ({} figures)",
         out.index.display(),
@@ -167,7 +174,7 @@ pub fn run_identify(a: IdentifyArgs) -> Result<ExitCode> {
         tau_max: a.max_delay,
         ..DeadtimeOptions::default()
     };
-    let id = identify(&run, &opts)?;
+    let id = identify(&run, &opts).map_err(flat)?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&id)?);
     } else {

@@ -17,19 +17,28 @@
 //! has no such data, so a query over a table always finds it.
 //!
 //! Durability: each file is written to a hidden temporary file in its partition directory
-//! (`.part-0.parquet.<pid>.tmp`, ignored by dataset readers), synced and renamed into
-//! place, so a file that has its final name is complete. A run's `runs` file is written
+//! (`.part-0.parquet.<pid>.tmp`, ignored by dataset readers) and renamed into place, so
+//! a file that has its final name is complete, whenever the export is killed. (Files are
+//! not fsynced: this is derived data, re-exported from the logs after a power loss.) A run's `runs` file is written
 //! last: a run listed in `runs` has all its tables. Exporting a run again replaces its
 //! partitions.
 
 use crate::error::{AnalysisError, Result};
 use crate::load::LoadedRun;
 use crate::tables;
+use arrow::array::{Array, BooleanArray, Float64Array, Int64Array, UInt32Array};
+use arrow::datatypes::DataType;
 use arrow::record_batch::RecordBatch;
+use parquet::arrow::arrow_writer::{
+    compute_leaves, ArrowColumnChunk, ArrowColumnWriter, ArrowLeafColumn,
+};
 use parquet::arrow::ArrowWriter;
 use parquet::basic::Compression;
+use parquet::data_type::{BoolType, DoubleType, Int32Type, Int64Type};
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::{EnabledStatistics, WriterProperties};
+use parquet::file::writer::SerializedColumnWriter;
+use parquet::schema::types::ColumnPath;
 use std::fs;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -43,18 +52,58 @@ pub struct RunExport {
     pub files: Vec<(&'static str, usize, PathBuf)>,
 }
 
-/// Writer settings: Snappy, no dictionary for the float-heavy tables (floats do not repeat;
-/// a dictionary only costs time), chunk statistics for pruning.
-fn properties(table: &str, kv: Vec<KeyValue>) -> WriterProperties {
+/// Whether a column is worth a dictionary: its value changes on fewer than 1 row in 16
+/// (constants, flags, set-points), where RLE-encoded dictionary indices make it nearly
+/// free. Measured floats change every row: for them a dictionary only costs time.
+fn repetitive(col: &dyn Array) -> bool {
+    fn changes<T: PartialEq + Copy>(v: &[T]) -> usize {
+        v.windows(2).filter(|w| w[0] != w[1]).count()
+    }
+    let n = col.len().max(1);
+    let c = if let Some(a) = col.as_any().downcast_ref::<Float64Array>() {
+        a.values()
+            .windows(2)
+            .filter(|w| w[0].to_bits() != w[1].to_bits())
+            .count()
+    } else if let Some(a) = col.as_any().downcast_ref::<Int64Array>() {
+        changes(a.values())
+    } else if let Some(a) = col.as_any().downcast_ref::<UInt32Array>() {
+        changes(a.values())
+    } else {
+        // strings, binaries, booleans: the writer's defaults (dictionary) do well.
+        return true;
+    };
+    c * 16 < n
+}
+
+/// Writer settings. Tables of measured floats (`ticks`, `plant_state`) are written
+/// without block compression (Snappy gains a few percent on such floats and halves the
+/// throughput) and with a dictionary only on their repetitive columns; the other tables
+/// use Snappy and dictionaries. Chunk statistics for pruning.
+fn properties(table: &str, batch: &RecordBatch, kv: Vec<KeyValue>) -> WriterProperties {
     let float_heavy = matches!(table, "ticks" | "plant_state");
-    WriterProperties::builder()
-        .set_compression(Compression::SNAPPY)
-        .set_dictionary_enabled(!float_heavy)
+    let mut b = WriterProperties::builder()
         .set_statistics_enabled(EnabledStatistics::Chunk)
-        .set_max_row_group_row_count(Some(1 << 20))
         .set_key_value_metadata(Some(kv))
-        .set_created_by(format!("excavlog {}", env!("CARGO_PKG_VERSION")))
-        .build()
+        .set_created_by(format!("excavlog {}", env!("CARGO_PKG_VERSION")));
+    if float_heavy {
+        b = b
+            .set_compression(Compression::UNCOMPRESSED)
+            .set_dictionary_enabled(false)
+            .set_statistics_enabled(EnabledStatistics::None)
+            .set_write_batch_size(8192)
+            .set_data_page_size_limit(4 << 20);
+        for (f, col) in batch.schema().fields().iter().zip(batch.columns()) {
+            if repetitive(col.as_ref()) {
+                b = b.set_column_dictionary_enabled(ColumnPath::from(f.name().as_str()), true);
+            }
+        }
+    } else {
+        b = b
+            .set_compression(Compression::SNAPPY)
+            .set_dictionary_enabled(true);
+    }
+    b.build()
 }
 
 /// The key-value metadata of a run's files: every run metadata entry, plus
@@ -72,7 +121,11 @@ pub fn file_metadata(run: &LoadedRun, table: &str) -> Vec<KeyValue> {
     kv
 }
 
-/// Encodes `batch` as Parquet into `out`.
+/// Rows per row group.
+const ROW_GROUP_ROWS: usize = 1 << 20;
+
+/// Encodes `batch` as Parquet into `out`: one row group per [`ROW_GROUP_ROWS`] rows, the
+/// columns of each encoded in parallel (up to 4 threads) when the batch is large.
 pub fn write_parquet<W: Write + Send>(
     out: W,
     table: &str,
@@ -84,10 +137,171 @@ pub fn write_parquet<W: Write + Send>(
         path: path_for_errors.to_path_buf(),
         source,
     };
-    let mut w =
-        ArrowWriter::try_new(out, batch.schema(), Some(properties(table, kv))).map_err(perr)?;
-    w.write(batch).map_err(perr)?;
-    w.into_inner().map_err(perr)
+    let props = properties(table, batch, kv);
+    // ArrowWriter sets up the Parquet schema and the embedded Arrow schema (field
+    // metadata, units) in the key-value metadata; the row groups are written below.
+    let (mut file, factory) = ArrowWriter::try_new(out, batch.schema(), Some(props))
+        .and_then(ArrowWriter::into_serialized_writer)
+        .map_err(perr)?;
+    let schema = batch.schema();
+    let threads = std::thread::available_parallelism()
+        .map_or(1, usize::from)
+        .clamp(1, 4);
+    let mut start = 0;
+    let mut index = 0;
+    while start < batch.num_rows() {
+        let len = ROW_GROUP_ROWS.min(batch.num_rows() - start);
+        let part = batch.slice(start, len);
+        let writers = factory.create_column_writers(index).map_err(perr)?;
+        // Required primitive columns take the direct path (values straight into the
+        // column writer, no Arrow level computation); the others are encoded as Arrow
+        // leaves, in parallel when large.
+        let mut slow = Vec::new();
+        let mut plan = Vec::with_capacity(part.num_columns());
+        let mut writers = writers.into_iter();
+        for (i, (field, column)) in schema.fields().iter().zip(part.columns()).enumerate() {
+            if !field.is_nullable() && direct(column.as_ref()) {
+                let _ = writers.next();
+                plan.push(None);
+                continue;
+            }
+            let mut leaves = Vec::new();
+            for leaf in compute_leaves(field, column).map_err(perr)? {
+                let w = writers.next().ok_or_else(|| {
+                    perr(parquet::errors::ParquetError::General(
+                        "fewer column writers than leaves".into(),
+                    ))
+                })?;
+                leaves.push(slow.len());
+                slow.push((w, leaf));
+            }
+            plan.push(Some((i, leaves)));
+        }
+        let mut chunks: Vec<Option<parquet::errors::Result<ArrowColumnChunk>>> =
+            encode_all(slow, if len >= 1 << 16 { threads } else { 1 })
+                .into_iter()
+                .map(Some)
+                .collect();
+        let mut rg = file.next_row_group().map_err(perr)?;
+        for (column, step) in part.columns().iter().zip(plan) {
+            match step {
+                None => {
+                    let mut cw = rg.next_column().map_err(perr)?.ok_or_else(|| {
+                        perr(parquet::errors::ParquetError::General(
+                            "missing column".into(),
+                        ))
+                    })?;
+                    write_direct(&mut cw, column.as_ref()).map_err(perr)?;
+                    cw.close().map_err(perr)?;
+                }
+                Some((_, leaves)) => {
+                    for l in leaves {
+                        let chunk = chunks[l].take().ok_or_else(|| {
+                            perr(parquet::errors::ParquetError::General(
+                                "chunk used twice".into(),
+                            ))
+                        })?;
+                        chunk
+                            .map_err(perr)?
+                            .append_to_row_group(&mut rg)
+                            .map_err(perr)?;
+                    }
+                }
+            }
+        }
+        rg.close().map_err(perr)?;
+        start += len;
+        index += 1;
+    }
+    file.into_inner().map_err(perr)
+}
+
+type Job = (ArrowColumnWriter, ArrowLeafColumn);
+type Chunk = parquet::errors::Result<ArrowColumnChunk>;
+
+fn encode((mut w, leaf): Job) -> Chunk {
+    w.write(&leaf)?;
+    w.close()
+}
+
+/// Encodes Arrow leaves on up to `threads` named threads, results in input order.
+fn encode_all(jobs: Vec<Job>, threads: usize) -> Vec<Chunk> {
+    if threads <= 1 || jobs.len() <= 1 {
+        return jobs.into_iter().map(encode).collect();
+    }
+    let n = jobs.len();
+    let mut lanes: Vec<Vec<(usize, Job)>> = (0..threads).map(|_| Vec::new()).collect();
+    for (i, job) in jobs.into_iter().enumerate() {
+        lanes[i % threads].push((i, job));
+    }
+    let mut done: Vec<(usize, Chunk)> = std::thread::scope(|s| {
+        let handles: Vec<_> = lanes
+            .into_iter()
+            .map(|lane| {
+                std::thread::Builder::new()
+                    .name("parquet-encode".into())
+                    .spawn_scoped(s, move || {
+                        lane.into_iter()
+                            .map(|(i, job)| (i, encode(job)))
+                            .collect::<Vec<_>>()
+                    })
+            })
+            .collect();
+        let fail =
+            |why: String| vec![(usize::MAX, Err(parquet::errors::ParquetError::General(why)))];
+        handles
+            .into_iter()
+            .flat_map(|h| match h {
+                Ok(h) => h
+                    .join()
+                    .unwrap_or_else(|_| fail("an encoding thread panicked".into())),
+                Err(e) => fail(format!("cannot start an encoding thread: {e}")),
+            })
+            .collect()
+    });
+    done.sort_by_key(|(i, _)| *i);
+    if done.len() != n {
+        done.truncate(n);
+    }
+    done.into_iter().map(|(_, c)| c).collect()
+}
+
+/// Whether a column of a non-nullable field can take the direct path: a primitive
+/// without nulls.
+fn direct(col: &dyn Array) -> bool {
+    col.null_count() == 0
+        && matches!(
+            col.data_type(),
+            DataType::Float64 | DataType::Int64 | DataType::UInt32 | DataType::Boolean
+        )
+}
+
+/// Writes a [`direct`] column's values into its column writer.
+fn write_direct(
+    cw: &mut SerializedColumnWriter<'_>,
+    col: &dyn Array,
+) -> parquet::errors::Result<()> {
+    let any = col.as_any();
+    if let Some(a) = any.downcast_ref::<Float64Array>() {
+        cw.typed::<DoubleType>()
+            .write_batch(a.values(), None, None)?;
+    } else if let Some(a) = any.downcast_ref::<Int64Array>() {
+        cw.typed::<Int64Type>()
+            .write_batch(a.values(), None, None)?;
+    } else if let Some(a) = any.downcast_ref::<UInt32Array>() {
+        // UINT_32 is stored as INT32 bits, as the Arrow writer does.
+        let v: Vec<i32> = a.values().iter().map(|x| *x as i32).collect();
+        cw.typed::<Int32Type>().write_batch(&v, None, None)?;
+    } else if let Some(a) = any.downcast_ref::<BooleanArray>() {
+        let v: Vec<bool> = a.values().iter().collect();
+        cw.typed::<BoolType>().write_batch(&v, None, None)?;
+    } else {
+        return Err(parquet::errors::ParquetError::General(format!(
+            "no direct path for {}",
+            col.data_type()
+        )));
+    }
+    Ok(())
 }
 
 /// Writes `batch` to `path` through a temporary file renamed into place.
@@ -109,11 +323,8 @@ pub fn write_file_atomic(
             .map_err(|e| AnalysisError::io(&tmp, "creating a temporary file", e))?;
         let buf = std::io::BufWriter::with_capacity(1 << 20, file);
         let buf = write_parquet(buf, table, batch, kv, path)?;
-        let file = buf
-            .into_inner()
+        buf.into_inner()
             .map_err(|e| AnalysisError::io(&tmp, "writing", e.into_error()))?;
-        file.sync_all()
-            .map_err(|e| AnalysisError::io(&tmp, "syncing", e))?;
         fs::rename(&tmp, path)
             .map_err(|e| AnalysisError::io(path, "renaming the finished file into place", e))
     })();

@@ -267,71 +267,106 @@ const TICK_COLS: [Col; 22] = [
     ),
 ];
 
+/// Columns of the `ticks` table built in one pass over the messages.
+macro_rules! tick_pass {
+    ($rows:expr, $($name:ident : $ty:ty = $get:expr),* $(,)?) => {{
+        let rows = $rows;
+        $(let mut $name: Vec<$ty> = Vec::with_capacity(rows.len());)*
+        for (lt, m) in rows {
+            let (lt, m): (&u64, &pb::Tick) = (lt, m);
+            let _ = (lt, m);
+            $($name.push($get(lt, m));)*
+        }
+        vec![$(column_of($name)),*]
+    }};
+}
+
+/// A vector as an Arrow array.
+trait IntoColumn {
+    fn into_column(self) -> ArrayRef;
+}
+impl IntoColumn for Vec<f64> {
+    fn into_column(self) -> ArrayRef {
+        f64s(self)
+    }
+}
+impl IntoColumn for Vec<i64> {
+    fn into_column(self) -> ArrayRef {
+        i64s(self)
+    }
+}
+impl IntoColumn for Vec<u32> {
+    fn into_column(self) -> ArrayRef {
+        u32s(self)
+    }
+}
+impl IntoColumn for Vec<bool> {
+    fn into_column(self) -> ArrayRef {
+        bools(self)
+    }
+}
+fn column_of<T: IntoColumn>(v: T) -> ArrayRef {
+    v.into_column()
+}
+
+/// The first 11 columns of [`TICK_COLS`].
+fn tick_columns_a(rows: &[(u64, pb::Tick)]) -> Vec<ArrayRef> {
+    tick_pass!(rows,
+        log_time: i64 = |lt: &u64, _m: &pb::Tick| ns(*lt),
+        tick: i64 = |_lt, m: &pb::Tick| ns(m.tick),
+        t: f64 = |_lt, m: &pb::Tick| m.t,
+        p: f64 = |_lt, m: &pb::Tick| m.p,
+        v: f64 = |_lt, m: &pb::Tick| m.v,
+        p_d: f64 = |_lt, m: &pb::Tick| m.p_d,
+        u: f64 = |_lt, m: &pb::Tick| m.u,
+        u_ctrl: f64 = |_lt, m: &pb::Tick| m.u_ctrl,
+        enabled: bool = |_lt, m: &pb::Tick| m.enabled,
+        overridden: bool = |_lt, m: &pb::Tick| m.overridden,
+        p_hat: f64 = |_lt, m: &pb::Tick| m.p_hat,
+    )
+}
+
+/// The last 11 columns of [`TICK_COLS`].
+fn tick_columns_b(rows: &[(u64, pb::Tick)]) -> Vec<ArrayRef> {
+    tick_pass!(rows,
+        v_hat: f64 = |_lt, m: &pb::Tick| m.v_hat,
+        v_f: f64 = |_lt, m: &pb::Tick| m.v_f,
+        v_s: f64 = |_lt, m: &pb::Tick| m.v_s,
+        f_star: f64 = |_lt, m: &pb::Tick| m.f_star,
+        f_lo: f64 = |_lt, m: &pb::Tick| m.f_lo,
+        f_hi: f64 = |_lt, m: &pb::Tick| m.f_hi,
+        f: f64 = |_lt, m: &pb::Tick| m.f,
+        sigma: f64 = |_lt, m: &pb::Tick| m.sigma,
+        sigma_hat: f64 = |_lt, m: &pb::Tick| m.sigma_hat,
+        fault: u32 = |_lt, m: &pb::Tick| m.fault,
+        lateness: f64 = |_lt, m: &pb::Tick| m.lateness,
+    )
+}
+
 /// The `ticks` table: every `/controller/tick` message with every internal variable.
+/// Large logs build the two halves of the columns on two threads.
 pub fn ticks(log: &schema::Log) -> Result<RecordBatch> {
     let rows = log.ticks();
-    let n = rows.len();
-    macro_rules! cols {
-        ($($name:ident : $ty:ty),* $(,)?) => {
-            $(let mut $name: Vec<$ty> = Vec::with_capacity(n);)*
-        };
-    }
-    cols!(log_time: i64, tick: i64, t: f64, p: f64, v: f64, p_d: f64, u: f64, u_ctrl: f64,
-        enabled: bool, overridden: bool, p_hat: f64, v_hat: f64, v_f: f64, v_s: f64,
-        f_star: f64, f_lo: f64, f_hi: f64, f: f64, sigma: f64, sigma_hat: f64, fault: u32,
-        lateness: f64);
-    for (lt, m) in rows {
-        log_time.push(ns(*lt));
-        tick.push(ns(m.tick));
-        t.push(m.t);
-        p.push(m.p);
-        v.push(m.v);
-        p_d.push(m.p_d);
-        u.push(m.u);
-        u_ctrl.push(m.u_ctrl);
-        enabled.push(m.enabled);
-        overridden.push(m.overridden);
-        p_hat.push(m.p_hat);
-        v_hat.push(m.v_hat);
-        v_f.push(m.v_f);
-        v_s.push(m.v_s);
-        f_star.push(m.f_star);
-        f_lo.push(m.f_lo);
-        f_hi.push(m.f_hi);
-        f.push(m.f);
-        sigma.push(m.sigma);
-        sigma_hat.push(m.sigma_hat);
-        fault.push(m.fault);
-        lateness.push(m.lateness);
-    }
-    batch(
-        "ticks",
-        &TICK_COLS,
-        vec![
-            i64s(log_time),
-            i64s(tick),
-            f64s(t),
-            f64s(p),
-            f64s(v),
-            f64s(p_d),
-            f64s(u),
-            f64s(u_ctrl),
-            bools(enabled),
-            bools(overridden),
-            f64s(p_hat),
-            f64s(v_hat),
-            f64s(v_f),
-            f64s(v_s),
-            f64s(f_star),
-            f64s(f_lo),
-            f64s(f_hi),
-            f64s(f),
-            f64s(sigma),
-            f64s(sigma_hat),
-            u32s(fault),
-            f64s(lateness),
-        ],
-    )
+    let mut arrays = if rows.len() >= 1 << 16 {
+        std::thread::scope(|s| {
+            let b = std::thread::Builder::new()
+                .name("ticks-columns".into())
+                .spawn_scoped(s, || tick_columns_b(rows));
+            let mut a = tick_columns_a(rows);
+            match b.map(|h| h.join()) {
+                Ok(Ok(b)) => a.extend(b),
+                // No second thread (or it failed): build the other half here.
+                _ => a.extend(tick_columns_b(rows)),
+            }
+            a
+        })
+    } else {
+        let mut a = tick_columns_a(rows);
+        a.extend(tick_columns_b(rows));
+        a
+    };
+    arrays.truncate(TICK_COLS.len());
+    batch("ticks", &TICK_COLS, arrays)
 }
 
 const PLANT_COLS: [Col; 10] = [

@@ -209,3 +209,60 @@ fn every_table_exists_for_every_run_even_empty() {
     assert_eq!(can.num_rows(), 0);
     assert!(can.schema().field_with_name("data").is_ok());
 }
+
+#[test]
+fn large_logs_take_the_parallel_paths_and_round_trip() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let src = common::sim_log(dir.path(), "src", 0.3, 0.3, 2.0);
+    let src = schema::Log::open(&src).expect("reads");
+    let meta = schema::RunMetadata::with_kind(schema::RunKind::Sim);
+    let mut w =
+        schema::LogWriter::new(std::io::Cursor::new(Vec::new()), "mem", &meta).expect("writer");
+    let n = 70_000;
+    for k in 0..n {
+        let mut t = src.ticks()[k % src.ticks().len()].1;
+        t.tick = k as u64;
+        t.fault = (k % 3) as u32;
+        w.write_tick(k as u64 * 10_000_000, &t).expect("tick");
+    }
+    let bytes = w.finish_into_inner().expect("finish").into_inner();
+    let log = schema::Log::from_bytes(&bytes).expect("reads");
+    let batch = analysis::tables::ticks(&log).expect("table");
+    let path = dir.path().join("big.parquet");
+    let f = std::fs::File::create(&path).expect("file");
+    analysis::export::write_parquet(f, "ticks", &batch, Vec::new(), &path).expect("writes");
+    let (back, _) = read(&path);
+    assert_eq!(back.num_rows(), n);
+    assert_eq!(back.schema().fields().len(), batch.schema().fields().len());
+    for name in ["p", "sigma_hat", "lateness"] {
+        let a = back
+            .column_by_name(name)
+            .expect("col")
+            .as_primitive::<Float64Type>();
+        for (i, (_, m)) in log.ticks().iter().enumerate().step_by(997) {
+            let want = match name {
+                "p" => m.p,
+                "sigma_hat" => m.sigma_hat,
+                _ => m.lateness,
+            };
+            assert_eq!(a.value(i).to_bits(), want.to_bits(), "{name}[{i}]");
+        }
+    }
+    let fault = back
+        .column_by_name("fault")
+        .expect("fault")
+        .as_primitive::<UInt32Type>();
+    let tick = back
+        .column_by_name("tick")
+        .expect("tick")
+        .as_primitive::<Int64Type>();
+    let enabled = back
+        .column_by_name("enabled")
+        .expect("enabled")
+        .as_boolean();
+    for i in (0..n).step_by(1009) {
+        assert_eq!(fault.value(i), (i % 3) as u32);
+        assert_eq!(tick.value(i), i as i64);
+        assert_eq!(enabled.value(i), log.ticks()[i].1.enabled);
+    }
+}
