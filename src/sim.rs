@@ -243,14 +243,14 @@ pub fn run_score(a: ScoreArgs) -> Result<ExitCode> {
         match LogRun::open(f).and_then(|r| r.scores()) {
             Ok(sc) => rows.push((f.display().to_string(), sc)),
             Err(e) => {
-                eprintln!("error: {e}");
+                eprintln!("error: {:#}", anyhow::Error::from(e));
                 failed = true;
             }
         }
     }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&scores_json(&rows))?);
-    } else {
+    } else if !rows.is_empty() {
         print_table(&rows);
     }
     Ok(if failed {

@@ -140,11 +140,11 @@ impl PlantParams {
                 reason: "must be finite and >= 0",
             });
         }
-        if self.td / self.step > 1e8 {
+        if self.td / self.step > 1e6 {
             return Err(ParamError::Invalid {
                 field: "td",
                 value: self.td,
-                reason: "deadtime longer than 1e8 steps",
+                reason: "deadtime longer than 1e6 integration steps",
             });
         }
         self.actuator.validate()?;

@@ -192,9 +192,18 @@ pub fn trial_metadata(
     bus: &str,
 ) -> RunMetadata {
     let c = &trial.config;
+    // The plant as the recorder sees it: the model, measured through this recorder's
+    // sensor chain (position integrated from the gyro, the DBC's yaw-rate resolution).
+    let mut params = c.model.plant_params();
+    params.realism.integrate_position = true;
+    if params.realism.gyro_resolution == 0.0 {
+        if let Ok(codecs) = RoleCodecs::new(&trial.dbc, &trial.roles) {
+            params.realism.gyro_resolution = codecs.gyro.yaw_rate_signal().resolution();
+        }
+    }
     let plant = serde_json::json!({
         "name": plant::PLANT_NAME,
-        "params": c.model.plant_params(),
+        "params": params,
     });
     let mut m = RunMetadata::with_kind(RunKind::Record);
     m.set(

@@ -1,8 +1,9 @@
 //! The one error type of the crate.
 //!
 //! Every variant names the file it is about (a path, or the name given to an in-memory log)
-//! and what is wrong with it, so a caller can print it with `{}` and a user knows what to
-//! do next. Variants about damaged files also carry the byte offset where reading stopped.
+//! and what is wrong with it; the underlying error is its `source()`, not repeated in the
+//! message, so `{:#}` (anyhow) prints each cause once. Variants about damaged files also
+//! carry the byte offset where reading stopped.
 
 use std::{io, path::PathBuf};
 
@@ -11,7 +12,7 @@ use std::{io, path::PathBuf};
 #[non_exhaustive]
 pub enum SchemaError {
     /// An operating-system I/O call failed.
-    #[error("{path}: {what}: {source}")]
+    #[error("{path}: {what}")]
     Io {
         /// The file concerned.
         path: PathBuf,
@@ -19,11 +20,11 @@ pub enum SchemaError {
         what: &'static str,
         /// The underlying error.
         #[source]
-        source: io::Error,
+        cause: io::Error,
     },
 
     /// The MCAP library refused to write.
-    #[error("{file}: writing the log failed while {what}: {source}")]
+    #[error("{file}: writing the log failed while {what}")]
     Write {
         /// The file being written.
         file: String,
@@ -31,7 +32,7 @@ pub enum SchemaError {
         what: String,
         /// The underlying error.
         #[source]
-        source: mcap::McapError,
+        cause: mcap::McapError,
     },
 
     /// The caller tried to set a metadata key that the writer sets itself.
@@ -71,7 +72,7 @@ pub enum SchemaError {
     },
 
     /// An MCAP record could not be read.
-    #[error("{file}: corrupt MCAP record at byte {offset}: {source}")]
+    #[error("{file}: corrupt MCAP record at byte {offset}")]
     Corrupt {
         /// The file concerned.
         file: String,
@@ -79,7 +80,7 @@ pub enum SchemaError {
         offset: u64,
         /// What the MCAP reader found.
         #[source]
-        source: mcap::McapError,
+        cause: mcap::McapError,
     },
 
     /// A chunk failed its CRC, did not decompress, or holds unreadable records.
@@ -163,7 +164,7 @@ pub enum SchemaError {
     },
 
     /// A message's bytes are not a valid protobuf encoding of its channel's message.
-    #[error("{file}: channel {channel}, message {index}: cannot decode {schema}: {source}")]
+    #[error("{file}: channel {channel}, message {index}: cannot decode {schema}")]
     Decode {
         /// The file concerned.
         file: String,
@@ -175,7 +176,7 @@ pub enum SchemaError {
         schema: &'static str,
         /// What prost found.
         #[source]
-        source: prost::DecodeError,
+        cause: prost::DecodeError,
     },
 
     /// `recover` was asked to write over its input.
@@ -202,7 +203,7 @@ impl SchemaError {
         SchemaError::Io {
             path: path.into(),
             what,
-            source,
+            cause: source,
         }
     }
 }

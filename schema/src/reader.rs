@@ -273,7 +273,7 @@ impl LogVisitor {
                     channel: channel.topic().to_owned(),
                     index,
                     schema: M::SCHEMA_NAME,
-                    source,
+                    cause: source,
                 });
                 None
             }

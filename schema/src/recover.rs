@@ -150,7 +150,7 @@ fn recover_into<W: Write + Seek>(
     let werr = |what: &str, source: mcap::McapError| SchemaError::Write {
         file: out_name.clone(),
         what: what.to_owned(),
-        source,
+        cause: source,
     };
     let options = WriterOptions::default()
         .mcap_options()
@@ -233,7 +233,7 @@ impl<W: Write + Seek> RecoverVisitor<W> {
         SchemaError::Write {
             file: self.name.clone(),
             what,
-            source,
+            cause: source,
         }
     }
 }

@@ -265,7 +265,7 @@ impl<'a> Scanner<'a> {
                             source => SchemaError::Corrupt {
                                 file: self.file.into(),
                                 offset,
-                                source,
+                                cause: source,
                             },
                         });
                     }
@@ -358,7 +358,7 @@ impl<'a> Scanner<'a> {
             Ok(()) => parse_record(opcode, data).map_err(|source| SchemaError::Corrupt {
                 file: self.file.into(),
                 offset,
-                source,
+                cause: source,
             }),
         };
         let record = match parsed {

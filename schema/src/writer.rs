@@ -247,7 +247,7 @@ impl LogWriter<BufWriter<File>> {
         let file = buffered.into_inner().map_err(|e| SchemaError::Write {
             file: name.clone(),
             what: "flushing the end of the file".into(),
-            source: mcap::McapError::Io(e.into_error()),
+            cause: mcap::McapError::Io(e.into_error()),
         })?;
         let Some(target) = target else {
             // Unreachable: only `create` makes this type with a target. Nothing to rename.
@@ -593,7 +593,7 @@ fn write_err(file: &str, what: impl Into<String>, source: mcap::McapError) -> Sc
     SchemaError::Write {
         file: file.to_owned(),
         what: what.into(),
-        source,
+        cause: source,
     }
 }
 
