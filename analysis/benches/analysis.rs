@@ -8,7 +8,7 @@ use analysis::export::{export_run, write_parquet};
 use analysis::load::LoadedRun;
 use analysis::tables;
 use controller::Controller;
-use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use criterion::{criterion_group, criterion_main, BatchSize, Criterion, Throughput};
 use plant::Scenario;
 use schema::{LogWriter, RunKind};
 use std::hint::black_box;
@@ -55,15 +55,22 @@ fn benches(c: &mut Criterion) {
     g.throughput(Throughput::Elements(n as u64));
     g.bench_function("ticks table + parquet file, 1M tick rows", |b| {
         let path = dir.path().join("ticks.parquet");
-        b.iter(|| {
-            let batch = tables::ticks(&big).expect("table");
-            let f = std::io::BufWriter::with_capacity(
-                1 << 20,
-                std::fs::File::create(&path).expect("file"),
-            );
-            let f = write_parquet(f, "ticks", &batch, Vec::new(), &path).expect("parquet");
-            black_box(f.into_inner().expect("flush"))
-        })
+        // The previous file is removed outside the timing: an export writes new files.
+        b.iter_batched(
+            || {
+                let _ = std::fs::remove_file(&path);
+            },
+            |()| {
+                let batch = tables::ticks(&big).expect("table");
+                let f = std::io::BufWriter::with_capacity(
+                    1 << 20,
+                    std::fs::File::create(&path).expect("file"),
+                );
+                let f = write_parquet(f, "ticks", &batch, Vec::new(), &path).expect("parquet");
+                black_box(f.into_inner().expect("flush"))
+            },
+            BatchSize::PerIteration,
+        )
     });
     let batch = tables::ticks(&big).expect("table");
     g.bench_function("parquet encode only (to io::sink), 1M tick rows", |b| {
