@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The project's whole test suite, runnable on a fresh machine: installs what the interop
-# tests need (Python packages, Debian packages), builds once in the release profile, runs
-# the Rust tests, the Python interop tests and the golden-log replay check.
+# tests need (Python packages, Debian packages), builds once in the release profile, fuzzes
+# the log reader for a bounded time, runs the Rust tests, the Python interop tests and the
+# golden-log replay check.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -20,19 +21,18 @@ fi
 echo "== building (release profile, once)"
 cargo build --release --workspace --all-targets
 
+echo "== fuzzing the log reader (bounded: FUZZ_SECONDS, default 60)"
+# libFuzzer via cargo-fuzz when a nightly toolchain is present (installs cargo-fuzz if
+# missing), else the deterministic stable harness replay/tests/fuzz_reader.rs.
+bash fuzz/run.sh "${FUZZ_SECONDS:-60}"
+
 echo "== Rust tests"
 cargo test --release --workspace
 
 echo "== Python interop tests"
 python3 -m pytest -q tests/python
 
-if [ -f logs/manifest.toml ] && ./target/release/excavlog replay --help >/dev/null 2>&1; then
-  echo "== golden-log replay check"
-  mkdir -p target/ci
-  ./target/release/excavlog replay ci logs/ --junit target/ci/replay.xml --markdown target/ci/replay.md
-fi
+echo "== golden-log replay check"
+mkdir -p target/ci
+./target/release/excavlog replay ci logs/ --junit target/ci/replay.xml --markdown target/ci/replay.md
 
-echo "== fuzzing the log reader (bounded: FUZZ_SECONDS, default 60)"
-# libFuzzer via cargo-fuzz when a nightly toolchain is present (installs cargo-fuzz if
-# missing), else the deterministic stable harness replay/tests/fuzz_reader.rs.
-bash fuzz/run.sh "${FUZZ_SECONDS:-60}"
