@@ -16,7 +16,7 @@
 //! | `can_signals` | signal of a frame decoded through the log's DBC | `/can/*` + DBC attachment |
 //! | `recorder_status` | recorder health report | `/recorder/status` |
 //! | `operator_events` | operator input change | `/operator/event` |
-//! | `runs` | run: metadata and SPEC §7 scores of its first segment | metadata + ticks |
+//! | `runs` | run: metadata and SPEC §7 scores of its longest set-point segment | metadata + ticks |
 //! | `scores` | set-point segment: SPEC §7 scores | ticks |
 
 use crate::dbc::{dbc_attachment, DbcDecoder};
@@ -1114,8 +1114,24 @@ impl RunSummary {
     }
 }
 
-/// The `runs` table: one row per run, its metadata and the SPEC §7 scores of its first
-/// set-point segment (all segments are in `scores`).
+/// The segment that stands for a run in the `runs` table: its longest set-point segment
+/// (the first of equally long ones). A recorded trial often starts with a tick or two at
+/// the old set-point before the operator's arrives; the segment that matters is the long one.
+pub fn primary_segment(run: &LoadedRun) -> Option<&scores::SegmentScores> {
+    let r = run.run.as_ref()?;
+    let segs = scores::segments(&r.p_d);
+    let mut best: Option<(usize, usize)> = None;
+    for (i, (a, b)) in segs.iter().enumerate() {
+        let len = b - a + 1;
+        if best.is_none_or(|(_, l)| len > l) {
+            best = Some((i, len));
+        }
+    }
+    best.and_then(|(i, _)| run.scores.get(i))
+}
+
+/// The `runs` table: one row per run, its metadata and the SPEC §7 scores of its longest
+/// set-point segment (column `segment` says which; all segments are in `scores`).
 pub fn runs_table(runs: &[&LoadedRun]) -> Result<RecordBatch> {
     let sums: Vec<RunSummary> = runs.iter().map(|r| RunSummary::of(r)).collect();
     let meta_str = |k: &str| -> ArrayRef {
@@ -1279,7 +1295,16 @@ pub fn runs_table(runs: &[&LoadedRun]) -> Result<RecordBatch> {
     fields.push(Field::new("metadata", map.data_type().clone(), false).with_metadata(md));
     arrays.push(Arc::new(map));
     let firsts: Vec<Option<&scores::SegmentScores>> =
-        runs.iter().map(|r| r.scores.first()).collect();
+        runs.iter().map(|r| primary_segment(r)).collect();
+    fields.push(field(&ncol(
+        "segment",
+        Int64,
+        Some("1"),
+        "the set-point segment whose scores follow: the run's longest",
+    )));
+    arrays.push(opt_i64s(
+        firsts.iter().map(|s| s.map(|s| s.segment as i64)).collect(),
+    ));
     fields.extend(score_fields());
     arrays.extend(score_columns(&firsts));
     RecordBatch::try_new(Arc::new(Schema::new(fields)), arrays).map_err(|source| {

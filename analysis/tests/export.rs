@@ -266,3 +266,48 @@ fn large_logs_take_the_parallel_paths_and_round_trip() {
         assert_eq!(enabled.value(i), log.ticks()[i].1.enabled);
     }
 }
+
+#[test]
+fn runs_row_scores_the_longest_segment() {
+    use controller::Controller;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let s = plant::Scenario {
+        setpoints: vec![
+            plant::SetpointStep { t: 0.0, p_d: 0.0 },
+            plant::SetpointStep {
+                t: 0.02,
+                p_d: std::f64::consts::FRAC_PI_2,
+            },
+        ],
+        duration: 3.0,
+        name: "two-seg".into(),
+        ..plant::Scenario::default()
+    };
+    let id = s.build_controller().expect("controller").identity().clone();
+    let trace = plant::simulate(&s).expect("simulates");
+    let path = runlog::write_trace(
+        &dir.path().join("two-seg.mcap"),
+        &s,
+        &id,
+        &trace,
+        schema::RunKind::Sim,
+    )
+    .expect("writes");
+    let run = LoadedRun::open(&path, "two-seg".into()).expect("loads");
+    assert_eq!(run.scores.len(), 2);
+    let out = dir.path().join("ds");
+    export_run(&run, &out).expect("exports");
+    let (runs_t, _) = read(&partition_file(&out, "runs", "two-seg"));
+    let seg = runs_t
+        .column_by_name("segment")
+        .expect("segment")
+        .as_primitive::<Int64Type>();
+    assert_eq!(seg.value(0), 1);
+    let sr = runs_t
+        .column_by_name("sigma_rms")
+        .expect("sigma_rms")
+        .as_primitive::<Float64Type>();
+    assert_eq!(Some(sr.value(0)), run.scores[1].sigma_rms);
+    let (scores_t, _) = read(&partition_file(&out, "scores", "two-seg"));
+    assert_eq!(scores_t.num_rows(), 2);
+}
