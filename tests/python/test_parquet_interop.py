@@ -130,3 +130,30 @@ def test_bad_input_is_named_and_exits_2(tmp_path):
     # The good log is still exported, nothing half-written is visible.
     assert (out / "ticks" / "run_id=good" / "part-0.parquet").exists()
     assert not [p for p in out.rglob("*") if p.name.startswith(".")]
+
+
+def test_a_recorder_log_exports_its_can_signals(tmp_path):
+    """A log written by the recorder daemon itself (`excavlog record --bus sim --fast`),
+    when this build has the recorder: CAN signals decode through the DBC it attached."""
+    if run("record", "--help", check=False).returncode != 0:
+        pytest.skip("this build has no `excavlog record`")
+    rec = tmp_path / "rec"
+    run("record", "--bus", "sim", "--fast", "--duration", "3", "--out", rec)
+    logs = sorted(rec.glob("*.mcap"))
+    assert logs, "the recorder wrote no log"
+    out = tmp_path / "ds"
+    run("export", *logs, "--parquet", out)
+    con = duckdb.connect()
+    rid = logs[0].stem
+    frames = dict(con.execute(
+        f"SELECT direction || ':' || message, count(*) FROM read_parquet('{out}/can_frames/*/*.parquet', hive_partitioning=true) WHERE run_id='{rid}' GROUP BY ALL"
+    ).fetchall())
+    assert frames.get("rx:SwingGyro", 0) > 100 and frames.get("tx:SpoolCommand", 0) > 100, frames
+    yaw = con.execute(
+        f"SELECT count(*), min(unit), max(abs(value)) FROM read_parquet('{out}/can_signals/*/*.parquet', hive_partitioning=true) WHERE run_id='{rid}' AND signal='YawRate'"
+    ).fetchone()
+    assert yaw[0] == frames["rx:SwingGyro"] and yaw[1] == "rad/s" and 0 < yaw[2] < 4
+    kind = con.execute(
+        f"SELECT kind FROM read_parquet('{out}/runs/*/*.parquet', hive_partitioning=true) WHERE run_id='{rid}'"
+    ).fetchone()
+    assert kind == ("record",)
