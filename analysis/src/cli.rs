@@ -6,7 +6,7 @@
 //! exported) and still exits 2 naming each bad file; `view`, `report` and `identify`
 //! write nothing when any input is bad.
 
-use crate::error::AnalysisError;
+use crate::error::{describe, AnalysisError};
 use crate::export::export_run;
 use crate::identify::{identify, DeadtimeOptions};
 use crate::load::{open_all, LoadedRun};
@@ -70,7 +70,7 @@ pub struct IdentifyArgs {
 /// An analysis error for the binary's one `{:#}` print: its message already names the
 /// file and the cause, so the chain is not repeated.
 fn flat(e: AnalysisError) -> anyhow::Error {
-    anyhow::anyhow!("{e}")
+    anyhow::anyhow!("{}", describe(&e))
 }
 
 /// Loads every log, or fails naming each one that cannot be read.
@@ -85,7 +85,7 @@ fn load_strict(files: &[PathBuf]) -> Result<Vec<LoadedRun>> {
             .unwrap_or_else(|| anyhow::anyhow!("unreadable log"))),
         n => {
             for e in &errors {
-                eprintln!("error: {e}");
+                eprintln!("error: {}", describe(e));
             }
             bail!(
                 "{n} of {} logs cannot be read; nothing written",
@@ -100,14 +100,14 @@ pub fn run_export(a: ExportArgs) -> Result<ExitCode> {
     let (runs, errors) = open_all(&a.files);
     let mut failed = errors.len();
     for e in &errors {
-        eprintln!("error: {e}");
+        eprintln!("error: {}", describe(e));
     }
     let mut rows = Vec::new();
     for r in &runs {
         match export_run(r, &a.parquet) {
             Ok(x) => rows.push(x),
             Err(e) => {
-                eprintln!("error: {e}");
+                eprintln!("error: {}", describe(&e));
                 failed += 1;
             }
         }

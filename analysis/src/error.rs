@@ -98,5 +98,22 @@ impl AnalysisError {
     }
 }
 
+/// The error and its causes on one line, each cause once: a cause whose text the message
+/// already contains is not repeated (some layers put their cause in their message, others
+/// only in the chain).
+pub fn describe(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut msg = e.to_string();
+    let mut src = e.source();
+    while let Some(s) = src {
+        let t = s.to_string();
+        if !msg.contains(&t) {
+            msg.push_str(": ");
+            msg.push_str(&t);
+        }
+        src = s.source();
+    }
+    msg
+}
+
 /// Result with [`AnalysisError`].
 pub type Result<T, E = AnalysisError> = std::result::Result<T, E>;

@@ -185,17 +185,23 @@ fn phase_panel(area: &Area, runs: &[(RunSeries, RGBColor)]) -> Result<(), String
     }
     for (r, c) in runs {
         let c = *c;
-        chart
-            .draw_series(LineSeries::new(
-                r.p.iter()
-                    .zip(r.p_d)
-                    .zip(r.v)
-                    .map(|((p, d), v)| (p - d, *v)),
-                c.stroke_width(1),
-            ))
-            .map_err(err)?
-            .label(r.label)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+        // One line per set-point segment: a set-point change is a jump in p - p_d, not
+        // a motion.
+        let segs = scores::segments(r.p_d);
+        for (j, (a, b)) in segs.iter().enumerate() {
+            let (a, b) = (*a, (*b).min(r.v.len().saturating_sub(1)));
+            let s = chart
+                .draw_series(LineSeries::new(
+                    (a..=b).map(|k| (r.p[k] - r.p_d[k], r.v[k])),
+                    c.stroke_width(1),
+                ))
+                .map_err(err)?;
+            if j == 0 {
+                s.label(r.label).legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2))
+                });
+            }
+        }
     }
     chart
         .configure_series_labels()

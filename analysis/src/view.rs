@@ -454,10 +454,15 @@ fn log_phase(
     let h = r.h as f32;
     rec.log_static(
         path(id, &["phase", "trajectory"]),
-        &LineStrips2D::new([pts.clone()])
-            .with_colors([c])
-            .with_radii([0.002f32])
-            .with_labels([format!("{id}: (p - p_d, v)")]),
+        &LineStrips2D::new(
+            // One strip per set-point segment: a set-point change is a jump, not a motion.
+            scores::segments(&r.p_d)
+                .into_iter()
+                .map(|(a, b)| pts[a..=b.min(pts.len() - 1)].to_vec()),
+        )
+        .with_colors([c])
+        .with_radii([0.002f32])
+        .with_labels([format!("{id}: (p - p_d, v)")]),
     )
     .map_err(|e| rerr("logging the phase trajectory", e))?;
     if h > 0.0 {

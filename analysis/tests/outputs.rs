@@ -69,7 +69,7 @@ fn bad_inputs_name_the_file_and_say_what_is_wrong() {
         (&dir.path().to_path_buf(), "directory"),
     ] {
         let e = LoadedRun::open(p, "x".into()).expect_err("refused");
-        let msg = e.to_string();
+        let msg = analysis::error::describe(&e);
         assert!(msg.contains(&p.display().to_string()), "{msg}");
         assert!(msg.contains(what), "{msg}");
     }
@@ -87,7 +87,7 @@ fn bad_inputs_name_the_file_and_say_what_is_wrong() {
     let run = LoadedRun::open(&path, "bad-dbc".into()).expect("loads: no ticks is not an error");
     assert!(run.run.is_none());
     let e = analysis::export::export_run(&run, &dir.path().join("ds")).expect_err("refused");
-    let msg = e.to_string();
+    let msg = analysis::error::describe(&e);
     assert!(
         msg.contains("bad-dbc.mcap") && msg.contains("machine.dbc"),
         "{msg}"
