@@ -30,7 +30,7 @@ echo "== Rust tests"
 cargo test --release --workspace
 
 echo "== Python interop tests"
-python3 -m pytest -q tests/python
+EXCAVLOG_STRICT=1 python3 -m pytest -q tests/python
 
 echo "== golden-log replay check"
 mkdir -p target/ci
