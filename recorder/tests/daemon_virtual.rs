@@ -200,3 +200,23 @@ fn virtual_recordings_are_reproducible() {
     assert_eq!(la.ticks(), lb.ticks());
     assert_eq!(la.can_rx(), lb.can_rx());
 }
+
+#[test]
+fn files_rotate_by_duration_and_stay_continuous() {
+    let mut trial = LoadedTrial::example().unwrap();
+    trial.config.log.rotate_s = 1.0;
+    let dir = tempfile::tempdir().unwrap();
+    let (s, _) = record_virtual(&trial, &opts(dir.path(), 3.5)).unwrap();
+    assert!(s.writer.files.len() >= 3, "{:?}", s.writer.files);
+    let mut next = 0u64;
+    for (i, f) in s.writer.files.iter().enumerate() {
+        let log = schema::Log::open(f).unwrap();
+        assert_eq!(log.metadata().get("file_index").map(String::as_str), Some(i.to_string().as_str()));
+        assert!(log.attachment("trial.toml").is_some(), "every file is self-describing");
+        for (_, t) in log.ticks() {
+            assert_eq!(t.tick, next, "{}", f.display());
+            next += 1;
+        }
+    }
+    assert_eq!(next, s.ticks);
+}

@@ -188,7 +188,10 @@ def test_sample_values(decoded):
     faults = t["/fault"]
     assert len(faults) == 1
     _, f = faults[0]
-    assert (f.tick, f.code, f.latched) == (17, 1, True)
+    # The bit value comes from the FaultFlag enum embedded in the log's own schema.
+    stale = f.DESCRIPTOR.file.enum_types_by_name["FaultFlag"].values_by_name["FAULT_FLAG_GYRO_STALE"].number
+    assert stale == 2
+    assert (f.tick, f.code, f.latched) == (17, stale, True)
     assert f.t == 17 * 0.01 and f.cause == "gyro sample 25 ms old"
 
     ops = [(o.enable, o.deadman, o.p_d, o.what) for _, o in t["/operator/event"]]
