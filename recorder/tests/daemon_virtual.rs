@@ -211,8 +211,14 @@ fn files_rotate_by_duration_and_stay_continuous() {
     let mut next = 0u64;
     for (i, f) in s.writer.files.iter().enumerate() {
         let log = schema::Log::open(f).unwrap();
-        assert_eq!(log.metadata().get("file_index").map(String::as_str), Some(i.to_string().as_str()));
-        assert!(log.attachment("trial.toml").is_some(), "every file is self-describing");
+        assert_eq!(
+            log.metadata().get("file_index").map(String::as_str),
+            Some(i.to_string().as_str())
+        );
+        assert!(
+            log.attachment("trial.toml").is_some(),
+            "every file is self-describing"
+        );
         for (_, t) in log.ticks() {
             assert_eq!(t.tick, next, "{}", f.display());
             next += 1;
