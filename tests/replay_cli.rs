@@ -3,6 +3,8 @@
 //! JSON, CSV, Monte Carlo), ci (bless, regressions, divergences, JUnit and markdown), bad
 //! input (exit 2 naming the file or key, never a panic), and the golden logs themselves.
 
+#![allow(clippy::unwrap_used)] // test helpers: a panic is how a test fails
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -326,7 +328,7 @@ fn rewrite(src: &Path, dst: &Path, edit: impl Fn(&mut schema::pb::Tick)) {
     }
     let mut w = schema::LogWriter::create(dst, &meta).unwrap();
     for (ns, t) in log.ticks() {
-        let mut t = t.clone();
+        let mut t = *t;
         edit(&mut t);
         w.write_tick(*ns, &t).unwrap();
     }

@@ -11,7 +11,11 @@ fn bench(c: &mut Criterion) {
     for k in 0..200 {
         let v = 0.4 * (k as f64 * 0.01).min(1.0);
         p += v * 0.01;
-        ctl.tick(&TickInput { p, v, p_d: 1.5708 });
+        ctl.tick(&TickInput {
+            p,
+            v,
+            p_d: std::f64::consts::FRAC_PI_2,
+        });
     }
     let mut k = 0u32;
     c.bench_function("controller_tick_predictor_30", |b| {
@@ -21,7 +25,7 @@ fn bench(c: &mut Criterion) {
             black_box(ctl.tick(black_box(&TickInput {
                 p,
                 v: 0.35,
-                p_d: 1.5708,
+                p_d: std::f64::consts::FRAC_PI_2,
             })))
         })
     });

@@ -1,6 +1,8 @@
 //! Property tests of the actuator model (SPEC §3-4): monotonicity, bounds, inverse and
 //! the closed-form Γ_s against bisection.
 
+#![allow(clippy::unwrap_used)] // test helpers: a panic is how a test fails
+
 use hydraulics::{reference::gamma_s_bisect, Actuator, ActuatorParams, ParamError};
 use proptest::prelude::*;
 

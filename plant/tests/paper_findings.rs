@@ -1,6 +1,8 @@
 //! The paper's findings as regression tests of the reference plant (SPEC §6-7): what a
 //! reviewer of the physics looks at first.
 
+#![allow(clippy::unwrap_used)] // test helpers: a panic is how a test fails
+
 use plant::{simulate, study, Pose, Scenario, Setting, Trace};
 use rayon::prelude::*;
 use scores::{score, SegmentScores, Series};

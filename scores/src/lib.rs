@@ -196,8 +196,11 @@ fn score_segment(s: &Series, segment: usize, a: usize, b: usize) -> SegmentScore
 mod tests {
     use super::*;
 
+    /// Columns `t, p, v, p_d, u` of a hand-made run.
+    type Run = (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>);
+
     /// A hand-made run: first-order approach to the set-point.
-    fn run() -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
+    fn run() -> Run {
         let t: Vec<f64> = (0..=100).map(|k| k as f64 * 0.1).collect();
         let p: Vec<f64> = t.iter().map(|t| 1.0 - (-t).exp()).collect();
         let v: Vec<f64> = t.iter().map(|t| (-t).exp()).collect();
