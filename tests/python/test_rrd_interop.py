@@ -10,6 +10,8 @@ Needs: pip install rerun-sdk==0.36.3 mcap mcap-protobuf-support pytest
 import os
 import shutil
 import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -41,7 +43,9 @@ def recording(tmp_path_factory):
 
 def test_rerun_cli_verifies_the_file(recording):
     _, out = recording
-    exe = shutil.which("rerun")
+    # The CLI rerun-sdk installs next to this interpreter (pyenv shims may lag behind).
+    beside = Path(sys.executable).parent / "rerun"
+    exe = str(beside) if beside.exists() else shutil.which("rerun")
     if exe is None:
         pytest.skip("the rerun CLI of rerun-sdk is not on PATH")
     r = subprocess.run([exe, "rrd", "verify", str(out)], capture_output=True, text=True, env=ENV)
