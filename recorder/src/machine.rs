@@ -238,7 +238,7 @@ impl SimMachine {
             self.gyro_counter.next_value();
         }
         let counter = self.gyro_counter.next_value();
-        let sig = self.codecs.gyro.yaw_rate_signal().clone();
+        let sig = self.codecs.gyro.yaw_rate_signal();
         let v = v.clamp(sig.min(), sig.max());
         let Ok(frame) = self.codecs.gyro.encode(v, 0, counter) else {
             return;
@@ -249,8 +249,8 @@ impl SimMachine {
         let mut edited = false;
         if self.take_once(InjectionKind::Nan, t) {
             // "Not available": the most negative raw value of the signed signal.
-            let bits = 1u64 << (sig.size() - 1);
-            sig.insert_raw(bits, &mut data[..n]);
+            let sig = self.codecs.gyro.yaw_rate_signal();
+            sig.insert_raw(1u64 << (sig.size() - 1), &mut data[..n]);
             self.codecs.gyro.seal(&mut data[..n]);
             edited = true;
         }
