@@ -42,10 +42,19 @@ def sim(out: Path, td_hat=0.3, plant_td=0.3, duration=4.0, pose="extended", sett
     return out
 
 
+def example(package: str, name: str) -> list:
+    """The command of a workspace example: the binary `cargo build --release --workspace
+    --all-targets` already made (scripts/test.sh), else `cargo run` (which resolves the
+    package's features alone and may rebuild much of the tree)."""
+    built = REPO / "target" / "release" / "examples" / name
+    if built.exists():
+        return [str(built)]
+    return ["cargo", "run", "--release", "--quiet", "-p", package, "--example", name, "--"]
+
+
 def can_log(out: Path):
     subprocess.run(
-        ["cargo", "run", "--release", "--quiet", "-p", "analysis", "--example", "can_log",
-         "--", str(out)],
+        [*example("analysis", "can_log"), str(out)],
         cwd=REPO,
         check=True,
         capture_output=True,

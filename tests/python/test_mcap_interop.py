@@ -46,9 +46,11 @@ def log_path(tmp_path_factory):
     if env:
         return Path(env)
     out = tmp_path_factory.mktemp("interop") / "sample.mcap"
+    built = REPO / "target" / "release" / "examples" / "write_sample"
+    cmd = [str(built)] if built.exists() else [
+        "cargo", "run", "--release", "--quiet", "-p", "schema", "--example", "write_sample", "--"]
     subprocess.run(
-        ["cargo", "run", "--release", "--quiet", "-p", "schema",
-         "--example", "write_sample", "--", str(out)],
+        [*cmd, str(out)],
         cwd=REPO,
         check=True,
     )

@@ -38,11 +38,12 @@ def crc8_j1850(data: bytes) -> int:
 
 @pytest.fixture(scope="module")
 def server():
-    cmd = [
-        "cargo", "run", "--release", "-q", "-p", "recorder",
-        "--example", "socketcand_echo", "--",
-        "--bind", "127.0.0.1:0", "--gyro-hz", "100", "--max-seconds", "300",
-    ]
+    built = ROOT / "target" / "release" / "examples" / "socketcand_echo"
+    # The example `cargo build --release --workspace --all-targets` made; `cargo run -p`
+    # would resolve the package's features alone and rebuild.
+    head = [str(built)] if built.exists() else [
+        "cargo", "run", "--release", "-q", "-p", "recorder", "--example", "socketcand_echo", "--"]
+    cmd = [*head, "--bind", "127.0.0.1:0", "--gyro-hz", "100", "--max-seconds", "300"]
     proc = subprocess.Popen(
         cmd, cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
     )
