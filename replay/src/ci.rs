@@ -27,7 +27,7 @@ use crate::counterfactual::baseline_controller;
 use crate::error::{ReplayError, Result};
 use crate::recording::Recording;
 use crate::variants::Variant;
-use crate::window::Columns;
+use crate::window::{Columns, WindowScores};
 use rayon::prelude::*;
 use scores::SegmentScores;
 use serde::{Deserialize, Serialize};

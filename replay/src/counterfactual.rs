@@ -6,7 +6,7 @@ use crate::closed::{self, Fidelity, PlantSetup};
 use crate::error::{ReplayError, Result};
 use crate::recording::Recording;
 use crate::variants::{json_num, Built};
-use crate::window::{ratio, Columns};
+use crate::window::{ratio, Columns, WindowScores};
 use controller::{Controller, Identity, Smc};
 use rayon::prelude::*;
 use scores::SegmentScores;

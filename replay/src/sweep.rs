@@ -19,7 +19,7 @@ use crate::counterfactual::baseline_controller;
 use crate::error::{ReplayError, Result};
 use crate::recording::Recording;
 use crate::variants::{json_num, spec_text, Variant};
-use crate::window::{mean_over_segments, ratio, Columns};
+use crate::window::{mean_over_segments, ratio, Columns, WindowScores};
 use controller::{Controller, Identity, Smc};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use plant::rng::Rng;

@@ -7,95 +7,37 @@
 //! window; `t_reach` stays the variant's own. Each run is scored with its own `H` and
 //! predictor horizon, on the plant's true `p`, `v`.
 
-use plant::Trace;
-use scores::{segments, SegmentScores, Series, REACH_BAND};
+use scores::{segments, SegmentScores, REACH_BAND};
 
-/// Per-tick columns of a run, owned, ready to be scored.
-#[derive(Debug, Clone, Default)]
-pub struct Columns {
-    /// Tick times [s].
-    pub t: Vec<f64>,
-    /// Position [rad].
-    pub p: Vec<f64>,
-    /// Velocity [rad/s].
-    pub v: Vec<f64>,
-    /// Set-point [rad].
-    pub p_d: Vec<f64>,
-    /// Command sent.
-    pub u: Vec<f64>,
-    /// Predicted position [rad].
-    pub p_hat: Vec<f64>,
-    /// Predictor horizon in ticks.
-    pub horizon: usize,
-    /// Switching-surface time constant `H` [s].
-    pub h: f64,
-}
+pub use runlog::Columns;
 
-impl Columns {
-    /// The columns of a simulated trace, on the plant's truth (`x_c`, `w_c`), as
-    /// [`runlog::score_trace`] scores it.
-    pub fn from_trace(trace: &Trace, h: f64) -> Self {
-        let n = trace.ticks.len();
-        let mut c = Columns {
-            t: Vec::with_capacity(n),
-            p: Vec::with_capacity(n),
-            v: Vec::with_capacity(n),
-            p_d: Vec::with_capacity(n),
-            u: Vec::with_capacity(n),
-            p_hat: Vec::with_capacity(n),
-            horizon: trace.horizon,
-            h,
-        };
-        for r in &trace.ticks {
-            c.t.push(r.t);
-            c.p.push(r.plant.x_c);
-            c.v.push(r.plant.w_c);
-            c.p_d.push(r.input.p_d);
-            c.u.push(r.u_sent);
-            c.p_hat.push(r.out.p_hat);
-        }
-        c
-    }
-
-    /// The columns as a [`Series`].
-    pub fn series(&self) -> Series<'_> {
-        Series {
-            t: &self.t,
-            p: &self.p,
-            v: &self.v,
-            p_d: &self.p_d,
-            u: &self.u,
-            p_hat: &self.p_hat,
-            horizon: self.horizon,
-            h: self.h,
-        }
-    }
-
-    fn sigma(&self, k: usize, p_d: f64) -> f64 {
-        self.p[k] - p_d + self.h * self.v[k]
-    }
-
-    /// Scores on each segment's own window (plain SPEC §7).
-    pub fn score_own(&self) -> Vec<SegmentScores> {
-        scores::score(&self.series()).unwrap_or_default()
-    }
-
+/// Scores of a run on another run's window (implemented for [`Columns`]).
+pub trait WindowScores {
     /// The reaching tick (index) of every set-point segment, `None` where the band is
     /// never reached.
-    pub fn reach_ticks(&self) -> Vec<Option<usize>> {
+    fn reach_ticks(&self) -> Vec<Option<usize>>;
+    /// Scores with the window-dependent scores computed from `window[i]` (a tick index,
+    /// normally the baseline's reaching tick) to the end of segment `i`; `None` windows
+    /// give `None` scores. Segments beyond `window` keep their own window.
+    fn score_in_window(&self, window: &[Option<usize>]) -> Vec<SegmentScores>;
+}
+
+fn sigma(c: &Columns, k: usize, p_d: f64) -> f64 {
+    c.p[k] - p_d + c.h * c.v[k]
+}
+
+impl WindowScores for Columns {
+    fn reach_ticks(&self) -> Vec<Option<usize>> {
         segments(&self.p_d)
             .into_iter()
             .map(|(a, b)| {
                 let p_d = self.p_d[a];
-                (a..=b).find(|&k| self.sigma(k, p_d).abs() <= REACH_BAND)
+                (a..=b).find(|&k| sigma(self, k, p_d).abs() <= REACH_BAND)
             })
             .collect()
     }
 
-    /// Scores with the window-dependent scores computed from `window[i]` (a tick index,
-    /// normally the baseline's reaching tick) to the end of segment `i`; `None` windows
-    /// give `None` scores. Segments beyond `window` keep their own window.
-    pub fn score_in_window(&self, window: &[Option<usize>]) -> Vec<SegmentScores> {
+    fn score_in_window(&self, window: &[Option<usize>]) -> Vec<SegmentScores> {
         let mut own = self.score_own();
         for ((seg, (a, b)), w) in own.iter_mut().zip(segments(&self.p_d)).zip(window) {
             let p_d = self.p_d[a];
@@ -108,7 +50,7 @@ impl Columns {
                 Some(r) => {
                     let (mut sq, mut mx, mut pen) = (0.0, 0.0f64, f64::NEG_INFINITY);
                     for k in r..=b {
-                        let s = self.sigma(k, p_d);
+                        let s = sigma(self, k, p_d);
                         sq += s * s;
                         mx = mx.max(s.abs());
                         pen = pen.max(dir * s);

@@ -385,27 +385,68 @@ impl LogRun {
     }
 }
 
+/// Per-tick columns of a run, owned, ready to be scored: the one place a simulated trace
+/// becomes scores (the plant's truth `x_c`, `w_c`).
+#[derive(Debug, Clone, Default)]
+pub struct Columns {
+    /// Tick times [s].
+    pub t: Vec<f64>,
+    /// Position [rad].
+    pub p: Vec<f64>,
+    /// Velocity [rad/s].
+    pub v: Vec<f64>,
+    /// Set-point [rad].
+    pub p_d: Vec<f64>,
+    /// Command sent.
+    pub u: Vec<f64>,
+    /// Predicted position [rad].
+    pub p_hat: Vec<f64>,
+    /// Predictor horizon in ticks.
+    pub horizon: usize,
+    /// Switching-surface time constant `H` [s].
+    pub h: f64,
+}
+
+impl Columns {
+    /// The columns of a simulated trace, on the plant's truth.
+    pub fn from_trace(trace: &Trace, h: f64) -> Self {
+        let col = |f: fn(&TickRecord) -> f64| trace.ticks.iter().map(f).collect::<Vec<_>>();
+        Columns {
+            t: col(|r| r.t),
+            p: col(|r| r.plant.x_c),
+            v: col(|r| r.plant.w_c),
+            p_d: col(|r| r.input.p_d),
+            u: col(|r| r.u_sent),
+            p_hat: col(|r| r.out.p_hat),
+            horizon: trace.horizon,
+            h,
+        }
+    }
+
+    /// The columns as a [`Series`].
+    pub fn series(&self) -> Series<'_> {
+        Series {
+            t: &self.t,
+            p: &self.p,
+            v: &self.v,
+            p_d: &self.p_d,
+            u: &self.u,
+            p_hat: &self.p_hat,
+            horizon: self.horizon,
+            h: self.h,
+        }
+    }
+
+    /// Scores on each segment's own window (plain SPEC §7).
+    pub fn score_own(&self) -> Vec<SegmentScores> {
+        scores::score(&self.series()).unwrap_or_default()
+    }
+}
+
 /// Scores of a trace in memory (the plant's truth), as [`LogRun::scores`] would give
 /// after writing and reading it back.
 pub fn score_trace(trace: &Trace, h: f64) -> Vec<SegmentScores> {
-    let col = |f: fn(&TickRecord) -> f64| trace.ticks.iter().map(f).collect::<Vec<_>>();
-    let (t, p, v) = (col(|r| r.t), col(|r| r.plant.x_c), col(|r| r.plant.w_c));
-    let (p_d, u, p_hat) = (
-        col(|r| r.input.p_d),
-        col(|r| r.u_sent),
-        col(|r| r.out.p_hat),
-    );
-    scores::score(&Series {
-        t: &t,
-        p: &p,
-        v: &v,
-        p_d: &p_d,
-        u: &u,
-        p_hat: &p_hat,
-        horizon: trace.horizon,
-        h,
-    })
-    .unwrap_or_default()
+    Columns::from_trace(trace, h).score_own()
 }
 
 #[cfg(test)]
