@@ -30,10 +30,27 @@ pub mod faults {
     pub const OPERATOR_RELEASE: u32 = 1 << 5;
     /// A previous fault is latched until the operator re-enables.
     pub const LATCHED: u32 = 1 << 6;
+    /// Sending a frame failed (send error, or the outgoing buffer overflowed).
+    pub const TX: u32 = 1 << 7;
+    /// The real-time loop missed its deadline (logged, not a safety fault).
+    pub const DEADLINE: u32 = 1 << 8;
+    /// A bus error other than a send: receive failure, interface down, connection lost,
+    /// malformed input.
+    pub const BUS: u32 = 1 << 9;
+    /// The operator frame was older than the operator timeout.
+    pub const OPERATOR_STALE: u32 = 1 << 10;
+    /// The gyro reported a sensor status other than OK.
+    pub const SENSOR_STATUS: u32 = 1 << 11;
+    /// The operator frame failed its checks (CRC, counter, range).
+    pub const OPERATOR_FRAME: u32 = 1 << 12;
+    /// The controller's own output was not finite (or it flagged a fault) while engaged.
+    pub const CONTROLLER_OUTPUT: u32 = 1 << 13;
+    /// The recorder runs listen-only: nothing is sent, `u_sent = 0`.
+    pub const LISTEN_ONLY: u32 = 1 << 14;
 
     /// Human-readable names of the bits set in `code`, for logs and messages.
     pub fn describe(code: u32) -> String {
-        const NAMES: [(u32, &str); 7] = [
+        const NAMES: [(u32, &str); 15] = [
             (NON_FINITE_INPUT, "non-finite input"),
             (STALE_SENSOR, "stale gyro"),
             (COUNTER_JUMP, "counter jump"),
@@ -41,6 +58,14 @@ pub mod faults {
             (OUT_OF_RANGE, "value out of range"),
             (OPERATOR_RELEASE, "operator release"),
             (LATCHED, "latched"),
+            (TX, "send failure"),
+            (DEADLINE, "deadline miss"),
+            (BUS, "bus error"),
+            (OPERATOR_STALE, "stale operator frame"),
+            (SENSOR_STATUS, "gyro sensor status"),
+            (OPERATOR_FRAME, "bad operator frame"),
+            (CONTROLLER_OUTPUT, "controller output"),
+            (LISTEN_ONLY, "listen-only"),
         ];
         let parts: Vec<&str> = NAMES
             .iter()
@@ -141,9 +166,11 @@ impl Identity {
         }
     }
 
-    /// `NAME@VERSION#HASH`, the short form printed in tables.
+    /// `NAME@VERSION#HASH`, the short form printed in tables (the hash's first 8
+    /// characters; all of it when shorter, as in a tampered log).
     pub fn label(&self) -> String {
-        format!("{}@{}#{}", self.name, self.version, &self.params_hash[..8])
+        let hash: String = self.params_hash.chars().take(8).collect();
+        format!("{}@{}#{hash}", self.name, self.version)
     }
 }
 
@@ -200,5 +227,14 @@ mod tests {
         assert_eq!(a.params_hash, b.params_hash);
         assert_ne!(a.params_hash, c.params_hash);
         assert_eq!(a.params_hash.len(), 16);
+    }
+
+    #[test]
+    fn label_of_a_short_or_non_ascii_hash_does_not_panic() {
+        let mut a = Identity::new("smc", 1, serde_json::json!({"h": 1.5}));
+        a.params_hash = "ab".into();
+        assert_eq!(a.label(), "smc@1#ab");
+        a.params_hash = "ééééééééé".into();
+        assert_eq!(a.label(), "smc@1#éééééééé");
     }
 }

@@ -245,6 +245,8 @@ pub struct LogRun {
     pub u: Vec<f64>,
     /// Predicted position per tick.
     pub p_hat: Vec<f64>,
+    /// Whether the controller was in charge per tick ([`engaged`]).
+    pub engaged: Vec<bool>,
     /// Whether `p`, `v` are the plant's truth (simulation) or measurements (trial).
     pub plant_truth: bool,
     /// `H` of the controller [s].
@@ -271,6 +273,11 @@ impl LogRun {
                 key: keys::CONTROLLER,
                 why: e.to_string(),
             })?;
+        check_identity(&identity).map_err(|why| RunLogError::BadMetadata {
+            file: file.clone(),
+            key: keys::CONTROLLER,
+            why,
+        })?;
         let params: controller::SmcParams = serde_json::from_value(identity.params.clone())
             .map_err(|e| RunLogError::BadMetadata {
                 file: file.clone(),
@@ -345,6 +352,7 @@ impl LogRun {
             p_d: ticks.iter().map(|t| t.p_d).collect(),
             u: ticks.iter().map(|t| t.u).collect(),
             p_hat: ticks.iter().map(|t| t.p_hat).collect(),
+            engaged: ticks.iter().map(engaged).collect(),
             ticks,
             p,
             v,
@@ -376,9 +384,9 @@ impl LogRun {
         }
     }
 
-    /// The SPEC §7 scores of every set-point segment.
+    /// The SPEC §7 scores of every set-point segment (holds marked).
     pub fn scores(&self) -> Result<Vec<SegmentScores>, RunLogError> {
-        scores::score(&self.series()).map_err(|e| RunLogError::Score {
+        scores::score_engaged(&self.series(), Some(&self.engaged)).map_err(|e| RunLogError::Score {
             file: self.file.clone(),
             why: e.0,
         })
@@ -401,6 +409,8 @@ pub struct Columns {
     pub u: Vec<f64>,
     /// Predicted position [rad].
     pub p_hat: Vec<f64>,
+    /// Whether the controller was in charge per tick; empty: on every tick.
+    pub engaged: Vec<bool>,
     /// Predictor horizon in ticks.
     pub horizon: usize,
     /// Switching-surface time constant `H` [s].
@@ -418,9 +428,17 @@ impl Columns {
             p_d: col(|r| r.input.p_d),
             u: col(|r| r.u_sent),
             p_hat: col(|r| r.out.p_hat),
+            engaged: Vec::new(),
             horizon: trace.horizon,
             h,
         }
+    }
+
+    /// These columns with the controller in charge where `ticks` (the recording a
+    /// counterfactual replays, tick for tick) says so ([`engaged`]).
+    pub fn with_engaged(mut self, ticks: &[pb::Tick]) -> Self {
+        self.engaged = ticks.iter().map(engaged).collect();
+        self
     }
 
     /// The columns as a [`Series`].
@@ -437,10 +455,35 @@ impl Columns {
         }
     }
 
-    /// Scores on each segment's own window (plain SPEC §7).
+    /// Scores on each segment's own window (plain SPEC §7), holds marked.
     pub fn score_own(&self) -> Vec<SegmentScores> {
-        scores::score(&self.series()).unwrap_or_default()
+        let engaged = (!self.engaged.is_empty()).then_some(self.engaged.as_slice());
+        scores::score_engaged(&self.series(), engaged).unwrap_or_default()
     }
+}
+
+/// Whether the controller was in charge at a recorded tick: engaged by the operator and
+/// its command not overridden by the safety layer.
+pub fn engaged(t: &pb::Tick) -> bool {
+    t.enabled && !t.overridden
+}
+
+/// Checks the shape of a controller identity read from a log: a name, and a parameter
+/// hash of 16 hex digits (what [`controller::Identity::new`] writes).
+pub fn check_identity(id: &Identity) -> Result<(), String> {
+    if id.name.trim().is_empty() {
+        return Err("the controller name is empty".into());
+    }
+    if id.params_hash.len() != 16 || !id.params_hash.bytes().all(|b| b.is_ascii_hexdigit()) {
+        return Err(format!(
+            "params_hash `{}` is not 16 hex digits",
+            id.params_hash.escape_debug()
+        ));
+    }
+    if !id.params.is_object() {
+        return Err("params is not an object".into());
+    }
+    Ok(())
 }
 
 /// Scores of a trace in memory (the plant's truth), as [`LogRun::scores`] would give

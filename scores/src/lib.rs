@@ -3,6 +3,12 @@
 //!
 //! A run with several set-points is cut into segments at each change of `p_d`; each
 //! segment is scored on its own, with times measured from the segment's first tick.
+//!
+//! A segment in which the controller was never in charge (every tick recorded while not
+//! engaged, or with the command forced by the safety layer: the one-tick hold a recorded
+//! trial starts with, the wait before the operator engages) is a **hold**
+//! ([`SegmentScores::hold`]): it has no scores, is shown as a hold and is left out of
+//! means and verdicts.
 
 use serde::{Deserialize, Serialize};
 
@@ -33,14 +39,24 @@ pub struct Series<'a> {
 }
 
 /// The scores of one set-point segment (SPEC §7). `None` where undefined.
+///
+/// A hold ([`SegmentScores::hold`]) has no scores: `None`, and 0 for the scores that are
+/// always defined, which [`SegmentScores::fields`] reports as `None` too.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct SegmentScores {
     /// Segment index (0 for the first set-point).
     pub segment: usize,
     /// Set-point of the segment [rad].
     pub p_d: f64,
+    /// The controller was never in charge during the segment (not engaged, or overridden,
+    /// on every tick): a hold, not scored.
+    #[serde(default)]
+    pub hold: bool,
     /// Time from the segment's start to the first tick with `|sigma| <= 0.01` [s].
     pub t_reach: Option<f64>,
+    /// Time from the segment's start after which `|sigma| <= 0.01` holds to its end [s].
+    #[serde(default)]
+    pub t_sliding: Option<f64>,
     /// RMS of `sigma` from `t_reach` to the segment's end [rad] (primary score).
     pub sigma_rms: Option<f64>,
     /// Max `|sigma|` over the same ticks [rad].
@@ -90,9 +106,24 @@ pub fn segments(p_d: &[f64]) -> Vec<(usize, usize)> {
     out
 }
 
-/// Scores every set-point segment of a run.
+/// Scores every set-point segment of a run in which the controller was always in charge.
 pub fn score(s: &Series) -> Result<Vec<SegmentScores>, ScoreError> {
+    score_engaged(s, None)
+}
+
+/// Scores every set-point segment of a run; `engaged[k]` says whether the controller was
+/// in charge at tick `k` (engaged and not overridden; `None`: on every tick). A segment
+/// with no engaged tick is a hold.
+pub fn score_engaged(s: &Series, engaged: Option<&[bool]>) -> Result<Vec<SegmentScores>, ScoreError> {
     let n = s.t.len();
+    if let Some(e) = engaged {
+        if e.len() != n {
+            return Err(ScoreError(format!(
+                "series `engaged` has {} samples, `t` has {n}",
+                e.len()
+            )));
+        }
+    }
     for (name, len) in [
         ("p", s.p.len()),
         ("v", s.v.len()),
@@ -112,7 +143,13 @@ pub fn score(s: &Series) -> Result<Vec<SegmentScores>, ScoreError> {
     Ok(segments(s.p_d)
         .into_iter()
         .enumerate()
-        .map(|(i, (a, b))| score_segment(s, i, a, b))
+        .map(|(i, (a, b))| {
+            if engaged.is_some_and(|e| !e[a..=b].iter().any(|&x| x)) {
+                SegmentScores::hold(i, s.p_d[a])
+            } else {
+                score_segment(s, i, a, b)
+            }
+        })
         .collect())
 }
 
@@ -138,6 +175,12 @@ fn score_segment(s: &Series, segment: usize, a: usize, b: usize) -> SegmentScore
         }
     }
     let reached = reach.map(|r| b - r + 1).unwrap_or(0);
+    let last_outside = (a..=b).rev().find(|&k| !(sigma(k).abs() <= REACH_BAND));
+    let t_sliding = match last_outside {
+        None => Some(0.0),
+        Some(k) if k < b => Some(s.t[k + 1] - t0),
+        Some(_) => None,
+    };
 
     let mut overshoot = 0.0f64;
     let mut last_out = None;
@@ -179,7 +222,9 @@ fn score_segment(s: &Series, segment: usize, a: usize, b: usize) -> SegmentScore
     SegmentScores {
         segment,
         p_d,
+        hold: false,
         t_reach: reach.map(|r| s.t[r] - t0),
+        t_sliding,
         sigma_rms: rms(sum_sq, reached),
         sigma_max: reach.map(|_| smax),
         penetration: reach.map(|_| pen),
@@ -292,6 +337,56 @@ mod tests {
         let bad = Series { u: &u[..2], ..s };
         assert!(score(&bad).unwrap_err().0.contains("`u`"));
     }
+
+    #[test]
+    fn t_sliding_is_the_last_entry_into_the_band() {
+        // h = 0: sigma = p - p_d. In the band at tick 1, out at tick 3, in from tick 4.
+        let t: Vec<f64> = (0..7).map(|k| k as f64 * 0.1).collect();
+        let p = vec![0.5, 0.995, 1.0, 1.02, 1.005, 1.0, 1.0];
+        let z = vec![0.0; 7];
+        let p_d = vec![1.0; 7];
+        let s = Series {
+            t: &t,
+            p: &p,
+            v: &z,
+            p_d: &p_d,
+            u: &z,
+            p_hat: &p,
+            horizon: 0,
+            h: 0.0,
+        };
+        let sc = score(&s).unwrap()[0];
+        assert!((sc.t_reach.unwrap() - 0.1).abs() < 1e-12);
+        assert!((sc.t_sliding.unwrap() - 0.4).abs() < 1e-12);
+        let p_out = vec![0.5, 0.995, 1.0, 1.02, 1.005, 1.0, 1.5];
+        let sc = score(&Series { p: &p_out, ..s }).unwrap()[0];
+        assert_eq!(sc.t_sliding, None);
+        assert!(SegmentScores::keys().contains(&"t_sliding"));
+    }
+
+    #[test]
+    fn a_segment_never_engaged_is_a_hold_without_scores() {
+        let t = vec![0.0, 0.1, 0.2, 0.3];
+        let p = vec![0.0, 0.0, 0.5, 1.0];
+        let z = vec![0.0; 4];
+        let p_d = vec![0.0, 1.0, 1.0, 1.0];
+        let s = Series {
+            t: &t,
+            p: &p,
+            v: &z,
+            p_d: &p_d,
+            u: &z,
+            p_hat: &p,
+            horizon: 0,
+            h: 0.0,
+        };
+        let sc = score_engaged(&s, Some(&[false, false, true, true])).unwrap();
+        assert!(sc[0].hold && !sc[1].hold);
+        assert!(sc[0].fields().iter().all(|(k, v)| *k == "p_d" || v.is_none()));
+        assert_eq!(sc[0].table_row()[2], "hold");
+        assert_eq!(sc[1].fields(), score(&s).unwrap()[1].fields());
+        assert!(score_engaged(&s, Some(&[true])).is_err());
+    }
 }
 
 /// Plain-text tables for terminal output (aligned columns, right-aligned numbers).
@@ -347,12 +442,54 @@ pub mod table {
 }
 
 impl SegmentScores {
+    /// Number of [`SegmentScores::fields`].
+    pub const FIELDS: usize = 12;
+
     /// The scores as a JSON-ready map with exactly the SPEC §7 keys (plus `file` and
-    /// `segment` added by the caller through `file`), `null` where undefined.
-    pub fn fields(&self) -> [(&'static str, Option<f64>); 11] {
+    /// `segment` added by the caller through `file`), `null` where undefined. A hold has
+    /// only its `p_d`: every score is `None`.
+    pub fn fields(&self) -> [(&'static str, Option<f64>); Self::FIELDS] {
+        let mut f = self.raw_fields();
+        if self.hold {
+            for (k, v) in f.iter_mut() {
+                if *k != "p_d" {
+                    *v = None;
+                }
+            }
+        }
+        f
+    }
+
+    /// A hold segment at set-point `p_d`: no scores.
+    pub fn hold(segment: usize, p_d: f64) -> Self {
+        SegmentScores {
+            segment,
+            p_d,
+            hold: true,
+            t_reach: None,
+            t_sliding: None,
+            sigma_rms: None,
+            sigma_max: None,
+            penetration: None,
+            final_error: 0.0,
+            settle_time: None,
+            overshoot: 0.0,
+            u_tv: 0.0,
+            u_sign_changes: 0,
+            pred_rmse: None,
+        }
+    }
+
+    /// The keys of [`SegmentScores::fields`], in order.
+    pub fn keys() -> [&'static str; Self::FIELDS] {
+        Self::hold(0, 0.0).raw_fields().map(|(k, _)| k)
+    }
+
+    fn raw_fields(&self) -> [(&'static str, Option<f64>); Self::FIELDS] {
         [
             ("p_d", Some(self.p_d)),
             ("t_reach", self.t_reach),
+            ("t_sliding", self.t_sliding),
             ("sigma_rms", self.sigma_rms),
             ("sigma_max", self.sigma_max),
             ("penetration", self.penetration),
@@ -366,10 +503,11 @@ impl SegmentScores {
     }
 
     /// Headers of [`SegmentScores::table_row`].
-    pub const TABLE_HEADERS: [&'static str; 12] = [
+    pub const TABLE_HEADERS: [&'static str; Self::FIELDS + 1] = [
         "seg",
         "p_d",
         "t_reach",
+        "t_slide",
         "sigma_rms",
         "sigma_max",
         "penetr",
@@ -381,16 +519,24 @@ impl SegmentScores {
         "pred_rmse",
     ];
 
-    /// One row of a text table: the segment and the [`SegmentScores::fields`] values.
+    /// One row of a text table: the segment and the [`SegmentScores::fields`] values; a
+    /// hold shows `hold` in place of its scores.
     pub fn table_row(&self) -> Vec<String> {
         let mut row = vec![self.segment.to_string()];
         for (k, v) in self.fields() {
-            row.push(if k == "u_sign_changes" {
+            row.push(if self.hold && k != "p_d" {
+                if k == "t_reach" { "hold" } else { "" }.to_string()
+            } else if k == "u_sign_changes" {
                 self.u_sign_changes.to_string()
             } else {
                 table::num(v)
             });
         }
         row
+    }
+
+    /// Whether the segment is scored (not a hold).
+    pub fn scored(&self) -> bool {
+        !self.hold
     }
 }
