@@ -10,7 +10,10 @@
 //! The recorder's real-time loop owns one `Box<dyn Bus>`; it calls
 //! [`Bus::try_recv`] / [`Bus::recv`] and [`Bus::send`] from a single thread.
 //! [`AllowedIds`] wraps any bus so that it refuses to send identifiers the
-//! configuration does not allow (SPEC §8).
+//! configuration does not allow (SPEC §8), or anything at all when
+//! listen-only; [`BusUrl::open_guarded`] (and [`guard`] for an in-process
+//! bus) hands out only the wrapped bus. Sends never block: a backend whose
+//! outgoing queue is full fails the send with [`BusError::TxOverflow`].
 
 use std::fmt;
 use std::time::Duration;
@@ -61,6 +64,19 @@ pub enum BusError {
         /// The refused identifier.
         id: u32,
     },
+    /// The bus was opened listen-only: nothing is ever sent.
+    #[error("the bus is listen-only: nothing is sent")]
+    ListenOnly,
+    /// The backend's bounded outgoing buffer is full (the peer or the device
+    /// does not take frames fast enough); the frame was not queued. The
+    /// caller treats this as a bus fault.
+    #[error("outgoing buffer full ({queued_bytes} bytes queued): the peer is not taking frames")]
+    TxOverflow {
+        /// Bytes waiting to be sent when the frame was refused: the client's
+        /// own buffer (socketcand) or the socket's send queue (SocketCAN,
+        /// `SIOCOUTQ`; 0 if the kernel does not say).
+        queued_bytes: usize,
+    },
 }
 
 impl BusError {
@@ -78,8 +94,9 @@ impl BusError {
 /// Implementations do not return their own sent frames from `recv` (like a
 /// SocketCAN socket without `CAN_RAW_RECV_OWN_MSGS`).
 pub trait Bus: Send {
-    /// Sends one frame. Does not block longer than the transport needs to
-    /// accept it (a full in-process queue drops instead of blocking).
+    /// Sends one frame without blocking: a backend whose outgoing queue is
+    /// full returns [`BusError::TxOverflow`] (socketcand, SocketCAN); the
+    /// in-process hub drops the frame for a receiver whose queue is full.
     fn send(&mut self, f: &Frame) -> Result<(), BusError>;
 
     /// Waits up to `timeout` for one frame; `Ok(None)` when none came in time.
@@ -88,6 +105,12 @@ pub trait Bus: Send {
     /// Returns a frame if one is already waiting, without blocking.
     fn try_recv(&mut self) -> Result<Option<Frame>, BusError> {
         self.recv(Duration::ZERO)
+    }
+
+    /// Bytes accepted by [`Bus::send`] but not yet handed to the transport
+    /// (0 for backends without an outgoing buffer of their own).
+    fn tx_queued(&self) -> usize {
+        0
     }
 }
 
@@ -100,6 +123,9 @@ impl<B: Bus + ?Sized> Bus for Box<B> {
     }
     fn try_recv(&mut self) -> Result<Option<Frame>, BusError> {
         (**self).try_recv()
+    }
+    fn tx_queued(&self) -> usize {
+        (**self).tx_queued()
     }
 }
 
@@ -202,6 +228,26 @@ impl BusUrl {
             ))),
         }
     }
+
+    /// Opens the backend and wraps it with [`guard`] before returning it, so
+    /// no caller ever holds the unguarded bus: sends of identifiers not in
+    /// `allowed` fail with [`BusError::NotAllowed`], and with `listen_only`
+    /// every send fails with [`BusError::ListenOnly`] without reaching the
+    /// transport.
+    pub fn open_guarded(
+        &self,
+        allowed: &[(u32, bool)],
+        listen_only: bool,
+    ) -> Result<Box<dyn Bus>, BusError> {
+        Ok(Box::new(guard(self.open()?, allowed, listen_only)))
+    }
+}
+
+/// Wraps any bus (an opened backend, an in-process [`crate::hub::HubEndpoint`])
+/// in [`AllowedIds`]: only `(identifier, extended)` pairs in `allowed` may be
+/// sent, and with `listen_only` nothing is (SPEC §8).
+pub fn guard<B: Bus>(bus: B, allowed: &[(u32, bool)], listen_only: bool) -> AllowedIds<B> {
+    AllowedIds::new(bus, allowed.iter().copied()).with_listen_only(listen_only)
 }
 
 impl fmt::Display for BusUrl {
@@ -238,11 +284,14 @@ fn open_socketcan(iface: &str) -> Result<Box<dyn Bus>, BusError> {
 
 /// Wraps a bus so that [`Bus::send`] refuses identifiers not in the allow list
 /// with [`BusError::NotAllowed`] (SPEC §8: the recorder sends only the IDs its
-/// config allows). Receiving is unchanged.
+/// config allows), error frames always, and everything with
+/// [`BusError::ListenOnly`] when listen-only. A refused frame never reaches
+/// the wrapped bus. Receiving is unchanged.
 pub struct AllowedIds<B> {
     inner: B,
     /// (identifier, extended) pairs, sorted.
     allowed: Vec<(u32, bool)>,
+    listen_only: bool,
 }
 
 impl<B: Bus> AllowedIds<B> {
@@ -251,7 +300,22 @@ impl<B: Bus> AllowedIds<B> {
         let mut allowed: Vec<_> = allowed.into_iter().collect();
         allowed.sort_unstable();
         allowed.dedup();
-        AllowedIds { inner, allowed }
+        AllowedIds {
+            inner,
+            allowed,
+            listen_only: false,
+        }
+    }
+
+    /// Makes every send fail with [`BusError::ListenOnly`] (when `on`).
+    pub fn with_listen_only(mut self, on: bool) -> Self {
+        self.listen_only = on;
+        self
+    }
+
+    /// Whether this bus refuses every send.
+    pub fn is_listen_only(&self) -> bool {
+        self.listen_only
     }
 
     /// Whether a frame with this identifier may be sent.
@@ -272,6 +336,9 @@ impl<B: Bus> AllowedIds<B> {
 
 impl<B: Bus> Bus for AllowedIds<B> {
     fn send(&mut self, f: &Frame) -> Result<(), BusError> {
+        if self.listen_only {
+            return Err(BusError::ListenOnly);
+        }
         if f.is_error() || !self.is_allowed(f.id(), f.is_extended()) {
             return Err(BusError::NotAllowed { id: f.id() });
         }
@@ -282,6 +349,9 @@ impl<B: Bus> Bus for AllowedIds<B> {
     }
     fn try_recv(&mut self) -> Result<Option<Frame>, BusError> {
         self.inner.try_recv()
+    }
+    fn tx_queued(&self) -> usize {
+        self.inner.tx_queued()
     }
 }
 
@@ -353,5 +423,74 @@ mod tests {
         ));
         assert!(b.send(&Frame::new(0x200, true, &[1]).unwrap()).is_err());
         assert_eq!(b.into_inner().0.len(), 1);
+    }
+
+    #[test]
+    fn guard_refuses_before_the_transport() {
+        let allowed = [(0x200, false), (0x123, true)];
+        let mut b = guard(Sink(vec![]), &allowed, false);
+        assert!(!b.is_listen_only());
+        b.send(&Frame::new(0x200, false, &[1]).unwrap()).unwrap();
+        b.send(&Frame::new(0x123, true, &[2]).unwrap()).unwrap();
+        // Same number, other format: refused.
+        assert!(matches!(
+            b.send(&Frame::new(0x123, false, &[3]).unwrap()),
+            Err(BusError::NotAllowed { id: 0x123 })
+        ));
+        // Error frames are never sent, whatever their "identifier".
+        assert!(matches!(
+            b.send(&Frame::new_error(0x200, &[]).unwrap()),
+            Err(BusError::NotAllowed { .. })
+        ));
+        assert_eq!(b.into_inner().0.len(), 2);
+        // An empty allow-list sends nothing.
+        let mut b = guard(Sink(vec![]), &[], false);
+        assert!(b.send(&Frame::new(0x200, false, &[]).unwrap()).is_err());
+        assert!(b.into_inner().0.is_empty());
+    }
+
+    #[test]
+    fn listen_only_sends_nothing() {
+        let mut b = guard(Sink(vec![]), &[(0x200, false)], true);
+        assert!(b.is_listen_only());
+        for f in [
+            Frame::new(0x200, false, &[1]).unwrap(),
+            Frame::new(0x201, false, &[1]).unwrap(),
+        ] {
+            assert!(matches!(b.send(&f), Err(BusError::ListenOnly)));
+        }
+        assert!(b.recv(Duration::ZERO).unwrap().is_none());
+        assert!(b.into_inner().0.is_empty());
+    }
+
+    #[test]
+    fn guard_works_on_the_hub_and_boxed() {
+        let hub = crate::hub::Hub::default();
+        let mut other = hub.endpoint();
+        let mut g: Box<dyn Bus> = Box::new(guard(hub.endpoint(), &[(0x10, false)], false));
+        g.send(&Frame::new(0x10, false, &[1]).unwrap()).unwrap();
+        assert!(g.send(&Frame::new(0x11, false, &[1]).unwrap()).is_err());
+        assert_eq!(other.try_recv().unwrap().map(|f| f.id()), Some(0x10));
+        assert_eq!(other.try_recv().unwrap(), None);
+        assert_eq!(g.tx_queued(), 0);
+        // Receiving goes through.
+        other.send(&Frame::new(0x99, false, &[]).unwrap()).unwrap();
+        assert_eq!(g.try_recv().unwrap().map(|f| f.id()), Some(0x99));
+        let mut lo = guard(hub.endpoint(), &[(0x10, false)], true);
+        assert!(matches!(
+            lo.send(&Frame::new(0x10, false, &[1]).unwrap()),
+            Err(BusError::ListenOnly)
+        ));
+        assert_eq!(other.try_recv().unwrap(), None);
+    }
+
+    #[test]
+    fn open_guarded_reports_open_errors() {
+        assert!(matches!(
+            BusUrl::parse("sim://x")
+                .unwrap()
+                .open_guarded(&[(1, false)], false),
+            Err(BusError::Unsupported(_))
+        ));
     }
 }

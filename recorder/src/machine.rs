@@ -379,8 +379,48 @@ pub fn run_realtime(
     Ok(machine)
 }
 
+/// Checks a `--listen` address before [`serve`] binds it. The simulated machine takes
+/// spool commands from anyone who connects, so by default it only listens on loopback
+/// (`127.0.0.0/8`, `::1`). `Ok(None)`: every address `listen` resolves to is loopback.
+/// `Ok(Some(warning))`: some are not (e.g. `0.0.0.0`), and `allow_remote` says that is
+/// wanted; print the warning. `Err`: not loopback and not allowed, or not an address.
+pub fn check_listen(listen: &str, allow_remote: bool) -> Result<Option<String>, String> {
+    use std::net::ToSocketAddrs;
+    let addrs: Vec<std::net::SocketAddr> = listen
+        .to_socket_addrs()
+        .map_err(|e| format!("--listen {listen}: not a HOST:PORT address ({e})"))?
+        .collect();
+    if addrs.is_empty() {
+        return Err(format!(
+            "--listen {listen}: the address resolves to nothing"
+        ));
+    }
+    let remote: Vec<String> = addrs
+        .iter()
+        .filter(|a| !a.ip().is_loopback())
+        .map(|a| a.ip().to_string())
+        .collect();
+    if remote.is_empty() {
+        return Ok(None);
+    }
+    let what = format!(
+        "--listen {listen} is not a loopback address ({}): anyone on that network can \
+         connect and drive the simulated machine",
+        remote.join(", ")
+    );
+    if allow_remote {
+        Ok(Some(what))
+    } else {
+        Err(format!(
+            "{what}; refused: listen on 127.0.0.1 or ::1, or pass --allow-remote"
+        ))
+    }
+}
+
 /// Serves the machine over socketcand on `listen` until `stop` is set: every client sees
-/// the machine's frames and each other's (a bus).
+/// the machine's frames and each other's (a bus). Clients come and go: one that
+/// disconnects (or breaks its connection) leaves the machine running for the next. Check
+/// `listen` with [`check_listen`] first.
 pub fn serve(
     machine: SimMachine,
     listen: &str,
@@ -394,6 +434,33 @@ pub fn serve(
     let m = run_realtime(machine, &mut ep, &stop, duration);
     server.shutdown();
     m
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
+mod listen_tests {
+    use super::check_listen;
+
+    #[test]
+    fn loopback_only_unless_allowed() {
+        for ok in ["127.0.0.1:0", "127.0.0.2:29536", "localhost:0", "[::1]:0"] {
+            assert_eq!(check_listen(ok, false), Ok(None), "{ok}");
+        }
+        for remote in [
+            "0.0.0.0:0",
+            "[::]:0",
+            "192.168.1.10:29536",
+            "[::ffff:10.0.0.1]:1",
+        ] {
+            let e = check_listen(remote, false).unwrap_err();
+            assert!(e.contains("--allow-remote") && e.contains(remote), "{e}");
+            let w = check_listen(remote, true).unwrap().unwrap_or_default();
+            assert!(w.contains("anyone on that network"), "{w}");
+        }
+        for bad in ["", "127.0.0.1", "1.2.3.4:99999"] {
+            assert!(check_listen(bad, true).is_err(), "{bad}");
+        }
+    }
 }
 
 #[cfg(test)]

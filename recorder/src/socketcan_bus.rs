@@ -15,6 +15,11 @@
 //!
 //! [`Bus::recv`] waits with `poll(2)` and then reads one frame, so a timeout
 //! costs no socket-option changes.
+//!
+//! The socket is non-blocking, so [`Bus::send`] never waits: when the
+//! socket's send buffer or the device queue is full the kernel answers
+//! `EAGAIN` or `ENOBUFS`, and the send fails with [`BusError::TxOverflow`]
+//! (a bus fault for the caller) instead of blocking the control loop.
 
 use std::os::fd::AsRawFd;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
@@ -47,8 +52,6 @@ pub struct SocketCanConfig {
     pub timestamps: TimestampMode,
     /// Receive error frames. Default `true`.
     pub error_frames: bool,
-    /// Longest a `send` may block when the device queue is full. Default 10 ms.
-    pub write_timeout: Duration,
 }
 
 impl Default for SocketCanConfig {
@@ -56,7 +59,6 @@ impl Default for SocketCanConfig {
         SocketCanConfig {
             timestamps: TimestampMode::Kernel,
             error_frames: true,
-            write_timeout: Duration::from_millis(10),
         }
     }
 }
@@ -117,8 +119,8 @@ impl SocketCanBus {
                 .map_err(|e| cfg_err("enabling SO_TIMESTAMPING", e))?;
             }
         }
-        sock.set_write_timeout(config.write_timeout.max(Duration::from_millis(1)))
-            .map_err(|e| cfg_err("setting the write timeout", e))?;
+        sock.set_nonblocking(true)
+            .map_err(|e| cfg_err("making the socket non-blocking", e))?;
         Ok(SocketCanBus {
             sock,
             iface: iface.to_string(),
@@ -165,9 +167,23 @@ impl Bus for SocketCanBus {
             )));
         }
         let any = to_socketcan(f)?;
-        self.sock
-            .write_frame(&any)
-            .map_err(|e| BusError::io(format!("writing {f} to socketcan://{}", self.iface), e))
+        loop {
+            match self.sock.write_frame(&any) {
+                Ok(()) => return Ok(()),
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                Err(e) if is_tx_full(&e) => {
+                    return Err(BusError::TxOverflow {
+                        queued_bytes: outq(self.sock.as_raw_fd()),
+                    })
+                }
+                Err(e) => {
+                    return Err(BusError::io(
+                        format!("writing {f} to socketcan://{}", self.iface),
+                        e,
+                    ))
+                }
+            }
+        }
     }
 
     fn recv(&mut self, timeout: Duration) -> Result<Option<Frame>, BusError> {
@@ -177,6 +193,26 @@ impl Bus for SocketCanBus {
             return Ok(None);
         }
         self.read_one().map(Some)
+    }
+}
+
+/// Whether a failed write means "queue full, try later" (`EAGAIN`,
+/// `EWOULDBLOCK`, `ENOBUFS`) rather than a broken bus.
+fn is_tx_full(e: &std::io::Error) -> bool {
+    e.kind() == std::io::ErrorKind::WouldBlock
+        || matches!(e.raw_os_error(), Some(libc::EAGAIN | libc::ENOBUFS))
+}
+
+/// Bytes waiting in the socket's send queue (`SIOCOUTQ`), 0 if unknown.
+fn outq(fd: std::os::fd::RawFd) -> usize {
+    let mut n: libc::c_int = 0;
+    // SAFETY: TIOCOUTQ (= SIOCOUTQ) writes one c_int through the valid,
+    // exclusively borrowed pointer; `fd` is an open socket.
+    let r = unsafe { libc::ioctl(fd, libc::TIOCOUTQ, &mut n as *mut libc::c_int) };
+    if r == 0 {
+        usize::try_from(n).unwrap_or(0)
+    } else {
+        0
     }
 }
 
@@ -301,6 +337,22 @@ mod tests {
         assert!(back.is_error());
         assert_eq!(back.id(), 4);
         assert_eq!(back.data(), e.data());
+    }
+
+    #[test]
+    fn full_queue_errors_are_overflow() {
+        use std::io::{Error, ErrorKind};
+        assert!(is_tx_full(&Error::from_raw_os_error(libc::EAGAIN)));
+        assert!(is_tx_full(&Error::from_raw_os_error(libc::ENOBUFS)));
+        assert!(is_tx_full(&Error::from(ErrorKind::WouldBlock)));
+        assert!(!is_tx_full(&Error::from_raw_os_error(libc::ENETDOWN)));
+        assert!(!is_tx_full(&Error::from_raw_os_error(libc::EINTR)));
+        assert!(!is_tx_full(&Error::from(ErrorKind::BrokenPipe)));
+    }
+
+    #[test]
+    fn outq_of_a_non_socket_is_zero() {
+        assert_eq!(outq(-1), 0);
     }
 
     #[test]

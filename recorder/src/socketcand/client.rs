@@ -12,7 +12,16 @@
 //!
 //! A malformed segment is returned once as [`BusError::Protocol`] (naming the
 //! segment's text); the stream stays usable and the next call goes on with
-//! the next segment. A closed connection is [`BusError::Closed`].
+//! the next segment. A closed connection is [`BusError::Closed`]. Input is
+//! held in a bounded buffer (a segment longer than
+//! [`proto::MAX_SEGMENT`] is discarded as a protocol error).
+//!
+//! Sending never blocks: after the handshake the socket is non-blocking, and
+//! what the kernel does not take at once waits in a bounded outgoing buffer
+//! ([`TX_BUFFER_BYTES`]) that every `send`, `recv` and `try_recv` flushes as
+//! far as the socket allows. A frame that does not fit is refused whole with
+//! [`BusError::TxOverflow`] (the byte stream never carries half a segment);
+//! the caller treats it as a bus fault and re-opens the bus.
 
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream, ToSocketAddrs};
@@ -22,6 +31,12 @@ use super::proto::{self, LineBuf, Message, Segmenter};
 use crate::bus::{Bus, BusError};
 use crate::frame::Frame;
 
+/// Default size of a client's outgoing buffer [bytes]: what the kernel's
+/// socket buffer has not taken yet may wait here. 64 KiB is about 3000
+/// `< send … >` segments, over a second of the recorder's traffic, so only a
+/// peer that has stopped reading fills it.
+pub const TX_BUFFER_BYTES: usize = 64 * 1024;
+
 /// Settings of a [`SocketcandClient`].
 #[derive(Debug, Clone, Copy)]
 pub struct ClientConfig {
@@ -29,8 +44,10 @@ pub struct ClientConfig {
     pub connect_timeout: Duration,
     /// Time allowed for the whole handshake. Default 5 s.
     pub handshake_timeout: Duration,
-    /// Time a `send` may block on a full TCP buffer. Default 100 ms.
-    pub write_timeout: Duration,
+    /// Capacity of the outgoing buffer [bytes]; a send that does not fit is
+    /// [`BusError::TxOverflow`]. Default [`TX_BUFFER_BYTES`]; at least one
+    /// segment (256 bytes) is always allowed.
+    pub tx_buffer: usize,
 }
 
 impl Default for ClientConfig {
@@ -38,8 +55,56 @@ impl Default for ClientConfig {
         ClientConfig {
             connect_timeout: Duration::from_secs(5),
             handshake_timeout: Duration::from_secs(5),
-            write_timeout: Duration::from_millis(100),
+            tx_buffer: TX_BUFFER_BYTES,
         }
+    }
+}
+
+/// The bounded outgoing byte queue: `buf[start..]` is still to be written.
+struct TxQueue {
+    buf: Vec<u8>,
+    start: usize,
+    cap: usize,
+}
+
+impl TxQueue {
+    fn new(cap: usize) -> Self {
+        let cap = cap.max(256);
+        TxQueue {
+            buf: Vec::with_capacity(cap),
+            start: 0,
+            cap,
+        }
+    }
+
+    fn queued(&self) -> usize {
+        self.buf.len() - self.start
+    }
+
+    fn pending(&self) -> &[u8] {
+        &self.buf[self.start..]
+    }
+
+    fn consume(&mut self, n: usize) {
+        self.start = (self.start + n).min(self.buf.len());
+        if self.start == self.buf.len() {
+            self.buf.clear();
+            self.start = 0;
+        }
+    }
+
+    /// Appends `bytes` whole, or refuses them (returns `false`) when they do
+    /// not fit in the capacity. Never grows past the capacity.
+    fn push(&mut self, bytes: &[u8]) -> bool {
+        if self.queued() + bytes.len() > self.cap {
+            return false;
+        }
+        if self.buf.len() + bytes.len() > self.cap {
+            self.buf.drain(..self.start);
+            self.start = 0;
+        }
+        self.buf.extend_from_slice(bytes);
+        true
     }
 }
 
@@ -52,6 +117,7 @@ pub struct SocketcandClient {
     read_buf: Box<[u8; 4096]>,
     /// Non-frame segments seen in raw mode (`< ok >`, `< echo >`, unknown words).
     ignored: u64,
+    tx: TxQueue,
 }
 
 impl SocketcandClient {
@@ -101,8 +167,9 @@ impl SocketcandClient {
             .unwrap_or_else(|_| "?".into());
         let io = |what: &str, e| BusError::io(format!("{what} socketcand {peer}"), e);
         stream.set_nodelay(true).map_err(|e| io("configuring", e))?;
+        // The handshake writes a few bytes to a fresh socket; bound them anyway.
         stream
-            .set_write_timeout(Some(config.write_timeout.max(Duration::from_millis(1))))
+            .set_write_timeout(Some(config.handshake_timeout.max(Duration::from_millis(1))))
             .map_err(|e| io("configuring", e))?;
         let mut c = SocketcandClient {
             stream,
@@ -111,6 +178,7 @@ impl SocketcandClient {
             line: LineBuf::new(),
             read_buf: Box::new([0; 4096]),
             ignored: 0,
+            tx: TxQueue::new(config.tx_buffer),
         };
         let deadline = deadline_after(config.handshake_timeout);
         c.expect(deadline, "the greeting", |m| matches!(m, Message::Hi))?;
@@ -120,6 +188,13 @@ impl SocketcandClient {
         c.expect(deadline, "the answer to rawmode", |m| {
             matches!(m, Message::Ok)
         })?;
+        // From here on nothing blocks: reads wait with poll(2) (or a read
+        // timeout elsewhere), writes go through the outgoing buffer.
+        #[cfg(unix)]
+        let r = c.stream.set_nonblocking(true);
+        #[cfg(not(unix))]
+        let r = c.stream.set_write_timeout(Some(Duration::from_millis(1)));
+        r.map_err(|e| BusError::io(format!("configuring socketcand {}", c.peer), e))?;
         Ok(c)
     }
 
@@ -131,6 +206,33 @@ impl SocketcandClient {
     /// Non-frame segments received and ignored in raw mode.
     pub fn ignored_segments(&self) -> u64 {
         self.ignored
+    }
+
+    /// Received bytes not yet parsed (bounded by about [`proto::MAX_SEGMENT`]
+    /// plus one read).
+    pub fn rx_buffered(&self) -> usize {
+        self.seg.pending()
+    }
+
+    /// Writes as much of the outgoing buffer as the socket takes now,
+    /// without blocking.
+    fn flush_tx(&mut self) -> Result<(), BusError> {
+        while self.tx.queued() > 0 {
+            match self.stream.write(self.tx.pending()) {
+                Ok(0) => {
+                    return Err(BusError::Closed(format!(
+                        "socketcand {} does not take data any more",
+                        self.peer
+                    )))
+                }
+                Ok(n) => self.tx.consume(n),
+                Err(e) => match write_error(&self.peer, e) {
+                    Some(err) => return Err(err),
+                    None => return Ok(()),
+                },
+            }
+        }
+        Ok(())
     }
 
     fn write_raw(&mut self, bytes: &[u8]) -> Result<(), BusError> {
@@ -256,6 +358,19 @@ fn deadline_after(timeout: Duration) -> Instant {
         .unwrap_or(now)
 }
 
+/// Classifies a failed write: `None` when the socket is only full (or the
+/// call was interrupted), else the error to return.
+fn write_error(peer: &str, e: std::io::Error) -> Option<BusError> {
+    use std::io::ErrorKind as K;
+    match e.kind() {
+        K::WouldBlock | K::TimedOut | K::Interrupted => None,
+        K::BrokenPipe | K::ConnectionReset | K::ConnectionAborted | K::NotConnected => Some(
+            BusError::Closed(format!("socketcand {peer} closed the connection ({e})")),
+        ),
+        _ => Some(BusError::io(format!("writing to socketcand {peer}"), e)),
+    }
+}
+
 fn proto_err(e: proto::ProtoError) -> BusError {
     BusError::Protocol {
         message: e.reason,
@@ -267,16 +382,46 @@ impl Bus for SocketcandClient {
     fn send(&mut self, f: &Frame) -> Result<(), BusError> {
         proto::format_send(f, &mut self.line)
             .map_err(|e| BusError::Unsupported(format!("cannot send {f} over socketcand: {e}")))?;
-        let Self {
-            stream, line, peer, ..
-        } = self;
-        stream
-            .write_all(line.as_bytes())
-            .map_err(|e| BusError::io(format!("writing to socketcand {peer}"), e))
+        self.flush_tx()?;
+        let mut rest = self.line.as_bytes();
+        if self.tx.queued() == 0 {
+            // Fast path: straight to the socket; only a remainder is queued.
+            loop {
+                match self.stream.write(rest) {
+                    Ok(0) => {
+                        return Err(BusError::Closed(format!(
+                            "socketcand {} does not take data any more",
+                            self.peer
+                        )))
+                    }
+                    Ok(n) => {
+                        rest = &rest[n..];
+                        if rest.is_empty() {
+                            return Ok(());
+                        }
+                    }
+                    // Full (or interrupted), maybe after a partial write:
+                    // the remainder is queued (it always fits in an empty
+                    // queue) so the stream never carries half a segment.
+                    Err(e) => match write_error(&self.peer, e) {
+                        Some(err) => return Err(err),
+                        None => break,
+                    },
+                }
+            }
+        }
+        if self.tx.push(rest) {
+            Ok(())
+        } else {
+            Err(BusError::TxOverflow {
+                queued_bytes: self.tx.queued(),
+            })
+        }
     }
 
     fn recv(&mut self, timeout: Duration) -> Result<Option<Frame>, BusError> {
         let deadline = deadline_after(timeout);
+        self.flush_tx()?;
         loop {
             if let Some(f) = self.next_buffered()? {
                 return Ok(Some(f));
@@ -285,6 +430,62 @@ impl Bus for SocketcandClient {
             if !self.fill(left)? {
                 return Ok(None);
             }
+            self.flush_tx()?;
         }
+    }
+
+    fn tx_queued(&self) -> usize {
+        self.tx.queued()
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tx_queue_is_bounded_and_all_or_nothing() {
+        let mut q = TxQueue::new(1000);
+        assert_eq!(q.cap, 1000);
+        assert!(q.push(&[1; 600]));
+        assert!(!q.push(&[2; 401]));
+        assert_eq!(q.queued(), 600);
+        assert!(q.push(&[3; 400]));
+        assert_eq!(q.queued(), 1000);
+        assert!(!q.push(&[4]));
+        q.consume(700);
+        assert_eq!(q.queued(), 300);
+        assert_eq!(q.pending()[0], 3);
+        // Fits after compaction, never past the capacity.
+        assert!(q.push(&[5; 700]));
+        assert_eq!(q.queued(), 1000);
+        assert!(q.buf.len() <= 1000 && q.buf.capacity() <= 1000);
+        assert_eq!(q.pending()[299], 3);
+        assert_eq!(q.pending()[300], 5);
+        q.consume(usize::MAX);
+        assert_eq!(q.queued(), 0);
+        assert_eq!((q.start, q.buf.len()), (0, 0));
+        // A tiny capacity still holds one segment.
+        assert_eq!(TxQueue::new(0).cap, 256);
+    }
+
+    #[test]
+    fn write_errors_are_classified() {
+        use std::io::{Error, ErrorKind};
+        assert!(write_error("p", Error::from(ErrorKind::WouldBlock)).is_none());
+        assert!(write_error("p", Error::from(ErrorKind::Interrupted)).is_none());
+        assert!(matches!(
+            write_error("p", Error::from(ErrorKind::BrokenPipe)),
+            Some(BusError::Closed(_))
+        ));
+        assert!(matches!(
+            write_error("p", Error::from(ErrorKind::ConnectionReset)),
+            Some(BusError::Closed(_))
+        ));
+        assert!(matches!(
+            write_error("p", Error::from(ErrorKind::PermissionDenied)),
+            Some(BusError::Io { .. })
+        ));
     }
 }

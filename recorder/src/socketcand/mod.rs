@@ -9,5 +9,5 @@ mod client;
 pub mod proto;
 mod server;
 
-pub use client::{ClientConfig, SocketcandClient};
+pub use client::{ClientConfig, SocketcandClient, TX_BUFFER_BYTES};
 pub use server::{ServerConfig, ServerStats, ShutdownHandle, SocketcandServer};
