@@ -1,7 +1,7 @@
 //! The recorder's commands: `excavlog record`, `excavlog machine`, `excavlog recover`,
 //! `excavlog import-candump` and `excavlog export-candump`.
 
-use crate::bus::{Bus, BusUrl};
+use crate::bus::{guard, Bus, BusUrl};
 use crate::daemon::{self, RealLink, RecordOptions, RecordSummary};
 use crate::frame::Frame;
 use crate::hub::{Hub, HubConfig};
@@ -38,6 +38,7 @@ fn install_signal_handlers() {
 
 /// Arguments of `excavlog record`.
 #[derive(Debug, Args)]
+#[command(allow_negative_numbers = true)]
 pub struct RecordArgs {
     /// The bus: `sim` (the simulated machine in process), `socketcand://HOST:PORT/CHANNEL`
     /// or `socketcan://IFACE`.
@@ -53,8 +54,9 @@ pub struct RecordArgs {
     /// Record without transmitting anything.
     #[arg(long)]
     listen_only: bool,
-    /// Stop after this many seconds (default: at SIGINT/SIGTERM).
-    #[arg(long)]
+    /// Stop after this many seconds, > 0 and at most 30 days (default: at
+    /// SIGINT/SIGTERM).
+    #[arg(long, value_parser = crate::trial::arg::duration)]
     duration: Option<f64>,
     /// With `--bus sim`: run in virtual time, as fast as the CPU allows (deterministic).
     #[arg(long)]
@@ -72,9 +74,14 @@ pub struct RecordArgs {
 #[derive(Debug, Args)]
 #[command(allow_negative_numbers = true)]
 pub struct MachineArgs {
-    /// Address to serve socketcand on.
+    /// Address to serve socketcand on. Loopback only (127.0.0.0/8, ::1) unless
+    /// `--allow-remote`.
     #[arg(long, default_value = "127.0.0.1:29536")]
     listen: String,
+    /// Allow a `--listen` address other than loopback (e.g. 0.0.0.0): anyone on that
+    /// network can then drive the simulated machine.
+    #[arg(long)]
+    allow_remote: bool,
     /// Trial configuration whose `[model]` and `[sim]` describe the machine (default: the
     /// shipped example trial).
     #[arg(long)]
@@ -82,32 +89,33 @@ pub struct MachineArgs {
     /// Pose of the front attachment: extended or flexed.
     #[arg(long, value_parser = plant::Pose::parse)]
     pose: Option<plant::Pose>,
-    /// The plant's valve deadtime [s].
-    #[arg(long = "plant-td")]
+    /// The plant's valve deadtime [s], 0 to 10.
+    #[arg(long = "plant-td", value_parser = crate::trial::arg::deadtime)]
     plant_td: Option<f64>,
-    /// Operator set-point [degrees].
-    #[arg(long = "pd-deg")]
+    /// Operator set-point [degrees], at most 5729 either way.
+    #[arg(long = "pd-deg", value_parser = crate::trial::arg::set_point_deg)]
     pd_deg: Option<f64>,
-    /// Gyro noise standard deviation [rad/s].
-    #[arg(long)]
+    /// Gyro noise standard deviation [rad/s], 0 to 10.
+    #[arg(long, value_parser = crate::trial::arg::gyro_noise)]
     gyro_noise: Option<f64>,
-    /// Gyro bias [rad/s].
-    #[arg(long)]
+    /// Gyro bias [rad/s], -10 to 10.
+    #[arg(long, value_parser = crate::trial::arg::gyro_bias)]
     gyro_bias: Option<f64>,
-    /// External torque on the cab [N m].
-    #[arg(long)]
+    /// External torque on the cab [N m], -1e9 to 1e9.
+    #[arg(long, value_parser = crate::trial::arg::torque)]
     external_torque: Option<f64>,
     /// Seed of the gyro noise.
     #[arg(long)]
     seed: Option<u64>,
-    /// When the simulated operator enables [s].
-    #[arg(long)]
+    /// When the simulated operator enables [s], 0 to 30 days.
+    #[arg(long, value_parser = crate::trial::arg::time)]
     enable_at: Option<f64>,
     /// Inject a fault, KIND@T[:DURATION]. Repeatable.
     #[arg(long = "inject", value_name = "KIND@T[:D]")]
     inject: Vec<String>,
-    /// Stop after this many seconds (default: at SIGINT/SIGTERM).
-    #[arg(long)]
+    /// Stop after this many seconds, > 0 and at most 30 days (default: at
+    /// SIGINT/SIGTERM).
+    #[arg(long, value_parser = crate::trial::arg::duration)]
     duration: Option<f64>,
 }
 
@@ -162,19 +170,26 @@ fn check_out_dir(dir: &Path) -> Result<()> {
     Ok(())
 }
 
-fn status_line(c: &Counters, depth: usize, dir: &Path, tty: bool) {
+fn status_line(c: &Counters, dir: &Path, tty: bool) {
     let l = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
+    let state = match l(&c.state) {
+        0 => "disarmed",
+        1 => "armed",
+        2 => "ENGAGED",
+        _ => "disarmed (fault)",
+    };
     let line = format!(
-        "ticks {}  frames rx {} tx {}  drops {}  faults {}  lateness {:.2}/{:.2} ms  misses {}  queue {}  file {:.1} MB  ({})",
+        "{state}  ticks {}  frames rx {} tx {}  drops {}  faults {}  bus outages {}  lateness {:.2}/{:.2} ms  misses {}  queue {}  file {:.1} MB  ({})",
         l(&c.ticks),
         l(&c.frames_rx),
         l(&c.frames_tx),
         c.dropped(),
         l(&c.faults),
+        l(&c.bus_outages),
         l(&c.lateness_last_ns) as f64 * 1e-6,
         l(&c.lateness_max_ns) as f64 * 1e-6,
         l(&c.deadline_misses),
-        depth,
+        l(&c.queue_depth),
         l(&c.bytes) as f64 / 1e6,
         dir.display()
     );
@@ -199,8 +214,17 @@ fn print_summary(s: &RecordSummary) {
         s.deadline_misses,
         s.lateness_max * 1e3
     );
-    if s.refused_tx > 0 {
-        println!("{} frames refused by the allow-list", s.refused_tx);
+    if s.bus_outages > 0 {
+        println!(
+            "the bus failed {} times (each logged on /fault, re-opened with back-off)",
+            s.bus_outages
+        );
+    }
+    if s.position_error_bound > 0.0 {
+        println!(
+            "gyro gaps: position error bound {:.4} rad in all (each gap on /fault)",
+            s.position_error_bound
+        );
     }
     for f in &s.writer.files {
         println!("wrote {}", f.display());
@@ -218,17 +242,16 @@ fn print_summary(s: &RecordSummary) {
 
 /// `excavlog record`.
 pub fn run_record(a: RecordArgs) -> Result<ExitCode> {
+    if let Some(d) = a.duration {
+        crate::trial::check_cli_duration("--duration", d).map_err(|e| anyhow!(e))?;
+    }
     let mut trial = load_trial(&a.config)?;
     for i in &a.inject {
-        trial
-            .injections
-            .push(Injection::parse(i).map_err(|e| anyhow!(e))?);
+        let inj = Injection::parse(i).map_err(|e| anyhow!(e))?;
+        crate::trial::check_injection(&format!("--inject {i}"), &inj).map_err(|e| anyhow!(e))?;
+        trial.injections.push(inj);
     }
-    if let Some(d) = a.duration {
-        if !(d.is_finite() && d > 0.0) {
-            bail!("--duration {d}: must be a time > 0");
-        }
-    }
+    trial.validate().map_err(|e| anyhow!(e))?;
     check_out_dir(&a.out)?;
     install_signal_handlers();
     let opts = RecordOptions {
@@ -241,22 +264,56 @@ pub fn run_record(a: RecordArgs) -> Result<ExitCode> {
     };
     let tty = std::io::stderr().is_terminal();
     let counters = Arc::new(Counters::default());
-    let dir = a.out.clone();
-    let mut last_print = 0u64;
-    let on_status = |c: &Counters, depth: usize| {
-        let ticks = c.ticks.load(Ordering::Relaxed);
-        // A terminal gets a live line twice a second; a log file one line every 5 s.
-        if ticks >= last_print + if tty { 50 } else { 500 } {
-            last_print = ticks;
-            status_line(c, depth, &dir, tty);
-        }
+    // The status line is drawn by its own thread from the counters the loop publishes, so a
+    // stalled terminal never stalls the loop. A terminal gets a live line twice a second;
+    // a log file one line every 5 s.
+    let status_stop = Arc::new(AtomicBool::new(false));
+    let status_thread = {
+        let (c, dir, stop) = (counters.clone(), a.out.clone(), status_stop.clone());
+        let every = Duration::from_millis(if tty { 500 } else { 5000 });
+        std::thread::Builder::new()
+            .name("excavlog-status".into())
+            .spawn(move || {
+                let mut last = std::time::Instant::now();
+                while !stop.load(Ordering::Relaxed) {
+                    std::thread::sleep(Duration::from_millis(50));
+                    if last.elapsed() >= every {
+                        last = std::time::Instant::now();
+                        status_line(&c, &dir, tty);
+                    }
+                }
+            })
+            .context("starting the status thread")?
     };
-    let summary = if a.bus == "sim" {
+    let summary = record_on(&a, &trial, &opts, &counters);
+    status_stop.store(true, Ordering::Relaxed);
+    let _ = status_thread.join();
+    let summary = summary?;
+    print_summary(&summary);
+    if summary.writer.files.is_empty() {
+        bail!("no log file was completed in {}", a.out.display());
+    }
+    Ok(if summary.writer.partial_files.is_empty() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(2)
+    })
+}
+
+/// Runs the recording on the bus `--bus` names.
+fn record_on(
+    a: &RecordArgs,
+    trial: &LoadedTrial,
+    opts: &RecordOptions,
+    counters: &Arc<Counters>,
+) -> Result<RecordSummary> {
+    let allowed = trial.allowed_tx();
+    Ok(if a.bus == "sim" {
         if a.fast {
             if a.duration.is_none() {
                 bail!("--fast needs --duration (virtual time never meets a signal)");
             }
-            daemon::record_virtual(&trial, &opts)
+            daemon::record_virtual_until(trial, opts, &STOP)
                 .map_err(|e| anyhow!(e))?
                 .0
         } else {
@@ -271,8 +328,8 @@ pub fn run_record(a: RecordArgs) -> Result<ExitCode> {
                 .name("excavlog-sim-machine".into())
                 .spawn(move || machine::run_realtime(machine, &mut machine_ep, &ms, None))
                 .context("starting the simulated machine")?;
-            let mut link = RealLink::new(rec_ep);
-            let r = daemon::record(&trial, &mut link, &opts, &STOP, counters.clone(), on_status);
+            let mut link = RealLink::new(guard(rec_ep, &allowed, a.listen_only));
+            let r = daemon::record(trial, &mut link, opts, &STOP, counters.clone());
             machine_stop.store(true, Ordering::SeqCst);
             let _ = th.join();
             r.map_err(|e| anyhow!(e))?
@@ -282,26 +339,29 @@ pub fn run_record(a: RecordArgs) -> Result<ExitCode> {
             bail!("--fast and --inject only apply to --bus sim");
         }
         let url = BusUrl::parse(&a.bus).with_context(|| format!("--bus {}", a.bus))?;
+        // The bus is guarded (allow-list, listen-only) before anything else sees it, and
+        // re-opened the same way after an error.
+        let listen_only = a.listen_only;
         let bus: Box<dyn Bus> = url
-            .open()
+            .open_guarded(&allowed, listen_only)
             .with_context(|| format!("cannot open the bus {url}"))?;
-        let mut link = RealLink::new(bus);
-        daemon::record(&trial, &mut link, &opts, &STOP, counters.clone(), on_status)
-            .map_err(|e| anyhow!(e))?
-    };
-    print_summary(&summary);
-    if summary.writer.files.is_empty() {
-        bail!("no log file was completed in {}", a.out.display());
-    }
-    Ok(if summary.writer.partial_files.is_empty() {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::from(2)
+        let reopen_url = url.clone();
+        let reopen: daemon::Reopen<Box<dyn Bus>> =
+            Box::new(move || reopen_url.open_guarded(&allowed, listen_only));
+        let mut link = RealLink::with_reopen(bus, reopen);
+        daemon::record(trial, &mut link, opts, &STOP, counters.clone()).map_err(|e| anyhow!(e))?
     })
 }
 
 /// `excavlog machine`.
 pub fn run_machine(a: MachineArgs) -> Result<ExitCode> {
+    // Before anything else: a machine on a non-loopback address takes commands from anyone.
+    if let Some(w) = machine::check_listen(&a.listen, a.allow_remote).map_err(|e| anyhow!(e))? {
+        eprintln!("warning: {w}");
+    }
+    if let Some(d) = a.duration {
+        crate::trial::check_cli_duration("--duration", d).map_err(|e| anyhow!(e))?;
+    }
     let trial = load_trial(&a.config)?;
     let mut cfg = daemon::machine_config(&trial);
     let s = &mut cfg.scenario;
@@ -333,8 +393,9 @@ pub fn run_machine(a: MachineArgs) -> Result<ExitCode> {
         cfg.enable_at = x;
     }
     for i in &a.inject {
-        cfg.injections
-            .push(Injection::parse(i).map_err(|e| anyhow!(e))?);
+        let inj = Injection::parse(i).map_err(|e| anyhow!(e))?;
+        crate::trial::check_injection(&format!("--inject {i}"), &inj).map_err(|e| anyhow!(e))?;
+        cfg.injections.push(inj);
     }
     cfg.scenario.validate().context("invalid machine")?;
     let m = SimMachine::new(cfg, &trial.dbc, &trial.roles).map_err(|e| anyhow!(e))?;
@@ -366,10 +427,11 @@ pub fn run_machine(a: MachineArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// `excavlog recover`.
+/// `excavlog recover`. An input that holds no `excavlog` metadata or no message is an
+/// error (exit 2) and leaves no output.
 pub fn run_recover(a: RecoverArgs) -> Result<ExitCode> {
     let r = schema::recover(&a.input, &a.output)
-        .with_context(|| format!("recovering {}", a.input.display()))?;
+        .with_context(|| format!("nothing recovered into {}", a.output.display()))?;
     println!(
         "recovered {} messages in {} chunks from {} into {}",
         r.messages,

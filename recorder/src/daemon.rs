@@ -15,16 +15,22 @@ use crate::logging::{
 };
 use crate::machine::SimMachine;
 use crate::roles::{RecorderStatus, RoleCodecs};
-use crate::safety::{Safety, SafetyConfig};
 use crate::trial::LoadedTrial;
+use controller::faults;
 use controller::{Controller, TickInput};
+use safety::{
+    BusFaultKind, Command, Config as SafetyConfig, Event, FrameFault, Gap, GyroUse, Position,
+    Safety, ShortText,
+};
 use schema::{keys, RunKind, RunMetadata};
+use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-/// How the loop meets the machine: time, frames in, frames out.
+/// How the loop meets the machine: time, frames in, frames out, and the bus's own life
+/// (it can fail, be closed and re-opened).
 pub trait Link {
     /// Now [ns] on the loop's monotonic clock (0 at the link's start).
     fn now_ns(&self) -> u64;
@@ -32,31 +38,56 @@ pub trait Link {
     /// time).
     fn log_time_ns(&self, loop_ns: u64) -> u64;
     /// Receives frames until `deadline_ns`, handing each to `on_frame` with its receive
-    /// time, and returns at the deadline (absolute: lateness does not accumulate).
+    /// time, and returns at the deadline (absolute: lateness does not accumulate). A bus
+    /// error returns at once; a closed bus just waits.
     fn wait_until(
         &mut self,
         deadline_ns: u64,
         on_frame: &mut dyn FnMut(Frame, u64),
     ) -> Result<(), BusError>;
-    /// Sends a frame.
+    /// Sends a frame (an error when the bus is closed).
     fn send(&mut self, f: &Frame) -> Result<(), BusError>;
+    /// Whether the bus is open.
+    fn is_open(&self) -> bool {
+        true
+    }
+    /// Drops the bus after an error (the loop goes on without it).
+    fn close(&mut self) {}
+    /// Opens the bus again after [`Link::close`].
+    fn reopen(&mut self) -> Result<(), BusError> {
+        Ok(())
+    }
 }
 
+/// Opens a bus again after an error.
+pub type Reopen<B> = Box<dyn FnMut() -> Result<B, BusError> + Send>;
+
 /// A bus in real time: `clock_nanosleep` to absolute deadlines, frames read while waiting
-/// and stamped with `CLOCK_MONOTONIC` on receipt.
+/// and stamped with `CLOCK_MONOTONIC` on receipt (or the kernel's receive time, when the
+/// backend gives one).
 pub struct RealLink<B: Bus> {
-    bus: B,
+    bus: Option<B>,
+    reopen: Option<Reopen<B>>,
     start_mono: u64,
     start_wall: u64,
 }
 
 impl<B: Bus> RealLink<B> {
-    /// Starts the link's clock now.
+    /// Starts the link's clock now; the bus cannot be re-opened after an error.
     pub fn new(bus: B) -> Self {
         Self {
-            bus,
+            bus: Some(bus),
+            reopen: None,
             start_mono: crate::rt::monotonic_ns(),
             start_wall: crate::rt::realtime_ns(),
+        }
+    }
+
+    /// Like [`RealLink::new`], with a way to re-open the bus after an error.
+    pub fn with_reopen(bus: B, reopen: Reopen<B>) -> Self {
+        Self {
+            reopen: Some(reopen),
+            ..Self::new(bus)
         }
     }
 }
@@ -73,42 +104,69 @@ impl<B: Bus> Link for RealLink<B> {
         deadline_ns: u64,
         on_frame: &mut dyn FnMut(Frame, u64),
     ) -> Result<(), BusError> {
+        let Some(bus) = self.bus.as_mut() else {
+            crate::rt::sleep_until(self.start_mono + deadline_ns);
+            return Ok(());
+        };
         // Read frames until shortly before the deadline, then sleep to it exactly.
         const MARGIN_NS: u64 = 300_000;
+        let now = |s: u64| crate::rt::monotonic_ns() - s;
         loop {
-            let now = self.now_ns();
-            if now + MARGIN_NS >= deadline_ns {
+            let t = now(self.start_mono);
+            if t + MARGIN_NS >= deadline_ns {
                 break;
             }
-            let wait = Duration::from_nanos(deadline_ns - now - MARGIN_NS);
-            if let Some(f) = self.bus.recv(wait)? {
-                let t = self.now_ns();
-                on_frame(f, t);
+            let wait = Duration::from_nanos(deadline_ns - t - MARGIN_NS);
+            if let Some(f) = bus.recv(wait)? {
+                on_frame(f, now(self.start_mono));
             }
         }
         crate::rt::sleep_until(self.start_mono + deadline_ns);
-        while let Some(f) = self.bus.try_recv()? {
-            let t = self.now_ns();
-            on_frame(f, t);
+        while let Some(f) = bus.try_recv()? {
+            on_frame(f, now(self.start_mono));
         }
         Ok(())
     }
     fn send(&mut self, f: &Frame) -> Result<(), BusError> {
-        self.bus.send(f)
+        match self.bus.as_mut() {
+            Some(b) => b.send(f),
+            None => Err(BusError::Closed("the bus is down".into())),
+        }
+    }
+    fn is_open(&self) -> bool {
+        self.bus.is_some()
+    }
+    fn close(&mut self) {
+        self.bus = None;
+    }
+    fn reopen(&mut self) -> Result<(), BusError> {
+        match self.reopen.as_mut() {
+            Some(open) => {
+                self.bus = Some(open()?);
+                Ok(())
+            }
+            None => Err(BusError::Unsupported("this bus cannot be re-opened".into())),
+        }
     }
 }
 
 /// The simulated machine in virtual time: waiting to a deadline integrates the machine to
-/// it; sending a frame hands it to the machine at the current time. Deterministic.
+/// it; sending a frame hands it to the machine at the current time. Deterministic. The
+/// allow-list is applied as on a real bus.
 pub struct VirtualLink {
     machine: SimMachine,
     now: u64,
+    allowed: Vec<(u32, bool)>,
 }
 
 impl VirtualLink {
-    /// A link to `machine` at time 0.
-    pub fn new(machine: SimMachine) -> Self {
-        Self { machine, now: 0 }
+    /// A link to `machine` at time 0 that may send the identifiers in `allowed`.
+    pub fn new(machine: SimMachine, allowed: Vec<(u32, bool)>) -> Self {
+        Self {
+            machine,
+            now: 0,
+            allowed,
+        }
     }
     /// The machine (for tests: its true state).
     pub fn machine(&self) -> &SimMachine {
@@ -137,6 +195,9 @@ impl Link for VirtualLink {
         Ok(())
     }
     fn send(&mut self, f: &Frame) -> Result<(), BusError> {
+        if !self.allowed.contains(&(f.id(), f.is_extended())) {
+            return Err(BusError::NotAllowed { id: f.id() });
+        }
         self.machine.receive(f);
         Ok(())
     }
@@ -177,8 +238,10 @@ pub struct RecordSummary {
     pub deadline_misses: u64,
     /// Largest lateness [s].
     pub lateness_max: f64,
-    /// Frames the allow-list refused to send.
-    pub refused_tx: u64,
+    /// Times the bus failed and was dropped (then re-opened with back-off).
+    pub bus_outages: u64,
+    /// Sum of the position error bounds of the gyro gaps [rad].
+    pub position_error_bound: f64,
     /// The writer's report (files written).
     pub writer: WriterReport,
     /// Warnings (real-time settings not permitted...).
@@ -223,21 +286,190 @@ pub fn trial_metadata(
     m
 }
 
-/// Runs a recording on `link` until `stop` is set or the duration passes.
+/// The safety state machine's settings for a trial.
+pub fn safety_config(
+    trial: &LoadedTrial,
+    codecs: &RoleCodecs,
+    period_ns: u64,
+    listen_only: bool,
+) -> SafetyConfig {
+    let s = &trial.config.safety;
+    SafetyConfig {
+        gyro_stale_ns: s.stale_periods.saturating_mul(period_ns),
+        operator_timeout_ns: s.operator_timeout_periods.saturating_mul(period_ns),
+        gyro_counter_bits: codecs.gyro.counter_bits(),
+        operator_counter_bits: codecs.operator.counter_bits(),
+        listen_only,
+    }
+}
+
+/// The bus error's kind for the safety state machine.
+fn bus_fault_kind(e: &BusError, sending: bool) -> BusFaultKind {
+    match e {
+        BusError::TxOverflow { .. } => BusFaultKind::Overflow,
+        BusError::Closed(_) => BusFaultKind::Closed,
+        BusError::Protocol { .. } | BusError::Frame(_) => BusFaultKind::Malformed,
+        _ if sending => BusFaultKind::Send,
+        _ => BusFaultKind::Receive,
+    }
+}
+
+/// First wait before re-opening a failed bus, and the longest (doubling in between).
+const REOPEN_BACKOFF_NS: (u64, u64) = (100_000_000, 2_000_000_000);
+
+/// Checks, before anything is sent, that the allow-list lets the recorder send its
+/// command and its heartbeat (unless listen-only).
+pub fn check_allow_list(trial: &LoadedTrial, codecs: &RoleCodecs) -> Result<(), String> {
+    let allowed = trial.allowed_tx();
+    for (what, m) in [
+        ("spool command", codecs.spool.message()),
+        ("heartbeat", codecs.status.message()),
+    ] {
+        if !allowed.contains(&(m.id(), m.is_extended())) {
+            return Err(format!(
+                "the allow-list ({}) lacks the {what} 0x{:X} ({}): the recorder must send it \
+                 every tick",
+                allowed
+                    .iter()
+                    .map(|(id, _)| format!("0x{id:X}"))
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                m.id(),
+                m.name()
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The loop's side of a tick's bus traffic: sends, and what happens on a bus error.
+struct Io<'a> {
+    queue: &'a LogQueue,
+    spool: &'a crate::roles::SpoolCodec,
+    spool_counter: RollingCounter,
+    counters: &'a Counters,
+    listen_only: bool,
+    /// When to try re-opening a failed bus [loop ns], and the current back-off.
+    reopen_at: Option<u64>,
+    backoff: u64,
+    down_since: u64,
+    outages: u64,
+}
+
+impl Io<'_> {
+    /// A bus error: a fault, one try to close the valves, the bus dropped, a re-open
+    /// scheduled.
+    fn bus_error(&mut self, link: &mut dyn Link, safety: &mut Safety, e: &BusError, sending: bool) {
+        safety.on_bus_error(bus_fault_kind(e, sending), &e.to_string());
+        if link.is_open() {
+            if !self.listen_only {
+                if let Ok(closed) = self
+                    .spool
+                    .encode(0.0, false, self.spool_counter.next_value())
+                {
+                    if link.send(&closed).is_ok() {
+                        self.logged_tx(link, &closed);
+                    }
+                }
+            }
+            link.close();
+            let now = link.now_ns();
+            self.down_since = now;
+            self.outages += 1;
+            self.counters.bus_outages.fetch_add(1, Ordering::Relaxed);
+            self.reopen_at = Some(now + self.backoff);
+        }
+    }
+
+    fn logged_tx(&self, link: &dyn Link, f: &Frame) {
+        self.counters.frames_tx.fetch_add(1, Ordering::Relaxed);
+        self.queue.push(
+            link.log_time_ns(link.now_ns()),
+            Record::Frame {
+                dir: Dir::Tx,
+                frame: *f,
+            },
+        );
+    }
+
+    /// Sends `f` (nothing when listen-only or the bus is down).
+    fn send(&mut self, link: &mut dyn Link, safety: &mut Safety, f: &Frame) {
+        if self.listen_only || !link.is_open() {
+            return;
+        }
+        match link.send(f) {
+            Ok(()) => self.logged_tx(link, f),
+            Err(e) => self.bus_error(link, safety, &e, true),
+        }
+    }
+
+    /// Sends the spool command of this tick.
+    fn send_command(&mut self, link: &mut dyn Link, safety: &mut Safety, cmd: Command) {
+        if let Ok(f) = self
+            .spool
+            .encode(cmd.u(), cmd.enable(), self.spool_counter.next_value())
+        {
+            self.send(link, safety, &f);
+        }
+    }
+
+    /// Tries to re-open a failed bus when its back-off has passed; a note on success.
+    fn maybe_reopen(&mut self, link: &mut dyn Link, now: u64, log_ns: u64, t: f64, tick: u64) {
+        let Some(at) = self.reopen_at else { return };
+        if now < at {
+            return;
+        }
+        match link.reopen() {
+            Ok(()) => {
+                self.reopen_at = None;
+                self.backoff = REOPEN_BACKOFF_NS.0;
+                let mut text = ShortText::new("");
+                let _ = write!(
+                    text,
+                    "bus re-opened after {:.3} s down; disarmed until the operator re-arms and \
+                     re-engages",
+                    (now - self.down_since) as f64 * 1e-9
+                );
+                self.queue.push(
+                    log_ns,
+                    Record::Note {
+                        t,
+                        tick,
+                        code: faults::BUS,
+                        text,
+                    },
+                );
+            }
+            Err(_) => {
+                self.backoff = (self.backoff * 2).min(REOPEN_BACKOFF_NS.1);
+                self.reopen_at = Some(now + self.backoff);
+            }
+        }
+    }
+}
+
+/// Runs a recording on `link` until `stop` is set or the duration passes. The loop only
+/// publishes [`Counters`]; whoever wants a status line draws it from them on another
+/// thread.
 pub fn record(
     trial: &LoadedTrial,
     link: &mut dyn Link,
     opts: &RecordOptions,
     stop: &AtomicBool,
     counters: Arc<Counters>,
-    mut on_status: impl FnMut(&Counters, usize),
 ) -> Result<RecordSummary, String> {
     let cfg = &trial.config;
     let mut ctl = trial.build_controller().map_err(|e| e.to_string())?;
     let identity = ctl.identity().clone();
     let codecs = RoleCodecs::new(&trial.dbc, &trial.roles).map_err(|e| e.to_string())?;
-    let period_ns = (ctl.period() * 1e9).round() as u64;
+    if !opts.listen_only {
+        check_allow_list(trial, &codecs)?;
+    }
     let period = ctl.period();
+    let period_ns = (period * 1e9).round() as u64;
+    if !(period.is_finite() && period_ns > 0) {
+        return Err(format!("controller period {period} s: must be > 0"));
+    }
     let mut summary = RecordSummary::default();
 
     let queue = LogQueue::new(cfg.log.queue, counters.clone());
@@ -279,61 +511,47 @@ pub fn record(
         summary.warnings.push(w);
     }
 
-    let mut safety = Safety::new(SafetyConfig {
-        period_ns,
-        stale_periods: cfg.safety.stale_periods,
-        counter_bits: codecs.gyro.counter_bits(),
-    });
-    let allowed = trial.allowed_tx();
-    let mut spool_counter = RollingCounter::new(codecs.spool.counter_bits());
+    let safety_cfg = safety_config(trial, &codecs, period_ns, opts.listen_only);
+    let mut safety = Safety::new(safety_cfg);
+    let mut position = Position::new(0.0, safety_cfg.gyro_stale_ns);
     let yaw_sig = codecs.gyro.yaw_rate_signal().clone();
     let na_raw = -(1i128 << (yaw_sig.size() - 1));
+    let mut io = Io {
+        queue: &queue,
+        spool: &codecs.spool,
+        spool_counter: RollingCounter::new(codecs.spool.counter_bits()),
+        counters: &counters,
+        listen_only: opts.listen_only,
+        reopen_at: None,
+        backoff: REOPEN_BACKOFF_NS.0,
+        down_since: 0,
+        outages: 0,
+    };
     // The first tick comes one offset after the loop starts (real time: after the files
     // are open), so it has the frames of that interval.
-    let start_ns = link.now_ns() + opts.first_deadline_ns;
-    let end_ns = opts.duration.map(|d| start_ns + (d * 1e9) as u64);
+    let start_ns = link.now_ns().saturating_add(opts.first_deadline_ns);
+    let end_ns = opts
+        .duration
+        .map(|d| start_ns.saturating_add((d * 1e9).min(u64::MAX as f64) as u64));
 
     let mut deadline = start_ns;
-    let mut p = 0.0f64;
+    let mut v = f64::NAN;
     let mut p_hold: Option<f64> = None;
     let mut last_p_d: Option<f64> = None;
-    let mut was_enabled = false;
     let mut tick: u64 = 0;
     let mut lat_max = 0u64;
-    let mut last_fault = 0u32;
-
-    let send =
-        |link: &mut dyn Link, f: &Frame, summary: &mut RecordSummary| -> Result<(), String> {
-            if opts.listen_only {
-                return Ok(());
-            }
-            if !allowed.contains(&(f.id(), f.is_extended())) {
-                summary.refused_tx += 1;
-                return Ok(());
-            }
-            link.send(f)
-                .map_err(|e| format!("sending on the bus: {e}"))?;
-            counters.frames_tx.fetch_add(1, Ordering::Relaxed);
-            queue.push(
-                link.log_time_ns(link.now_ns()),
-                Record::Frame {
-                    dir: Dir::Tx,
-                    frame: *f,
-                },
-            );
-            Ok(())
-        };
+    let mut gaps: [Option<Gap>; 4] = [None; 4];
 
     loop {
         if stop.load(Ordering::Relaxed) || end_ns.is_some_and(|e| deadline > e) {
             break;
         }
-        {
-            let queue = &queue;
-            let counters = &counters;
-            let safety = &mut safety;
-            let codecs = &codecs;
-            let log_base = link.log_time_ns(0);
+        let t = tick as f64 * period;
+        // The frames of this period.
+        let log_base = link.log_time_ns(0);
+        let waited = {
+            let (queue, counters, codecs) = (&queue, &counters, &codecs);
+            let (safety, position, v, gaps) = (&mut safety, &mut position, &mut v, &mut gaps);
             let mut on_frame = |f: Frame, rx: u64| {
                 counters.frames_rx.fetch_add(1, Ordering::Relaxed);
                 queue.push(
@@ -344,16 +562,38 @@ pub fn record(
                     },
                 );
                 if codecs.gyro.matches(&f) {
-                    let decoded = codecs.gyro.decode(&f);
                     let na = f.data().len() >= yaw_sig.min_len()
                         && yaw_sig.raw_value(f.data()) == na_raw;
-                    safety.on_gyro(rx, decoded, na);
+                    let decoded = if na {
+                        Err(FrameFault::NotAvailable)
+                    } else {
+                        codecs.gyro.decode(&f).map(Into::into).map_err(Into::into)
+                    };
+                    if let GyroUse::Sample(rate) = safety.on_gyro(rx, decoded) {
+                        *v = rate;
+                        if let Some(g) = position.on_sample(rx, rate) {
+                            if let Some(slot) = gaps.iter_mut().find(|s| s.is_none()) {
+                                *slot = Some(g);
+                            }
+                        }
+                    }
                 } else if codecs.operator.matches(&f) {
-                    safety.on_operator(codecs.operator.decode(&f));
+                    safety.on_operator(
+                        rx,
+                        codecs
+                            .operator
+                            .decode(&f)
+                            .map(Into::into)
+                            .map_err(Into::into),
+                    );
                 }
             };
             link.wait_until(deadline, &mut on_frame)
-                .map_err(|e| format!("bus: {e}"))?;
+        };
+        if let Err(e) = waited {
+            io.bus_error(link, &mut safety, &e, false);
+            // Sleep out the rest of the period without the bus.
+            let _ = link.wait_until(deadline, &mut |_, _| {});
         }
         let now = link.now_ns();
         let log_ns = link.log_time_ns(now);
@@ -364,36 +604,61 @@ pub fn record(
         if lateness >= period_ns {
             counters.deadline_misses.fetch_add(1, Ordering::Relaxed);
         }
-        let t = tick as f64 * period;
+        if !link.is_open() {
+            io.maybe_reopen(link, now, log_ns, t, tick);
+        }
 
+        // Decide, run the controller, decide again on its output.
         let verdict = safety.evaluate(now);
-        for cause in safety.take_new() {
+        let p = position.p();
+        let p_d = match verdict.set_point {
+            Some(sp) if verdict.engaged() => sp,
+            _ => *p_hold.get_or_insert(p),
+        };
+        let out = ctl.tick(&TickInput { p, v, p_d });
+        let cmd = safety.command(out.u, out.fault);
+        if cmd.u().to_bits() != out.u.to_bits() {
+            ctl.override_sent(cmd.u());
+        }
+        let verdict = safety.current();
+
+        for cause in safety.take_causes() {
             counters.faults.fetch_add(1, Ordering::Relaxed);
             queue.push(log_ns, Record::Fault { t, tick, cause });
         }
-        // Position from the integrated gyro, as on the machine.
-        let v = safety.yaw_rate();
-        if tick > 0 && v.is_finite() {
-            p += period * v;
-        }
-        // While disabled the set-point holds the position where the machine stopped.
-        let p_d = if verdict.enabled {
-            p_hold = None;
-            safety.set_point().unwrap_or(p)
-        } else {
-            *p_hold.get_or_insert(p)
-        };
-        if verdict.enabled != was_enabled {
+        for ev in safety.take_events() {
+            match ev {
+                Event::Engaged => p_hold = None,
+                Event::Disarmed(_) => p_hold = Some(p),
+                _ => {}
+            }
             queue.push(
                 log_ns,
                 Record::Operator {
                     t,
-                    enable: verdict.enabled,
+                    enable: verdict.engaged(),
                     p_d,
-                    what: if verdict.enabled { "enable" } else { "release" },
+                    what: ev.what(),
                 },
             );
-            was_enabled = verdict.enabled;
+        }
+        for g in gaps.iter_mut().filter_map(Option::take) {
+            let mut text = ShortText::new("");
+            let _ = write!(
+                text,
+                "gyro gap of {:.3} s integrated; position error bound {:.4} rad",
+                g.seconds(),
+                g.error_bound
+            );
+            queue.push(
+                log_ns,
+                Record::Note {
+                    t,
+                    tick,
+                    code: faults::STALE_SENSOR,
+                    text,
+                },
+            );
         }
         if last_p_d.map(f64::to_bits) != Some(p_d.to_bits()) {
             queue.push(
@@ -401,42 +666,56 @@ pub fn record(
                 Record::Setpoint {
                     t,
                     p_d,
-                    source: if verdict.enabled { "operator" } else { "hold" },
+                    source: if verdict.engaged() {
+                        "operator"
+                    } else {
+                        "hold"
+                    },
                 },
             );
             last_p_d = Some(p_d);
         }
 
-        let out = ctl.tick(&TickInput { p, v, p_d });
-        let allow = verdict.allow && out.fault == 0;
-        let u = if allow { out.u } else { 0.0 };
-        if !allow {
-            ctl.override_sent(0.0);
-        }
-        if let Ok(f) = codecs.spool.encode(u, allow, spool_counter.next_value()) {
-            send(link, &f, &mut summary)?;
-        }
+        // The command frame every tick (u = 0 and the enable bit clear unless engaged),
+        // then the heartbeat with the state and fault of this very tick.
+        io.send_command(link, &mut safety, cmd);
         let fault = verdict.fault | out.fault;
-        if tick.is_multiple_of(10) || fault != last_fault {
-            let st = RecorderStatus {
-                state: if allow {
-                    2
-                } else if fault != 0 {
-                    3
-                } else {
-                    1
-                },
-                fault: fault_code(fault),
-                tick,
-                drops: counters.dropped(),
-            };
-            if tick.is_multiple_of(10) {
-                if let Ok(f) = codecs.status.encode(&st) {
-                    send(link, &f, &mut summary)?;
-                }
-            }
-            last_fault = fault;
+        let st = RecorderStatus {
+            state: verdict.heartbeat_state(),
+            fault: verdict.code,
+            tick,
+            drops: counters.dropped(),
+        };
+        if let Ok(f) = codecs.status.encode(&st) {
+            io.send(link, &mut safety, &f);
         }
+        // A send failure this tick is logged this tick.
+        for cause in safety.take_causes() {
+            counters.faults.fetch_add(1, Ordering::Relaxed);
+            queue.push(log_ns, Record::Fault { t, tick, cause });
+        }
+        for ev in safety.take_events() {
+            if let Event::Disarmed(_) = ev {
+                p_hold = Some(p);
+            }
+            queue.push(
+                log_ns,
+                Record::Operator {
+                    t,
+                    enable: false,
+                    p_d,
+                    what: ev.what(),
+                },
+            );
+        }
+        counters.state.store(
+            u64::from(safety.current().heartbeat_state()),
+            Ordering::Relaxed,
+        );
+        counters
+            .queue_depth
+            .store(queue.depth() as u64, Ordering::Relaxed);
+
         queue.push(
             log_ns,
             Record::Tick(TickRec {
@@ -445,10 +724,11 @@ pub fn record(
                 p,
                 v,
                 p_d,
-                u,
+                u: cmd.u(),
                 u_ctrl: out.u,
-                enabled: verdict.enabled,
-                overridden: !allow,
+                enabled: cmd.enable(),
+                // The safety layer is in charge unless engaged (and clamps even then).
+                overridden: !cmd.enable() || cmd.u().to_bits() != out.u.to_bits(),
                 p_hat: out.p_hat,
                 v_hat: out.v_hat,
                 v_f: out.v_f,
@@ -480,20 +760,27 @@ pub fn record(
                     faults: counters.faults.load(Ordering::Relaxed),
                 }),
             );
-            on_status(&counters, queue.depth());
         }
         tick += 1;
-        deadline += period_ns;
+        deadline = deadline.saturating_add(period_ns);
         // More than one period behind: skip to the next deadline instead of bursting.
-        if now > deadline + period_ns {
+        if now > deadline.saturating_add(period_ns) {
             let behind = (now - deadline) / period_ns;
-            deadline += behind * period_ns;
+            deadline = deadline.saturating_add(behind.saturating_mul(period_ns));
         }
     }
-    // Leave the valves closed.
-    if let Ok(f) = codecs.spool.encode(0.0, false, spool_counter.next_value()) {
-        let _ = send(link, &f, &mut summary);
+    // Leave the valves closed, and say so.
+    io.send_command(link, &mut safety, Command::CLOSED);
+    let st = RecorderStatus {
+        state: 4,
+        fault: safety.current().code,
+        tick,
+        drops: counters.dropped(),
+    };
+    if let Ok(f) = codecs.status.encode(&st) {
+        io.send(link, &mut safety, &f);
     }
+    summary.bus_outages = io.outages;
     summary.writer = writer.finish();
     summary.ticks = counters.ticks.load(Ordering::Relaxed);
     summary.frames_rx = counters.frames_rx.load(Ordering::Relaxed);
@@ -502,25 +789,8 @@ pub fn record(
     summary.faults = counters.faults.load(Ordering::Relaxed);
     summary.deadline_misses = counters.deadline_misses.load(Ordering::Relaxed);
     summary.lateness_max = lat_max as f64 * 1e-9;
+    summary.position_error_bound = position.error_bound();
     Ok(summary)
-}
-
-/// The heartbeat's fault code (the DBC's value table) for a set of fault bits.
-fn fault_code(bits: u32) -> u8 {
-    use controller::faults as f;
-    if bits & f::STALE_SENSOR != 0 {
-        1
-    } else if bits & f::COUNTER_JUMP != 0 {
-        2
-    } else if bits & f::BAD_CRC != 0 {
-        3
-    } else if bits & (f::OUT_OF_RANGE | f::NON_FINITE_INPUT) != 0 {
-        4
-    } else if bits & f::OPERATOR_RELEASE != 0 {
-        7
-    } else {
-        0
-    }
 }
 
 /// The simulated machine a trial configuration describes (`[model]` and `[sim]`).
@@ -539,25 +809,27 @@ pub fn machine_config(trial: &LoadedTrial) -> crate::machine::MachineConfig {
 pub const VIRTUAL_TICK_OFFSET_NS: u64 = 2_000_000;
 
 /// Records a trial against the simulated machine in virtual time (deterministic, as fast
-/// as the CPU allows). Returns the summary and the machine at the end.
+/// as the CPU allows) for its duration. Returns the summary and the machine at the end.
 pub fn record_virtual(
     trial: &LoadedTrial,
     opts: &RecordOptions,
 ) -> Result<(RecordSummary, SimMachine), String> {
+    record_virtual_until(trial, opts, &AtomicBool::new(false))
+}
+
+/// [`record_virtual`] that also ends when `stop` is set (SIGINT/SIGTERM in `--fast`), with
+/// a finished file.
+pub fn record_virtual_until(
+    trial: &LoadedTrial,
+    opts: &RecordOptions,
+    stop: &AtomicBool,
+) -> Result<(RecordSummary, SimMachine), String> {
     let machine = SimMachine::new(machine_config(trial), &trial.dbc, &trial.roles)?;
-    let mut link = VirtualLink::new(machine);
-    let stop = AtomicBool::new(false);
+    let mut link = VirtualLink::new(machine, trial.allowed_tx());
     let opts = RecordOptions {
         first_deadline_ns: VIRTUAL_TICK_OFFSET_NS,
         ..opts.clone()
     };
-    let summary = record(
-        trial,
-        &mut link,
-        &opts,
-        &stop,
-        Arc::new(Counters::default()),
-        |_, _| {},
-    )?;
+    let summary = record(trial, &mut link, &opts, stop, Arc::new(Counters::default()))?;
     Ok((summary, link.machine))
 }

@@ -14,7 +14,8 @@
 //! - [`integrity`]: CRC-8 (SAE J1850, AUTOSAR) and rolling counters.
 //! - [`candump`]: `candump -L` log lines.
 //! - [`machine`]: the simulated machine (the reference plant behind CAN frames).
-//! - [`trial`]: the trial configuration; [`safety`]: the safety layer;
+//! - [`trial`]: the trial configuration; the safety state machine is the `safety` crate
+//!   (SPEC §8.1), run by
 //!   [`daemon`]: the real-time control loop; [`logging`]: the queue and writer thread;
 //!   [`rt`]: clocks, absolute-deadline sleep, SCHED_FIFO, mlockall.
 
@@ -30,7 +31,6 @@ pub mod logging;
 pub mod machine;
 pub mod roles;
 pub mod rt;
-pub mod safety;
 #[cfg(target_os = "linux")]
 pub mod socketcan_bus;
 pub mod socketcand;

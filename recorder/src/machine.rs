@@ -34,8 +34,27 @@ pub enum InjectionKind {
     Nan,
     /// The next gyro frame skips one counter value.
     CounterJump,
-    /// The operator releases the dead-man for the duration, then re-enables.
+    /// The operator releases Enable and the dead-man for the duration, then re-enables
+    /// (Enable 0 → 1: an engaging edge).
     OperatorRelease,
+    /// Enable is 0 for the duration, the dead-man stays held: the operator re-arms (or,
+    /// while engaged, disengages and re-engages at the end).
+    EnableOff,
+    /// The dead-man is released for the duration while Enable stays 1 (pressing it again
+    /// must not re-engage).
+    DeadmanRelease,
+    /// No operator frames for the duration (the panel's link is lost).
+    OperatorDropout,
+    /// The next operator frame carries a wrong CRC.
+    OperatorCrc,
+    /// The next operator frame skips one counter value.
+    OperatorCounterJump,
+    /// The next gyro frame reports a sensor status fault (3).
+    SensorStatus,
+    /// The next gyro frame carries a yaw rate outside the DBC range (6 rad/s).
+    GyroRange,
+    /// The gyro repeats its counter for the duration (frozen frames).
+    GyroFreeze,
 }
 
 /// One injected fault: what, when [s from the machine's start], for how long [s].
@@ -50,6 +69,23 @@ pub struct Injection {
 }
 
 impl Injection {
+    /// The names `parse` accepts.
+    pub const KINDS: [&'static str; 13] = [
+        "gyro-dropout",
+        "bad-crc",
+        "nan",
+        "counter-jump",
+        "operator-release",
+        "enable-off",
+        "deadman-release",
+        "operator-dropout",
+        "operator-crc",
+        "operator-counter-jump",
+        "sensor-status",
+        "gyro-range",
+        "gyro-freeze",
+    ];
+
     /// Parses `KIND@T[:DURATION]`, e.g. `gyro-dropout@3.0:0.1`, `bad-crc@4`, `nan@5`,
     /// `counter-jump@6`, `operator-release@7:0.5`.
     pub fn parse(text: &str) -> Result<Self, String> {
@@ -62,10 +98,18 @@ impl Injection {
             "nan" => InjectionKind::Nan,
             "counter-jump" => InjectionKind::CounterJump,
             "operator-release" => InjectionKind::OperatorRelease,
+            "enable-off" => InjectionKind::EnableOff,
+            "deadman-release" => InjectionKind::DeadmanRelease,
+            "operator-dropout" => InjectionKind::OperatorDropout,
+            "operator-crc" => InjectionKind::OperatorCrc,
+            "operator-counter-jump" => InjectionKind::OperatorCounterJump,
+            "sensor-status" => InjectionKind::SensorStatus,
+            "gyro-range" => InjectionKind::GyroRange,
+            "gyro-freeze" => InjectionKind::GyroFreeze,
             other => {
                 return Err(format!(
-                    "injection `{text}`: unknown kind `{other}` (gyro-dropout, bad-crc, nan, \
-                     counter-jump, operator-release)"
+                    "injection `{text}`: unknown kind `{other}` ({})",
+                    Self::KINDS.join(", ")
                 ))
             }
         };
@@ -100,7 +144,8 @@ pub struct MachineConfig {
     pub gyro_period: f64,
     /// Operator frame period [s].
     pub operator_period: f64,
-    /// When the operator enables [s]; before that Enable = 0.
+    /// When the operator enables [s]; before that Enable = 0 (the recorder arms on it).
+    /// 0 holds the switch from power-up: the recorder must never engage then.
     pub enable_at: f64,
     /// The valve ECU closes the valve when no valid command came for this long [s].
     pub command_timeout: f64,
@@ -114,7 +159,7 @@ impl Default for MachineConfig {
             scenario: Scenario::default(),
             gyro_period: 0.01,
             operator_period: 0.02,
-            enable_at: 0.0,
+            enable_at: 0.1,
             command_timeout: 0.05,
             injections: Vec::new(),
         }
@@ -237,10 +282,19 @@ impl SimMachine {
         if self.take_once(InjectionKind::CounterJump, t) {
             self.gyro_counter.next_value();
         }
-        let counter = self.gyro_counter.next_value();
+        let counter = if self.active(InjectionKind::GyroFreeze, t) {
+            self.gyro_counter.peek().wrapping_sub(1) & 0x0F
+        } else {
+            self.gyro_counter.next_value()
+        };
         let sig = self.codecs.gyro.yaw_rate_signal();
         let v = v.clamp(sig.min(), sig.max());
-        let Ok(frame) = self.codecs.gyro.encode(v, 0, counter) else {
+        let status = if self.take_once(InjectionKind::SensorStatus, t) {
+            3
+        } else {
+            0
+        };
+        let Ok(frame) = self.codecs.gyro.encode(v, status, counter) else {
             return;
         };
         let mut data = [0u8; 64];
@@ -251,6 +305,13 @@ impl SimMachine {
             // "Not available": the most negative raw value of the signed signal.
             let sig = self.codecs.gyro.yaw_rate_signal();
             sig.insert_raw(1u64 << (sig.size() - 1), &mut data[..n]);
+            self.codecs.gyro.seal(&mut data[..n]);
+            edited = true;
+        }
+        if self.take_once(InjectionKind::GyroRange, t) {
+            let sig = self.codecs.gyro.yaw_rate_signal();
+            let raw = (6.0 / sig.resolution()).round() as u64;
+            sig.insert_raw(raw, &mut data[..n]);
             self.codecs.gyro.seal(&mut data[..n]);
             edited = true;
         }
@@ -271,16 +332,34 @@ impl SimMachine {
 
     fn emit_operator(&mut self, t_ns: u64) {
         let t = t_ns as f64 * 1e-9;
+        if self.active(InjectionKind::OperatorDropout, t) {
+            return;
+        }
         let released = self.active(InjectionKind::OperatorRelease, t);
-        let enabled = t >= self.cfg.enable_at && !released;
+        let on = t >= self.cfg.enable_at && !released;
         let tick = (t / self.cfg.scenario.period).round() as u64;
+        if self.take_once(InjectionKind::OperatorCounterJump, t) {
+            self.op_counter.next_value();
+        }
         let input = OperatorInput {
-            enable: enabled,
-            dead_man: enabled,
+            enable: on && !self.active(InjectionKind::EnableOff, t),
+            dead_man: on && !self.active(InjectionKind::DeadmanRelease, t),
             set_point: self.cfg.scenario.setpoint_at(tick),
             counter: Some(self.op_counter.next_value()),
         };
         if let Ok(f) = self.codecs.operator.encode(&input) {
+            let f = if self.take_once(InjectionKind::OperatorCrc, t) {
+                let mut data = [0u8; 64];
+                let n = f.len();
+                data[..n].copy_from_slice(f.data());
+                data[n - 1] ^= 0x5A;
+                match Frame::new(f.id(), f.is_extended(), &data[..n]) {
+                    Ok(g) => g,
+                    Err(_) => return,
+                }
+            } else {
+                f
+            };
             self.outbox.push_back(f.with_timestamp_ns(Some(t_ns)));
         }
     }
@@ -499,7 +578,9 @@ mod tests {
                 gyro += 1;
             } else if codecs.operator.matches(&f) {
                 let o = codecs.operator.decode(&f).unwrap();
-                assert!(o.enable && o.dead_man);
+                // The default operator enables at 0.1 s: Enable = 0 before (the recorder
+                // arms on it), never from power-up.
+                assert!(!o.enable && !o.dead_man);
                 assert!((o.set_point - std::f64::consts::FRAC_PI_2).abs() < 1e-5);
                 op += 1;
             }

@@ -801,3 +801,42 @@ impl RoleCodecs {
         ]
     }
 }
+
+impl From<RoleFault> for safety::FrameFault {
+    fn from(e: RoleFault) -> Self {
+        use safety::FrameFault as F;
+        let small = |n: usize| u8::try_from(n).unwrap_or(u8::MAX);
+        match e {
+            RoleFault::WrongId { .. } | RoleFault::WrongKind => F::Malformed { need: 0, got: 0 },
+            RoleFault::Short { need, got } => F::Malformed {
+                need: small(need),
+                got: small(got),
+            },
+            RoleFault::BadCrc { computed, received } => F::BadCrc { computed, received },
+            RoleFault::NonFinite { signal } => F::NonFinite { signal },
+            RoleFault::OutOfRange { signal, value } => F::OutOfRange { signal, value },
+            RoleFault::SensorStatus { status } => F::SensorStatus { status },
+        }
+    }
+}
+
+impl From<GyroReading> for safety::GyroSample {
+    fn from(r: GyroReading) -> Self {
+        safety::GyroSample {
+            yaw_rate: r.yaw_rate,
+            status: r.status,
+            counter: r.counter,
+        }
+    }
+}
+
+impl From<OperatorInput> for safety::OperatorSample {
+    fn from(o: OperatorInput) -> Self {
+        safety::OperatorSample {
+            enable: o.enable,
+            dead_man: o.dead_man,
+            set_point: o.set_point,
+            counter: o.counter,
+        }
+    }
+}

@@ -58,61 +58,108 @@ fn record_with(injection: &str, duration: f64) -> (schema::Log, tempfile::TempDi
 #[test]
 fn injected_faults_zero_the_command_on_the_same_tick_and_are_logged() {
     use controller::faults as f;
-    // (injection, fault bit, tick that must see it, latched until re-enable)
+    // (injection, fault bit, tick that must see it, whether the simulated operator's own
+    // switching re-engages afterwards). Gyro frames come every 10 ms and are seen 2 ms
+    // later by the tick; operator frames every 20 ms.
     let cases = [
-        ("bad-crc@3.0", f::BAD_CRC, 300, true),
-        ("nan@3.0", f::NON_FINITE_INPUT, 300, true),
-        ("counter-jump@3.0", f::COUNTER_JUMP, 300, true),
-        // Last gyro frame at 2.99 s, seen at tick 299 (2.992 s): older than 2 periods at
-        // tick 301 (3.012 s).
-        ("gyro-dropout@3.0:0.1", f::STALE_SENSOR, 301, true),
-        ("operator-release@3.0:0.5", f::OPERATOR_RELEASE, 300, false),
+        ("bad-crc@3.0", f::BAD_CRC, 300, false),
+        ("nan@3.0", f::NON_FINITE_INPUT, 300, false),
+        ("counter-jump@3.0", f::COUNTER_JUMP, 300, false),
+        ("sensor-status@3.0", f::SENSOR_STATUS, 300, false),
+        ("gyro-range@3.0", f::OUT_OF_RANGE, 300, false),
+        // Last gyro sample at 2.99 s (tick 299); older than 2 periods at tick 301.
+        ("gyro-dropout@3.0:0.1", f::STALE_SENSOR, 301, false),
+        ("gyro-freeze@3.0:0.1", f::STALE_SENSOR, 301, false),
+        ("operator-crc@3.0", f::OPERATOR_FRAME, 300, false),
+        ("operator-counter-jump@3.0", f::OPERATOR_FRAME, 300, false),
+        // Last operator frame at 2.98 s; older than 5 periods at tick 303 (3.032 s).
+        ("operator-dropout@3.0:0.2", f::OPERATOR_STALE, 303, false),
+        // Enable 0 then 1 with the dead-man held: an engaging edge at 3.5 s.
+        ("operator-release@3.0:0.5", f::OPERATOR_RELEASE, 300, true),
+        ("enable-off@3.0:0.5", f::OPERATOR_RELEASE, 300, true),
+        // The dead-man pressed again while Enable stays 1: no edge, stays disarmed.
+        ("deadman-release@3.0:0.5", f::OPERATOR_RELEASE, 300, false),
     ];
-    for (inj, bit, tick, latched) in cases {
+    for (inj, bit, tick, reengages) in cases {
         let (log, _dir) = record_with(inj, 5.0);
         let ticks: Vec<&schema::pb::Tick> = log.ticks().iter().map(|(_, t)| t).collect();
         let at = ticks[tick];
         assert_eq!(at.tick, tick as u64);
         let before = ticks[tick - 1];
         assert!(
-            before.u != 0.0 && !before.overridden && before.fault == 0,
+            before.u != 0.0 && !before.overridden && before.fault == 0 && before.enabled,
             "{inj}: tick before {before:?}"
         );
         assert_eq!(at.u, 0.0, "{inj}");
-        assert!(at.overridden, "{inj}");
-        if bit != f::OPERATOR_RELEASE {
-            assert_ne!(at.fault & bit, 0, "{inj}: fault bits {:#x}", at.fault);
-        } else {
-            assert!(!at.enabled, "{inj}");
-        }
-        // The fault is in the log with its cause, on that tick.
+        assert!(at.overridden && !at.enabled, "{inj}");
+        assert_eq!(
+            at.fault & (bit | f::LATCHED),
+            bit | f::LATCHED,
+            "{inj}: {:#x}",
+            at.fault
+        );
+        // The fault is in the log with its cause, on that tick, latched.
         let fault = log
             .faults()
             .iter()
             .map(|(_, f)| f)
-            .find(|f| f.code & bit != 0)
+            .find(|f| f.code & bit != 0 && f.latched)
             .unwrap_or_else(|| panic!("{inj}: no fault record"));
         assert_eq!(fault.tick, tick as u64, "{inj}: {fault:?}");
         assert!(!fault.cause.is_empty());
-        // The spool command on the bus is 0 with the enable bit clear on that tick.
-        if latched {
+        // The spool command frame on the bus: u = 0 with the enable bit clear from that
+        // tick; the heartbeat says disarmed with the fault's code.
+        let codecs = recorder::RoleCodecs::new(
+            &recorder::excavator_dbc().unwrap(),
+            &recorder::Roles::default(),
+        )
+        .unwrap();
+        let t_fault = log.ticks()[tick].0;
+        let first_cmd = log
+            .can_tx()
+            .iter()
+            .find(|(t, fr)| *t >= t_fault && fr.id == 0x200)
+            .map(|(_, fr)| {
+                codecs
+                    .spool
+                    .decode(&recorder::Frame::new(fr.id, false, &fr.data).unwrap())
+                    .unwrap()
+            })
+            .unwrap();
+        assert!(
+            first_cmd.u == 0.0 && !first_cmd.enable,
+            "{inj}: {first_cmd:?}"
+        );
+        let hb = log
+            .can_tx()
+            .iter()
+            .find(|(t, fr)| *t >= t_fault && fr.id == 0x7A0)
+            .map(|(_, fr)| {
+                codecs
+                    .status
+                    .decode(&recorder::Frame::new(fr.id, false, &fr.data).unwrap())
+                    .unwrap()
+            })
+            .unwrap();
+        assert!(hb.state == 3 || hb.state == 1, "{inj}: heartbeat {hb:?}");
+        assert_ne!(hb.fault, 0, "{inj}: heartbeat {hb:?}");
+        let engages = log
+            .operator_events()
+            .iter()
+            .filter(|(_, e)| e.what == "engage")
+            .count();
+        if reengages {
+            assert!(
+                ticks[360..].iter().any(|t| t.u != 0.0),
+                "{inj}: never re-engaged"
+            );
+            assert_eq!(engages, 2, "{inj}");
+        } else {
             assert!(
                 ticks[tick..].iter().all(|t| t.u == 0.0),
                 "{inj}: not latched"
             );
-        } else {
-            // Re-enabled by the operator after the release: u moves again.
-            assert!(
-                ticks[360..].iter().any(|t| t.u != 0.0),
-                "{inj}: never re-enabled"
-            );
-            assert_eq!(
-                log.operator_events()
-                    .iter()
-                    .filter(|(_, e)| e.what == "enable")
-                    .count(),
-                2
-            );
+            assert_eq!(engages, 1, "{inj}");
         }
         // Every command ever sent is finite and within [-1, 1].
         assert!(ticks.iter().all(|t| t.u.is_finite() && t.u.abs() <= 1.0));
@@ -143,14 +190,20 @@ fn sends_only_allowed_ids_and_nothing_when_listen_only() {
         .all(|(_, f)| f.id == 0x200 || f.id == 0x7A0));
     assert!(!log.can_rx().is_empty());
 
-    // An allow-list without the heartbeat: the heartbeat is refused, not sent.
-    let mut t2 = trial.clone();
-    t2.config.allowed_tx = Some(vec![0x200]);
-    let dir2 = tempfile::tempdir().unwrap();
-    let (s2, _) = record_virtual(&t2, &opts(dir2.path(), 1.0)).unwrap();
-    assert!(s2.refused_tx > 0);
-    let log2 = schema::Log::open(&s2.writer.files[0]).unwrap();
-    assert!(log2.can_tx().iter().all(|(_, f)| f.id == 0x200));
+    // An allow-list without the heartbeat (or the command) is refused before anything
+    // runs: the recorder must send both every tick.
+    for ids in [vec![0x200], vec![0x7A0], vec![]] {
+        let mut t2 = trial.clone();
+        t2.config.allowed_tx = Some(ids.clone());
+        let dir2 = tempfile::tempdir().unwrap();
+        let e = record_virtual(&t2, &opts(dir2.path(), 1.0)).unwrap_err();
+        assert!(e.contains("allow-list"), "{ids:?}: {e}");
+        assert_eq!(
+            std::fs::read_dir(dir2.path()).unwrap().count(),
+            0,
+            "no file"
+        );
+    }
 
     let dir3 = tempfile::tempdir().unwrap();
     let mut o = opts(dir3.path(), 1.0);
@@ -161,6 +214,12 @@ fn sends_only_allowed_ids_and_nothing_when_listen_only() {
     let log3 = schema::Log::open(&s3.writer.files[0]).unwrap();
     assert!(log3.can_tx().is_empty());
     assert_eq!(log3.ticks().len(), 101);
+    // The log says what was sent: nothing, with the listen-only flag; the controller's own
+    // output is kept as u_ctrl.
+    let ticks = log3.ticks();
+    assert!(ticks
+        .iter()
+        .all(|(_, t)| t.u == 0.0 && !t.enabled && t.fault & controller::faults::LISTEN_ONLY != 0));
 }
 
 #[test]
