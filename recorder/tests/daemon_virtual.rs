@@ -285,3 +285,37 @@ fn files_rotate_by_duration_and_stay_continuous() {
     }
     assert_eq!(next, s.ticks);
 }
+
+#[test]
+fn a_gyro_dropout_is_integrated_and_its_error_bound_logged() {
+    // 0.5 s without gyro frames while the swing moves fast (SPEC §8.1: each sample is
+    // integrated over its own interval; the gap is a fault, logged with gap × max |v|).
+    let mut trial = LoadedTrial::example().unwrap();
+    trial.injections = vec![recorder::machine::Injection::parse("gyro-dropout@1.2:0.5").unwrap()];
+    let dir = tempfile::tempdir().unwrap();
+    let (s, machine) = record_virtual(&trial, &opts(dir.path(), 4.0)).unwrap();
+    let log = schema::Log::open(&s.writer.files[0]).unwrap();
+    let note = log
+        .faults()
+        .iter()
+        .map(|(_, f)| f)
+        .find(|f| !f.latched && f.cause.starts_with("gyro gap"))
+        .expect("the gap is logged");
+    let bound: f64 = note
+        .cause
+        .rsplit("bound ")
+        .next()
+        .and_then(|x| x.trim_end_matches(" rad").parse().ok())
+        .unwrap();
+    assert!(note.cause.contains("0.510 s"), "{}", note.cause);
+    assert!((bound - s.position_error_bound).abs() < 1e-4);
+    // The machine is at rest by the end (disarmed since the dropout): compare positions.
+    let p_rec = log.ticks().last().unwrap().1.p;
+    let p_true = machine.state().x_c;
+    let err = (p_rec - p_true).abs();
+    println!("recorder {p_rec:.5} machine {p_true:.5} error {err:.5} bound {bound:.5}");
+    assert!(machine.state().w_c.abs() < 1e-2, "{:?}", machine.state());
+    assert!(err <= bound, "error {err} beyond the logged bound {bound}");
+    // Not a trivially loose bound: the machine moved much more than it.
+    assert!(bound < 0.5 * p_true.abs(), "bound {bound} vs travel {p_true}");
+}
