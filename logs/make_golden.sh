@@ -39,7 +39,7 @@ done
 "$x" sim --pose extended --setting B --td-hat 0.3 --out logs/sim-extended-B-td300.mcap
 
 cat > logs/manifest.toml <<'TOML'
-version = 1
+version = 2
 
 # A score regresses when worse than expected by more than max(abs, rel*|expected|).
 [tolerance]
@@ -47,6 +47,9 @@ rel = 0.01
 abs = 1e-9
 
 [tolerance.keys.t_reach]
+abs = 0.02
+
+[tolerance.keys.t_sliding]
 abs = 0.02
 
 [tolerance.keys.settle_time]

@@ -16,10 +16,19 @@
 //! (bless to record it). A score that was defined and is no longer (the run stops
 //! reaching the band) regresses; a changed set-point or segment count fails.
 //!
+//! The gate fails closed: every number of the manifest is checked when it is read
+//! (finite, tolerances non-negative, each named on error), every score key of an
+//! expectation must be present (`"undefined"` for a score the run does not define), and
+//! a gate with no log is an error. Hold segments (the controller not in charge) are
+//! expected as holds and carry no scores.
+//!
 //! `--bless` rewrites the expectations from what the logs give now and prints every
-//! change; logs in `DIR` missing from the manifest are added. Outputs: a summary table,
-//! JUnit XML and a markdown report, each written whole (via a temporary file).
-//! Exit: 0 all pass, 1 a divergence or regression, 2 an error (unreadable log, manifest).
+//! change; logs in `DIR` missing from the manifest are added. It refuses (exit 2, naming
+//! them) while any log has an error or an open-loop divergence, and writes regressions
+//! only with `--accept-regressions` (they are printed as regressions either way).
+//! Outputs: a summary table, JUnit XML and a markdown report, each written whole (via a
+//! temporary file). Exit: 0 all pass, 1 a divergence or regression, 2 an error
+//! (unreadable log, manifest, refused bless).
 
 use crate::check::{self, CheckReport};
 use crate::closed::{self, Fidelity, PlantSetup};
@@ -71,13 +80,20 @@ pub struct Tolerances {
 pub fn builtin_tol(key: &str) -> (f64, f64) {
     match key {
         "p_d" => (0.0, 1e-12),
-        "t_reach" | "settle_time" => (0.0, 0.02),
+        "t_reach" | "t_sliding" | "settle_time" => (0.0, 0.02),
         "u_sign_changes" => (0.1, 2.0),
         "penetration" | "overshoot" => (0.01, 1e-4),
         "fidelity_pos_rms" => (0.05, 1e-6),
         "fidelity_vel_rms" => (0.05, 1e-5),
         _ => (0.01, 1e-9),
     }
+}
+
+/// Keys a tolerance may name: the SPEC §7 scores and the two fidelity figures.
+pub fn tolerance_keys() -> Vec<&'static str> {
+    let mut k = SegmentScores::keys().to_vec();
+    k.extend(["fidelity_pos_rms", "fidelity_vel_rms"]);
+    k
 }
 
 /// The expected fidelity of a log.
@@ -91,8 +107,7 @@ pub struct ExpectedFidelity {
 }
 
 /// One golden log and what it is expected to give.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Entry {
     /// File name, relative to the manifest's directory.
     pub file: String,
@@ -109,11 +124,218 @@ pub struct Entry {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fidelity: Option<ExpectedFidelity>,
     /// Expected scores of the run as recorded, per segment.
-    #[serde(default)]
+    #[serde(serialize_with = "ser_segments")]
     pub recorded: Vec<SegmentScores>,
     /// Expected scores of the baseline on the built-in plant, per segment.
-    #[serde(default)]
+    #[serde(serialize_with = "ser_segments")]
     pub closed_loop: Vec<SegmentScores>,
+}
+
+/// How the manifest writes a score the run does not define (TOML has no null).
+pub const UNDEFINED: &str = "undefined";
+
+/// One expected segment as a TOML table: `segment`, `p_d`, `hold = true` for a hold
+/// (no scores), else every score key, `"undefined"` where the run does not define it.
+struct SegTable<'a>(&'a SegmentScores);
+
+impl Serialize for SegTable<'_> {
+    fn serialize<S: serde::Serializer>(&self, ser: S) -> std::result::Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        let s = self.0;
+        let mut m = ser.serialize_map(None)?;
+        m.serialize_entry("segment", &(s.segment as u64))?;
+        m.serialize_entry("p_d", &s.p_d)?;
+        if s.hold {
+            m.serialize_entry("hold", &true)?;
+            return m.end();
+        }
+        for (k, v) in s.fields() {
+            match (k, v) {
+                ("p_d", _) => {}
+                ("u_sign_changes", _) => m.serialize_entry(k, &s.u_sign_changes)?,
+                (_, Some(x)) => m.serialize_entry(k, &x)?,
+                (_, None) => m.serialize_entry(k, UNDEFINED)?,
+            }
+        }
+        m.end()
+    }
+}
+
+fn ser_segments<S: serde::Serializer>(
+    segs: &[SegmentScores],
+    ser: S,
+) -> std::result::Result<S::Ok, S::Error> {
+    ser.collect_seq(segs.iter().map(SegTable))
+}
+
+/// Checks a manifest number: finite, and non-negative when `nonneg`.
+fn check_num(what: &str, x: f64, nonneg: bool) -> std::result::Result<(), String> {
+    if !x.is_finite() {
+        return Err(format!("{what} = {x} is not a finite number"));
+    }
+    if nonneg && x < 0.0 {
+        return Err(format!("{what} = {x} is negative"));
+    }
+    Ok(())
+}
+
+fn check_tolerances(what: &str, t: &Tolerances) -> std::result::Result<(), String> {
+    for (k, x) in [("rel", t.rel), ("abs", t.abs)] {
+        if let Some(x) = x {
+            check_num(&format!("{what} {k}"), x, true)?;
+        }
+    }
+    let known = tolerance_keys();
+    for (key, kt) in &t.keys {
+        if !known.contains(&key.as_str()) {
+            return Err(format!(
+                "{what}: [keys.{key}] is not a score (known: {})",
+                known.join(", ")
+            ));
+        }
+        for (k, x) in [("rel", kt.rel), ("abs", kt.abs)] {
+            if let Some(x) = x {
+                check_num(&format!("{what} keys.{key}.{k}"), x, true)?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Reads one expected segment (see [`SegTable`]); `what` names it in errors.
+fn parse_segment(
+    what: &str,
+    index: usize,
+    t: &toml::Table,
+) -> std::result::Result<SegmentScores, String> {
+    let num = |key: &str| -> std::result::Result<Option<f64>, String> {
+        match t.get(key) {
+            None => Err(format!(
+                "{what}: key `{key}` is missing (write `{key} = \"{UNDEFINED}\"` for a score \
+                 the run does not define)"
+            )),
+            Some(toml::Value::Float(x)) => {
+                check_num(&format!("{what} {key}"), *x, false)?;
+                Ok(Some(*x))
+            }
+            Some(toml::Value::Integer(i)) => Ok(Some(*i as f64)),
+            Some(toml::Value::String(s)) if s == UNDEFINED => Ok(None),
+            Some(v) => Err(format!(
+                "{what} {key} = {v}: expected a number or \"{UNDEFINED}\""
+            )),
+        }
+    };
+    let defined = |key: &str| -> std::result::Result<f64, String> {
+        num(key)?.ok_or_else(|| format!("{what} {key}: this score is always defined"))
+    };
+    let segment = match t.get("segment") {
+        Some(toml::Value::Integer(i)) if *i == index as i64 => index,
+        Some(v) => {
+            return Err(format!(
+                "{what}: segment = {v}, expected {index} (segments in order from 0)"
+            ))
+        }
+        None => return Err(format!("{what}: key `segment` is missing")),
+    };
+    let hold = match t.get("hold") {
+        None => false,
+        Some(toml::Value::Boolean(b)) => *b,
+        Some(v) => return Err(format!("{what} hold = {v}: expected true or false")),
+    };
+    let p_d = defined("p_d")?;
+    let mut sc = SegmentScores::hold(segment, p_d);
+    sc.hold = hold;
+    let keys = SegmentScores::keys();
+    for k in t.keys() {
+        let allowed = matches!(k.as_str(), "segment" | "hold" | "p_d")
+            || (!hold && keys.contains(&k.as_str()));
+        if !allowed {
+            return Err(if hold {
+                format!("{what}: a hold has no scores, but `{k}` is given")
+            } else {
+                format!("{what}: unknown key `{k}`")
+            });
+        }
+    }
+    if hold {
+        return Ok(sc);
+    }
+    sc.t_reach = num("t_reach")?;
+    sc.t_sliding = num("t_sliding")?;
+    sc.sigma_rms = num("sigma_rms")?;
+    sc.sigma_max = num("sigma_max")?;
+    sc.penetration = num("penetration")?;
+    sc.final_error = defined("final_error")?;
+    sc.settle_time = num("settle_time")?;
+    sc.overshoot = defined("overshoot")?;
+    sc.u_tv = defined("u_tv")?;
+    sc.u_sign_changes = match t.get("u_sign_changes") {
+        Some(toml::Value::Integer(i)) if *i >= 0 => *i as u64,
+        Some(v) => {
+            return Err(format!(
+                "{what} u_sign_changes = {v}: expected a count (an integer >= 0)"
+            ))
+        }
+        None => return Err(format!("{what}: key `u_sign_changes` is missing")),
+    };
+    sc.pred_rmse = num("pred_rmse")?;
+    Ok(sc)
+}
+
+/// A manifest as written, before its numbers are checked.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawManifest {
+    version: u32,
+    #[serde(default)]
+    tolerance: Tolerances,
+    #[serde(default, rename = "log")]
+    logs: Vec<RawEntry>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawEntry {
+    file: String,
+    #[serde(default)]
+    description: String,
+    #[serde(default)]
+    open_loop_tol: f64,
+    tolerance: Option<Tolerances>,
+    fidelity: Option<ExpectedFidelity>,
+    #[serde(default)]
+    recorded: Vec<toml::Table>,
+    #[serde(default)]
+    closed_loop: Vec<toml::Table>,
+}
+
+impl RawEntry {
+    fn check(self) -> std::result::Result<Entry, String> {
+        let name = format!("log `{}`", self.file);
+        check_num(&format!("{name}: open_loop_tol"), self.open_loop_tol, true)?;
+        if let Some(t) = &self.tolerance {
+            check_tolerances(&format!("{name}: [log.tolerance]"), t)?;
+        }
+        if let Some(f) = &self.fidelity {
+            check_num(&format!("{name}: fidelity pos_rms"), f.pos_rms, true)?;
+            check_num(&format!("{name}: fidelity vel_rms"), f.vel_rms, true)?;
+        }
+        let segs = |what: &str, v: &[toml::Table]| {
+            v.iter()
+                .enumerate()
+                .map(|(i, t)| parse_segment(&format!("{name}: {what} segment {i}"), i, t))
+                .collect::<std::result::Result<Vec<_>, String>>()
+        };
+        Ok(Entry {
+            recorded: segs("recorded", &self.recorded)?,
+            closed_loop: segs("closed_loop", &self.closed_loop)?,
+            file: self.file,
+            description: self.description,
+            open_loop_tol: self.open_loop_tol,
+            tolerance: self.tolerance,
+            fidelity: self.fidelity,
+        })
+    }
 }
 
 impl Entry {
@@ -130,11 +352,14 @@ impl Entry {
     }
 }
 
+/// The manifest format this build reads and writes. Version 1 left an undefined score
+/// implicit (an absent key), so a deleted key passed; version 2 spells it out.
+pub const MANIFEST_VERSION: u32 = 2;
+
 /// `logs/manifest.toml`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Manifest {
-    /// Format version of the manifest (1).
+    /// Format version of the manifest ([`MANIFEST_VERSION`]).
     pub version: u32,
     /// Default tolerances.
     #[serde(default)]
@@ -147,7 +372,7 @@ pub struct Manifest {
 impl Default for Manifest {
     fn default() -> Self {
         Self {
-            version: 1,
+            version: MANIFEST_VERSION,
             tolerance: Tolerances::default(),
             logs: Vec::new(),
         }
@@ -164,23 +389,43 @@ const MANIFEST_HEADER: &str = "\
 # purpose: `excavlog replay ci logs/ --bless` rewrites them and prints what changed.
 # A score regresses when it is worse than expected by more than max(abs, rel*|expected|);
 # [tolerance] is the default, [tolerance.keys.KEY] per key, [log.tolerance] per log.
-# Missing scores are undefined (the run never reached the sliding band).
+# Every score key is required: \"undefined\" where the run does not define the score (it
+# never reaches the sliding band, never settles...). A hold segment (the controller not in
+# charge: not engaged, or overridden, on every tick) has `hold = true` and no scores.
 ";
 
 impl Manifest {
     /// Parses a manifest; `name` is used in errors.
     pub fn parse(text: &str, name: &str) -> Result<Self> {
-        let m: Manifest =
-            toml::from_str(text).map_err(|e| ReplayError::input(name, e.to_string()))?;
-        if m.version != 1 {
+        // The version first, so that an old manifest gets a clear message.
+        let version = toml::from_str::<toml::Table>(text)
+            .map_err(|e| ReplayError::input(name, e.to_string()))?
+            .get("version")
+            .and_then(toml::Value::as_integer);
+        if version != Some(i64::from(MANIFEST_VERSION)) {
+            let v = version.map_or("missing".to_string(), |v| v.to_string());
             return Err(ReplayError::input(
                 name,
                 format!(
-                    "manifest version {} is not 1 (this build reads 1)",
-                    m.version
+                    "manifest version {v} is not {MANIFEST_VERSION} (this build reads \
+                     {MANIFEST_VERSION}: every score key spelled out, \"{UNDEFINED}\" \
+                     where undefined)"
                 ),
             ));
         }
+        let raw: RawManifest =
+            toml::from_str(text).map_err(|e| ReplayError::input(name, e.to_string()))?;
+        check_tolerances("[tolerance]", &raw.tolerance).map_err(|e| ReplayError::input(name, e))?;
+        let m = Manifest {
+            version: raw.version,
+            tolerance: raw.tolerance,
+            logs: raw
+                .logs
+                .into_iter()
+                .map(RawEntry::check)
+                .collect::<std::result::Result<_, _>>()
+                .map_err(|e| ReplayError::input(name, e))?,
+        };
         let mut seen = std::collections::BTreeSet::new();
         for e in &m.logs {
             if !seen.insert(e.file.as_str()) {
@@ -351,6 +596,10 @@ pub struct CiReport {
     pub bless: bool,
     /// Whether the manifest was rewritten.
     pub blessed: bool,
+    /// With `--bless`: the errors and divergences that stopped it (nothing written).
+    pub refused: Vec<String>,
+    /// With `--bless` without `--accept-regressions`: regressed cases not written.
+    pub unblessed: usize,
     /// Wall time [s].
     pub time: f64,
 }
@@ -369,8 +618,12 @@ impl CiReport {
         c
     }
 
-    /// 0 all pass, 1 any failure, 2 any error.
+    /// 0 all pass, 1 any failure (or regressions `--bless` did not write), 2 any error
+    /// (or a refused `--bless`).
     pub fn exit_code(&self) -> u8 {
+        if !self.refused.is_empty() {
+            return 2;
+        }
         match self.counts() {
             (_, _, e) if e > 0 => 2,
             (_, f, _) if f > 0 => 1,
@@ -384,6 +637,8 @@ impl CiReport {
 pub struct CiOptions {
     /// Rewrite the expectations.
     pub bless: bool,
+    /// With `bless`: write regressions too (they are printed as regressions).
+    pub accept_regressions: bool,
     /// Candidate controllers scored against the baseline's expectations.
     pub candidates: Vec<Variant>,
 }
@@ -412,6 +667,14 @@ fn compare_value(
         (Some(e), Some(a)) => {
             let allowed = abs.max(rel * e.abs());
             let d = a - e;
+            if !allowed.is_finite() || !e.is_finite() {
+                // The manifest is checked when read; fail closed all the same.
+                *fail = true;
+                out.push(format!(
+                    "{what} {key}: expected {e} with tolerance {allowed}: not a finite comparison (regressed)"
+                ));
+                return;
+            }
             if key == "p_d" {
                 if d.abs() > allowed || d.is_nan() {
                     *fail = true;
@@ -464,6 +727,15 @@ fn compare_scores(
     }
     for (e, a) in expected.iter().zip(actual) {
         let label = format!("{what} seg {}", a.segment);
+        if e.hold != a.hold {
+            fail = true;
+            out.push(if e.hold {
+                format!("{label}: expected a hold (controller not in charge), now scored")
+            } else {
+                format!("{label}: expected scores, now a hold (controller not in charge)")
+            });
+            continue;
+        }
         for ((k, ev), (_, av)) in e.fields().into_iter().zip(a.fields()) {
             compare_value(&mut out, &mut fail, &label, k, ev, av, m.tol(entry, k));
         }
@@ -594,7 +866,7 @@ fn evaluate(m: &Manifest, dir: &Path, entry: &Entry, opts: &CiOptions) -> LogRes
     let mut c = base.clone();
     let window = match closed::counterfactual(&rec, &setup, &mut c) {
         Ok(trace) => {
-            let cols = Columns::from_trace(&trace, base.params().h);
+            let cols = Columns::from_trace(&trace, base.params().h).with_engaged(rec.ticks());
             let s = cols.score_own();
             let (fail, d) = compare_scores(m, entry, "closed loop", &entry.closed_loop, &s);
             res.cases.push(scores_case(
@@ -633,7 +905,9 @@ fn evaluate(m: &Manifest, dir: &Path, entry: &Entry, opts: &CiOptions) -> LogRes
             let run = v.build(&rec.base_params).and_then(|mut c| {
                 closed::check_period(&rec, &c, &v.label)?;
                 let trace = closed::counterfactual(&rec, &setup, &mut c)?;
-                Ok(Columns::from_trace(&trace, c.params().h).score_in_window(&window))
+                Ok(Columns::from_trace(&trace, c.params().h)
+                    .with_engaged(rec.ticks())
+                    .score_in_window(&window))
             });
             match run {
                 Ok(s) => {
@@ -707,6 +981,13 @@ fn describe_new(dir: &Path, file: &str) -> String {
         )
 }
 
+fn panic_message(p: &(dyn std::any::Any + Send)) -> String {
+    p.downcast_ref::<&str>()
+        .map(|s| (*s).to_string())
+        .or_else(|| p.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "no message".into())
+}
+
 /// Runs the gate over `dir` (see the [module documentation](self)).
 pub fn run_ci(dir: &Path, opts: &CiOptions) -> Result<CiReport> {
     let t0 = Instant::now();
@@ -722,6 +1003,16 @@ pub fn run_ci(dir: &Path, opts: &CiOptions) -> Result<CiReport> {
         if !manifest.logs.iter().any(|e| &e.file == f) {
             entries.push((Entry::new(f, describe_new(dir, f)), false));
         }
+    }
+    if entries.is_empty() {
+        return Err(ReplayError::input(
+            mpath.display().to_string(),
+            format!(
+                "no golden logs: the manifest lists none and {} holds no .mcap file, so the \
+                 gate would check nothing",
+                dir.display()
+            ),
+        ));
     }
     let mut logs: Vec<LogResult> = entries
         .par_iter()
@@ -740,7 +1031,23 @@ pub fn run_ci(dir: &Path, opts: &CiOptions) -> Result<CiReport> {
                     actual: None,
                 };
             }
-            let mut r = evaluate(&manifest, dir, e, opts);
+            let mut r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                evaluate(&manifest, dir, e, opts)
+            }))
+            .unwrap_or_else(|p| LogResult {
+                file: e.file.clone(),
+                description: e.description.clone(),
+                cases: vec![Case::error(
+                    "load",
+                    format!(
+                        "{}: replaying it panicked ({}): a bug on this input; report it with \
+                         the log",
+                        dir.join(&e.file).display(),
+                        panic_message(p.as_ref())
+                    ),
+                )],
+                actual: None,
+            });
             if !listed && !opts.bless {
                 r.cases.insert(
                     0,
@@ -762,41 +1069,76 @@ pub fn run_ci(dir: &Path, opts: &CiOptions) -> Result<CiReport> {
 
     let mut changes = Vec::new();
     let mut blessed = false;
+    let mut refused = Vec::new();
+    let mut unblessed = 0;
     if opts.bless {
+        // What cannot be blessed: errors, divergences, unlisted files that went missing.
+        for r in &logs {
+            for c in &r.cases {
+                let divergence = c.name == "open_loop" && c.status == Status::Fail;
+                if c.status == Status::Error || divergence {
+                    refused.push(format!(
+                        "{} {}: {}",
+                        r.file,
+                        c.name,
+                        c.details.first().map_or(c.summary.as_str(), String::as_str)
+                    ));
+                }
+            }
+        }
+        // Regressions (worse than expected beyond tolerance) need --accept-regressions;
+        // a log new to the manifest or without expectations has nothing to regress from.
+        let regressed = |c: &Case| {
+            c.status == Status::Fail
+                && c.name != "open_loop"
+                && c.name != "manifest"
+                && !c.name.starts_with("candidate ")
+                && !c.details.iter().all(|d| d.contains("(run --bless)"))
+        };
+        unblessed = logs
+            .iter()
+            .flat_map(|r| &r.cases)
+            .filter(|c| regressed(c))
+            .count();
         let mut next = manifest.clone();
         next.logs.clear();
         for ((old, listed), r) in entries.iter().zip(&logs) {
-            match &r.actual {
-                Some(a) => {
-                    describe_changes(&mut changes, old, a, *listed);
-                    next.logs.push(a.clone());
-                }
-                None => {
-                    if files.contains(&old.file) {
-                        // Unreadable: keep what was expected and report the error.
-                        next.logs.push(old.clone());
-                    } else {
-                        changes.push(format!("{}: removed (file not found)", old.file));
-                    }
-                }
+            if let Some(a) = &r.actual {
+                describe_changes(&mut changes, old, a, *listed);
+                next.logs.push(a.clone());
+            } else {
+                next.logs.push(old.clone());
             }
         }
-        if next != manifest {
+        let write = refused.is_empty() && (unblessed == 0 || opts.accept_regressions);
+        if write && next != manifest {
             write_atomic(&mpath, next.to_toml()?.as_bytes())?;
             blessed = true;
         }
-        // Score differences are blessed; divergences and errors remain.
-        for r in &mut logs {
-            for c in &mut r.cases {
-                let blessable = c.name != "open_loop" && !c.name.starts_with("candidate ");
-                if blessable && (c.status == Status::Fail || !c.details.is_empty()) {
-                    c.status = Status::Pass;
-                    c.summary = "blessed".into();
-                    // What changed is listed once, in `changes`.
-                    c.details.clear();
+        if write {
+            unblessed = 0;
+            for r in &mut logs {
+                for c in &mut r.cases {
+                    let blessable = c.name != "open_loop" && !c.name.starts_with("candidate ");
+                    if !blessable || c.status == Status::Error {
+                        continue;
+                    }
+                    if regressed(c) {
+                        // Accepted on purpose: still shown as what it is.
+                        c.status = Status::Pass;
+                        c.summary = "regression blessed".into();
+                        for d in &mut c.details {
+                            d.insert_str(0, "accepted: ");
+                        }
+                    } else if c.status == Status::Fail || !c.details.is_empty() {
+                        c.status = Status::Pass;
+                        c.summary = "blessed".into();
+                        // What changed is listed once, in `changes`.
+                        c.details.clear();
+                    }
                 }
+                r.cases.retain(|c| c.name != "manifest");
             }
-            r.cases.retain(|c| c.name != "manifest");
         }
     }
     Ok(CiReport {
@@ -805,6 +1147,8 @@ pub fn run_ci(dir: &Path, opts: &CiOptions) -> Result<CiReport> {
         changes,
         bless: opts.bless,
         blessed,
+        refused,
+        unblessed,
         time: t0.elapsed().as_secs_f64(),
     })
 }
@@ -842,6 +1186,17 @@ fn describe_changes(out: &mut Vec<String>, old: &Entry, new: &Entry, listed: boo
             continue;
         }
         for (x, y) in e.iter().zip(a) {
+            if x.hold != y.hold {
+                let w = |h: bool| if h { "a hold" } else { "scored" };
+                out.push(format!(
+                    "{}: {what} seg {}: {} -> {}",
+                    new.file,
+                    y.segment,
+                    w(x.hold),
+                    w(y.hold)
+                ));
+                continue;
+            }
             for ((k, xv), (_, yv)) in x.fields().into_iter().zip(y.fields()) {
                 if xv.map(f64::to_bits) != yv.map(f64::to_bits) {
                     let f = |v: Option<f64>| v.map_or("undefined".to_string(), |v| format!("{v}"));
@@ -956,7 +1311,22 @@ pub fn report_text(r: &CiReport) -> String {
         for c in &r.changes {
             s.push_str(&format!("  {c}\n"));
         }
-        if r.blessed {
+        if !r.refused.is_empty() {
+            s.push_str(&format!(
+                "--bless refused: {} error(s) or divergence(s) cannot be blessed; manifest \
+                 unchanged\n",
+                r.refused.len()
+            ));
+            for c in &r.refused {
+                s.push_str(&format!("  {c}\n"));
+            }
+        } else if r.unblessed > 0 {
+            s.push_str(&format!(
+                "--bless: {} regressed case(s) not written: rerun with --bless \
+                 --accept-regressions to record them; manifest unchanged\n",
+                r.unblessed
+            ));
+        } else if r.blessed {
             s.push_str(&format!("rewrote {}\n", r.dir.join(MANIFEST).display()));
         } else {
             s.push_str("manifest unchanged\n");
@@ -971,6 +1341,11 @@ pub fn report_text(r: &CiReport) -> String {
     s
 }
 
+/// Whether XML 1.0 allows `c` in a document (its `Char` production).
+fn xml_char(c: char) -> bool {
+    matches!(c as u32, 0x9 | 0xA | 0xD | 0x20..=0xD7FF | 0xE000..=0xFFFD | 0x10000..=0x10FFFF)
+}
+
 fn xml_escape(s: &str) -> String {
     let mut o = String::with_capacity(s.len());
     for ch in s.chars() {
@@ -980,7 +1355,7 @@ fn xml_escape(s: &str) -> String {
             '>' => o.push_str("&gt;"),
             '"' => o.push_str("&quot;"),
             '\'' => o.push_str("&apos;"),
-            c if (c as u32) < 0x20 && c != '\n' && c != '\t' && c != '\r' => o.push(' '),
+            c if !xml_char(c) => o.push('\u{FFFD}'),
             c => o.push(c),
         }
     }
@@ -1088,8 +1463,23 @@ pub fn report_markdown(r: &CiReport) -> String {
         s.push_str(&findings.join("\n"));
         s.push('\n');
     }
+    if !r.refused.is_empty() {
+        s.push_str("\n## Bless refused (manifest unchanged)\n\n");
+        for c in &r.refused {
+            s.push_str(&format!("- {}\n", md_cell(c)));
+        }
+    } else if r.unblessed > 0 {
+        s.push_str(&format!(
+            "\n{} regressed case(s) not blessed: `--bless --accept-regressions` records them.\n",
+            r.unblessed
+        ));
+    }
     if !r.changes.is_empty() {
-        s.push_str("\n## Blessed changes\n\n");
+        s.push_str(if r.blessed {
+            "\n## Blessed changes\n\n"
+        } else {
+            "\n## Changes (not written)\n\n"
+        });
         for c in &r.changes {
             s.push_str(&format!("- {}\n", md_cell(c)));
         }
@@ -1110,7 +1500,9 @@ mod tests {
         SegmentScores {
             segment: 0,
             p_d: 1.0,
+            hold: false,
             t_reach: Some(1.5),
+            t_sliding: Some(1.6),
             sigma_rms,
             sigma_max: Some(0.02),
             penetration: Some(0.001),
@@ -1175,7 +1567,7 @@ mod tests {
     fn manifest_round_trip_and_errors() {
         let mut m = Manifest::default();
         let mut e = Entry::new("a.mcap", "desc".into());
-        e.closed_loop = vec![seg(Some(0.0118)), seg(None)];
+        e.closed_loop = vec![seg(Some(0.0118)), SegmentScores::hold(1, 0.5)];
         e.fidelity = Some(ExpectedFidelity {
             pos_rms: 0.0,
             vel_rms: 1e-7,
@@ -1183,16 +1575,16 @@ mod tests {
         m.logs.push(e);
         let text = m.to_toml().unwrap();
         assert_eq!(Manifest::parse(&text, "m").unwrap(), m);
-        let err = Manifest::parse("version = 2", "m.toml")
+        let err = Manifest::parse("version = 3", "m.toml")
             .unwrap_err()
             .to_string();
-        assert!(err.contains("m.toml") && err.contains("version 2"), "{err}");
-        let err = Manifest::parse("version = 1\n[[log]]\nfile = \"a\"\nbogus = 1", "m.toml")
+        assert!(err.contains("m.toml") && err.contains("version 3"), "{err}");
+        let err = Manifest::parse("version = 2\n[[log]]\nfile = \"a\"\nbogus = 1", "m.toml")
             .unwrap_err()
             .to_string();
         assert!(err.contains("bogus"), "{err}");
         let err = Manifest::parse(
-            "version = 1\n[[log]]\nfile = \"a\"\n[[log]]\nfile = \"a\"",
+            "version = 2\n[[log]]\nfile = \"a\"\n[[log]]\nfile = \"a\"",
             "m.toml",
         )
         .unwrap_err()
@@ -1203,8 +1595,122 @@ mod tests {
     #[test]
     fn xml_is_escaped() {
         assert_eq!(
-            xml_escape("a<b & \"c\"\u{1}"),
-            "a&lt;b &amp; &quot;c&quot; "
+            xml_escape("a<b & \"c\"\u{1}\u{FFFF}\u{FFFE}é\u{1F600}"),
+            "a&lt;b &amp; &quot;c&quot;\u{FFFD}\u{FFFD}\u{FFFD}é\u{1F600}"
         );
+        for c in ['\u{0}', '\u{8}', '\u{B}', '\u{1F}', '\u{FFFE}', '\u{FFFF}'] {
+            assert!(xml_escape(&c.to_string()).chars().all(xml_char), "{c:?}");
+        }
+    }
+
+    /// A manifest with one log whose recorded segment 0 is `seg`.
+    fn manifest_with(seg_lines: &str, extra: &str) -> String {
+        format!("version = 2\n{extra}\n[[log]]\nfile = \"a.mcap\"\n[[log.recorded]]\n{seg_lines}\n")
+    }
+
+    fn full_segment() -> String {
+        let mut m = Manifest::default();
+        let mut e = Entry::new("a.mcap", String::new());
+        e.recorded = vec![seg(None)];
+        m.logs.push(e);
+        let text = m.to_toml().unwrap();
+        let at = text.find("[[log.recorded]]").unwrap() + "[[log.recorded]]".len();
+        text[at..].trim().to_string()
+    }
+
+    #[test]
+    fn every_manifest_number_is_checked_and_named() {
+        let full = full_segment();
+        assert!(full.contains("sigma_rms = \"undefined\""), "{full}");
+        assert!(Manifest::parse(&manifest_with(&full, ""), "m").is_ok());
+        // NaN, infinite and negative tolerances, anywhere.
+        for (extra, needle) in [
+            ("[tolerance]\nrel = nan", "rel = NaN"),
+            ("[tolerance]\nabs = nan", "abs = NaN"),
+            ("[tolerance]\nabs = -1e-3", "negative"),
+            ("[tolerance]\nrel = inf", "rel = inf"),
+            (
+                "[tolerance.keys.sigma_rms]\nrel = nan",
+                "keys.sigma_rms.rel",
+            ),
+            ("[tolerance.keys.sigma_rmss]\nrel = 0.1", "sigma_rmss"),
+        ] {
+            let e = Manifest::parse(&manifest_with(&full, extra), "m.toml")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(needle) && e.contains("m.toml"), "{extra}: {e}");
+        }
+        let per_log = manifest_with(&full, "").replace(
+            "file = \"a.mcap\"",
+            "file = \"a.mcap\"\nopen_loop_tol = nan",
+        );
+        let e = Manifest::parse(&per_log, "m").unwrap_err().to_string();
+        assert!(e.contains("open_loop_tol") && e.contains("a.mcap"), "{e}");
+        let per_log = manifest_with(&full, "").replace(
+            "file = \"a.mcap\"",
+            "file = \"a.mcap\"\nopen_loop_tol = -1.0",
+        );
+        assert!(Manifest::parse(&per_log, "m").is_err());
+        // Expectations: inf, NaN, a deleted key, a wrong type.
+        for (from, to, needle) in [
+            ("u_tv = 1.2", "u_tv = inf", "u_tv = inf"),
+            ("t_reach = 1.5", "t_reach = nan", "t_reach = NaN"),
+            ("t_reach = 1.5", "", "`t_reach` is missing"),
+            ("sigma_rms = \"undefined\"", "", "`sigma_rms` is missing"),
+            (
+                "final_error = 0.001",
+                "final_error = \"undefined\"",
+                "always defined",
+            ),
+            (
+                "u_sign_changes = 3",
+                "u_sign_changes = -3",
+                "u_sign_changes",
+            ),
+            (
+                "u_sign_changes = 3",
+                "u_sign_changes = 3.5",
+                "u_sign_changes",
+            ),
+            ("t_reach = 1.5", "t_reach = \"soon\"", "t_reach"),
+            ("segment = 0", "segment = 1", "segment"),
+        ] {
+            assert!(full.contains(from), "{from} in {full}");
+            let e = Manifest::parse(&manifest_with(&full.replace(from, to), ""), "m")
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains(needle) && e.contains("a.mcap"),
+                "{from} -> {to}: {e}"
+            );
+        }
+        // A hold has no scores.
+        assert!(Manifest::parse(
+            &manifest_with("segment = 0\np_d = 0.0\nhold = true", ""),
+            "m"
+        )
+        .is_ok());
+        let e = Manifest::parse(
+            &manifest_with("segment = 0\np_d = 0.0\nhold = true\nu_tv = 0.0", ""),
+            "m",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("hold"), "{e}");
+    }
+
+    #[test]
+    fn holds_compare_as_holds() {
+        let m = Manifest::default();
+        let e = Entry::new("x.mcap", String::new());
+        let mut hold = seg(Some(0.01));
+        hold.hold = true;
+        let mut hold_worse = seg(None);
+        hold_worse.hold = true;
+        // Whatever a hold's formulas give, it is not scored.
+        let (fail, d) = compare_scores(&m, &e, "cl", &[hold], &[hold_worse]);
+        assert!(!fail && d.is_empty(), "{d:?}");
+        let (fail, d) = compare_scores(&m, &e, "cl", &[hold], &[seg(Some(0.01))]);
+        assert!(fail && d[0].contains("hold"), "{d:?}");
     }
 }

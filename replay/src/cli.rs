@@ -5,6 +5,9 @@
 //! Exit codes: 0 equal / no regression; 1 a divergence (check, ci) or regression (ci);
 //! 2 an error (bad log, bad controller spec or key, unreadable file), returned as `Err`
 //! and printed once by `main`.
+//!
+//! Files are written before anything is printed, and a closed stdout (`| head`) ends the
+//! printing quietly: the exit code is the command's, the files are whole.
 
 use crate::check;
 use crate::ci::{self, CiOptions};
@@ -150,8 +153,12 @@ pub struct CiArgs {
     #[arg(long, value_name = "FILE")]
     pub markdown: Option<PathBuf>,
     /// Rewrite the manifest's expectations from what the logs give now (says what changed).
+    /// Refused while a log has an error or an open-loop divergence.
     #[arg(long)]
     pub bless: bool,
+    /// With --bless: also write expectations that got worse (printed as regressions).
+    #[arg(long, requires = "bless")]
+    pub accept_regressions: bool,
     /// Candidate controllers: each must not regress against the baseline's expectations.
     #[command(flatten)]
     pub controllers: ControllerArgs,
@@ -164,6 +171,17 @@ pub fn run(cmd: ReplayCmd) -> Result<ExitCode> {
         ReplayCmd::Sim(a) => run_sim(a),
         ReplayCmd::Sweep(a) => run_sweep(a),
         ReplayCmd::Ci(a) => run_ci(a),
+    }
+}
+
+/// Prints `text` on stdout; a closed pipe (the reader went away, as `| head` does) is not
+/// an error: the rest is dropped quietly.
+fn emit(text: &str) -> Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
+        _ => Ok(()),
     }
 }
 
@@ -200,11 +218,10 @@ fn run_check(a: CheckArgs) -> Result<ExitCode> {
             "equal": equal,
             "results": reports.iter().map(check::report_json).collect::<Vec<_>>(),
         });
-        println!("{}", serde_json::to_string_pretty(&v)?);
+        emit(&format!("{}\n", serde_json::to_string_pretty(&v)?))?;
     } else {
-        for r in &reports {
-            print!("{}", check::report_text(r));
-        }
+        let text: String = reports.iter().map(check::report_text).collect();
+        emit(&text)?;
     }
     Ok(if equal {
         ExitCode::SUCCESS
@@ -226,12 +243,12 @@ fn run_sim(a: SimArgs) -> Result<ExitCode> {
     });
     let report = counterfactual::replay_sim(&rec, &built, Some(&out))?;
     if a.json {
-        println!(
-            "{}",
+        emit(&format!(
+            "{}\n",
             serde_json::to_string_pretty(&counterfactual::report_json(&report))?
-        );
+        ))?;
     } else {
-        print!("{}", counterfactual::report_text(&report));
+        emit(&counterfactual::report_text(&report))?;
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -280,9 +297,10 @@ fn run_sweep(a: SweepArgs) -> Result<ExitCode> {
     match &a.out {
         Some(path) => {
             ci::write_atomic(path, text.as_bytes())?;
-            eprintln!("wrote {}", path.display());
+            use std::io::Write;
+            let _ = writeln!(std::io::stderr(), "wrote {}", path.display());
         }
-        None => print!("{text}"),
+        None => emit(&text)?,
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -290,17 +308,20 @@ fn run_sweep(a: SweepArgs) -> Result<ExitCode> {
 fn run_ci(a: CiArgs) -> Result<ExitCode> {
     let opts = CiOptions {
         bless: a.bless,
+        accept_regressions: a.accept_regressions,
         candidates: a.controllers.variants()?,
     };
     let report = ci::run_ci(&a.dir, &opts)?;
-    print!("{}", ci::report_text(&report));
+    // The reports first: a reader that stops early (`| head`) must not cost them.
+    let mut text = ci::report_text(&report);
     if let Some(p) = &a.junit {
         ci::write_atomic(p, ci::report_junit(&report).as_bytes())?;
-        println!("JUnit report: {}", p.display());
+        text.push_str(&format!("JUnit report: {}\n", p.display()));
     }
     if let Some(p) = &a.markdown {
         ci::write_atomic(p, ci::report_markdown(&report).as_bytes())?;
-        println!("markdown report: {}", p.display());
+        text.push_str(&format!("markdown report: {}\n", p.display()));
     }
+    emit(&text)?;
     Ok(ExitCode::from(report.exit_code()))
 }

@@ -181,7 +181,7 @@ pub fn replay_sim(
         log: None,
     }];
     let (base_trace, base_log) = &done[0];
-    let base_cols = Columns::from_trace(base_trace, jobs[0].1.params().h);
+    let base_cols = Columns::from_trace(base_trace, jobs[0].1.params().h).with_engaged(rec.ticks());
     let window = base_cols.reach_ticks();
     rows.push(RunScores {
         run: RunName::Baseline,
@@ -191,7 +191,7 @@ pub fn replay_sim(
         log: base_log.clone(),
     });
     for (v, (trace, log)) in variants.iter().zip(&done[1..]) {
-        let cols = Columns::from_trace(trace, v.controller.params().h);
+        let cols = Columns::from_trace(trace, v.controller.params().h).with_engaged(rec.ticks());
         let run = RunName::Variant {
             label: v.variant.label.clone(),
             overrides: v.variant.overrides_json(),
@@ -228,9 +228,24 @@ fn score_value(s: &SegmentScores, key: &str, v: Option<f64>) -> serde_json::Valu
     }
 }
 
+/// The scores whose value depends on the window they are computed on.
+pub const WINDOW_KEYS: [&str; 3] = ["sigma_rms", "sigma_max", "penetration"];
+
+/// The ratio of a row's score to the baseline's, `None` where the two are not on the same
+/// window (SPEC §7, "Comparing two runs"): a window-dependent score of a row scored on
+/// its own window (the recording, a variant's `own` rows) has no ratio.
+fn ratio_on_same_window(row: &RunScores, key: &str, v: Option<f64>, b: Option<f64>) -> Option<f64> {
+    let same_window = row.run == RunName::Baseline || row.window == Window::Baseline;
+    if !same_window && WINDOW_KEYS.contains(&key) {
+        return None;
+    }
+    ratio(v, b)
+}
+
 /// The report as the `--json` array: one object per run, window and segment, with
-/// `run`, `window`, `segment`, the SPEC §7 keys, the controller identity, ratios to the
-/// baseline (same segment), the log written and the plant fidelity.
+/// `run`, `window`, `segment`, `hold`, the SPEC §7 keys, the controller identity, ratios
+/// to the baseline (same segment; `null` for a window-dependent score not on the
+/// baseline's window, and for holds), the log written and the plant fidelity.
 pub fn report_json(r: &SimReport) -> serde_json::Value {
     let base = r.baseline();
     let fid = serde_json::json!({
@@ -259,6 +274,7 @@ pub fn report_json(r: &SimReport) -> serde_json::Value {
             o.insert("window".into(), row.window.as_str().into());
             o.insert("file".into(), r.file.clone().into());
             o.insert("segment".into(), s.segment.into());
+            o.insert("hold".into(), s.hold.into());
             for (k, v) in s.fields() {
                 o.insert(k.into(), score_value(s, k, v));
             }
@@ -266,21 +282,23 @@ pub fn report_json(r: &SimReport) -> serde_json::Value {
                 "controller".into(),
                 serde_json::Value::from(row.identity.label()),
             );
-            if row.run != RunName::Recorded {
-                if let Some(b) = base.and_then(|b| b.segments.get(s.segment)) {
-                    let mut ratios = serde_json::Map::new();
-                    for ((k, v), (_, bv)) in s.fields().into_iter().zip(b.fields()) {
-                        if k != "p_d" {
-                            ratios.insert(
-                                k.into(),
-                                ratio(v, bv).map_or(serde_json::Value::Null, json_num),
-                            );
-                        }
-                    }
-                    o.insert("ratio_to_baseline".into(), ratios.into());
+            let mut ratios = serde_json::Map::new();
+            let b = base.and_then(|b| b.segments.get(s.segment));
+            for (k, v) in s.fields() {
+                if k != "p_d" {
+                    let bv = b
+                        .and_then(|b| b.fields().into_iter().find(|(bk, _)| *bk == k))
+                        .and_then(|(_, bv)| bv);
+                    let x = if k == "u_sign_changes" {
+                        ratio(v, bv)
+                    } else {
+                        ratio_on_same_window(row, k, v, bv)
+                    };
+                    ratios.insert(k.into(), x.map_or(serde_json::Value::Null, json_num));
                 }
-                o.insert("plant_fidelity".into(), fid.clone());
             }
+            o.insert("ratio_to_baseline".into(), ratios.into());
+            o.insert("plant_fidelity".into(), fid.clone());
             o.insert(
                 "log".into(),
                 row.log
@@ -319,12 +337,25 @@ pub fn report_text(r: &SimReport) -> String {
                     rx(a, b.and_then(f))
                 }
             };
+            if seg.hold {
+                let mut r = vec![
+                    row.name(),
+                    row.identity.label(),
+                    row.window.as_str().to_string(),
+                    seg.segment.to_string(),
+                    "hold".to_string(),
+                ];
+                r.resize(17, String::new());
+                rows.push(r);
+                continue;
+            }
             rows.push(vec![
                 row.name(),
                 row.identity.label(),
                 row.window.as_str().to_string(),
                 seg.segment.to_string(),
                 num(seg.t_reach),
+                num(seg.t_sliding),
                 num(seg.sigma_rms),
                 cmp(seg.sigma_rms, |x| x.sigma_rms),
                 num(seg.sigma_max),
@@ -346,6 +377,7 @@ pub fn report_text(r: &SimReport) -> String {
             "window",
             "seg",
             "t_reach",
+            "t_slide",
             "sigma_rms",
             "x base",
             "sigma_max",

@@ -32,7 +32,7 @@ pub enum ReplayError {
     },
 
     /// The plant could not be built from the log's parameters (or perturbed ones).
-    #[error("{file}: plant parameters: {error}")]
+    #[error("{file}: plant parameters (metadata key `plant`): {error}")]
     Plant {
         /// The log.
         file: String,

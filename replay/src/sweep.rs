@@ -10,16 +10,18 @@
 //! the log's plant and seed exactly.
 //!
 //! Every run is scored on the window of the baseline (the controller that ran) on the
-//! same trial plant. A run's figure is the mean over set-point segments of `sigma_rms`;
-//! a variant's is the mean over its runs. Ranking: fewest runs that miss the sliding band,
-//! then lowest mean `sigma_rms`.
+//! same trial plant. A run's figure is the mean over its scored set-point segments (hold
+//! segments, where the controller was not in charge, are left out) of `sigma_rms`; a
+//! variant's is the mean over its runs. A run *reached* when its own `t_reach` is defined
+//! in every scored segment. Ranking: fewest runs that miss the sliding band (each
+//! variant's own runs), then lowest mean `sigma_rms`.
 
 use crate::closed::{self, PlantSetup};
 use crate::counterfactual::baseline_controller;
 use crate::error::{ReplayError, Result};
 use crate::recording::Recording;
 use crate::variants::{json_num, spec_text, Variant};
-use crate::window::{mean_over_segments, ratio, Columns, WindowScores};
+use crate::window::{mean_over_segments, ratio, reached_every_segment, Columns, WindowScores};
 use controller::{Controller, Identity, Smc};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use plant::rng::Rng;
@@ -110,6 +112,34 @@ pub struct SweepSpec {
     pub monte_carlo: Option<MonteCarlo>,
 }
 
+/// Refuses a grid that names a key twice or repeats a value (duplicate variants).
+pub fn check_grid(grid: &[GridAxis]) -> Result<()> {
+    for (i, a) in grid.iter().enumerate() {
+        if grid[..i].iter().any(|b| b.key == a.key) {
+            return Err(ReplayError::input(
+                format!("--grid {}=…", a.key),
+                format!(
+                    "key `{}` is given twice: give all its values in one --grid",
+                    a.key
+                ),
+            ));
+        }
+        for (j, x) in a.values.iter().enumerate() {
+            if a.values[..j].iter().any(|y| y.to_bits() == x.to_bits()) {
+                return Err(ReplayError::input(
+                    format!("--grid {}=…", a.key),
+                    format!(
+                        "value {} of `{}` is given twice",
+                        crate::variants::short_num(*x),
+                        a.key
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
 /// The variants of the grid, in order (the last axis varies fastest).
 pub fn grid_variants(base: &Variant, grid: &[GridAxis]) -> Vec<Variant> {
     let mut out = vec![base.clone()];
@@ -163,7 +193,7 @@ pub struct VariantResult {
     pub is_baseline: bool,
     /// Runs (trials).
     pub runs: usize,
-    /// Runs in which every segment reached the sliding band.
+    /// Runs in which the variant itself reached the sliding band in every scored segment.
     pub reached: usize,
     /// Mean over reaching runs of the run's mean `sigma_rms` (baseline window) [rad].
     pub sigma_rms_mean: Option<f64>,
@@ -173,6 +203,8 @@ pub struct VariantResult {
     pub sigma_rms_worst: Option<f64>,
     /// Mean `t_reach` over reaching runs [s].
     pub t_reach_mean: Option<f64>,
+    /// Mean `t_sliding` over the runs that slide to the end of every scored segment [s].
+    pub t_sliding_mean: Option<f64>,
     /// Mean `final_error` over all runs [rad].
     pub final_error_mean: Option<f64>,
     /// Mean `overshoot` over all runs [rad].
@@ -219,6 +251,10 @@ fn aggregate(
         .iter()
         .filter_map(|s| mean_over_segments(s, |x| x.t_reach))
         .collect();
+    let t_sliding: Vec<f64> = runs
+        .iter()
+        .filter_map(|s| mean_over_segments(s, |x| x.t_sliding))
+        .collect();
     let all = |f: fn(&SegmentScores) -> f64| -> Vec<f64> {
         runs.iter()
             .filter_map(|s| mean_over_segments(s, |x| Some(f(x))))
@@ -229,11 +265,12 @@ fn aggregate(
         identity,
         is_baseline,
         runs: runs.len(),
-        reached: ok.len(),
+        reached: runs.iter().filter(|s| reached_every_segment(s)).count(),
         sigma_rms_mean: m,
         sigma_rms_std: std,
         sigma_rms_worst: ok.iter().copied().reduce(f64::max),
         t_reach_mean: mean(&t_reach),
+        t_sliding_mean: mean(&t_sliding),
         final_error_mean: mean(&all(|x| x.final_error)),
         overshoot_mean: mean(&all(|x| x.overshoot)),
         u_tv_mean: mean(&all(|x| x.u_tv)),
@@ -256,9 +293,11 @@ fn progress(len: u64, show: bool) -> ProgressBar {
 /// Runs the sweep. `show_progress` draws a progress bar on stderr (only when it is a
 /// terminal).
 pub fn run_sweep(rec: &Recording, spec: &SweepSpec, show_progress: bool) -> Result<SweepReport> {
+    check_grid(&spec.grid)?;
     let base_ctl = baseline_controller(rec)?;
     let base_params = rec.base_params;
-    let base_variant = spec.base.clone().unwrap_or_else(|| Variant {
+    // The controller that ran: the baseline every run is windowed and compared on.
+    let ran = Variant {
         label: format!(
             "{}@{}",
             base_ctl.identity().name,
@@ -270,7 +309,8 @@ pub fn run_sweep(rec: &Recording, spec: &SweepSpec, show_progress: bool) -> Resu
             version: base_ctl.identity().version,
             overrides: Vec::new(),
         },
-    });
+    };
+    let base_variant = spec.base.clone().unwrap_or_else(|| ran.clone());
     let variants = grid_variants(&base_variant, &spec.grid);
     let mut built: Vec<(Variant, Smc)> = Vec::with_capacity(variants.len());
     for v in variants {
@@ -293,7 +333,7 @@ pub fn run_sweep(rec: &Recording, spec: &SweepSpec, show_progress: bool) -> Resu
         .map(|setup| {
             let mut c = base_ctl.clone();
             let trace = closed::counterfactual(rec, setup, &mut c)?;
-            let cols = Columns::from_trace(&trace, c.params().h);
+            let cols = Columns::from_trace(&trace, c.params().h).with_engaged(rec.ticks());
             bar.inc(1);
             Ok((cols.reach_ticks(), cols.score_own()))
         })
@@ -316,7 +356,7 @@ pub fn run_sweep(rec: &Recording, spec: &SweepSpec, show_progress: bool) -> Resu
         .map(|&(v, t)| {
             let mut c = built[v].1.clone();
             let trace = closed::counterfactual(rec, &plants[t], &mut c)?;
-            let cols = Columns::from_trace(&trace, c.params().h);
+            let cols = Columns::from_trace(&trace, c.params().h).with_engaged(rec.ticks());
             bar.inc(1);
             Ok(cols.score_in_window(&windows[t]))
         })
@@ -328,12 +368,7 @@ pub fn run_sweep(rec: &Recording, spec: &SweepSpec, show_progress: bool) -> Resu
     }
 
     let mut out = Vec::with_capacity(built.len() + 1);
-    let base_result = aggregate(
-        base_variant.clone(),
-        base_ctl.identity().clone(),
-        true,
-        &base_scores,
-    );
+    let base_result = aggregate(ran, base_ctl.identity().clone(), true, &base_scores);
     let base_mean = base_result.sigma_rms_mean;
     let mut base_listed = false;
     for (i, (v, c)) in built.iter().enumerate() {
@@ -413,6 +448,7 @@ pub fn report_text(r: &SweepReport) -> String {
                 num(v.sigma_rms_std),
                 num(v.sigma_rms_worst),
                 num(v.t_reach_mean),
+                num(v.t_sliding_mean),
                 num(v.final_error_mean),
                 num(v.overshoot_mean),
                 num(v.u_tv_mean),
@@ -430,6 +466,7 @@ pub fn report_text(r: &SweepReport) -> String {
             "std",
             "worst",
             "t_reach",
+            "t_slide",
             "final_err",
             "overshoot",
             "u_tv",
@@ -465,6 +502,7 @@ pub fn report_json(r: &SweepReport) -> serde_json::Value {
                     "sigma_rms_worst": o(v.sigma_rms_worst),
                     "ratio_to_baseline": o(v.ratio_to_baseline),
                     "t_reach_mean": o(v.t_reach_mean),
+                    "t_sliding_mean": o(v.t_sliding_mean),
                     "final_error_mean": o(v.final_error_mean),
                     "overshoot_mean": o(v.overshoot_mean),
                     "u_tv_mean": o(v.u_tv_mean),
@@ -485,7 +523,7 @@ fn csv_field(s: &str) -> String {
 
 /// The result table as CSV: one row per variant, best first, one column per grid key.
 pub fn report_csv(r: &SweepReport) -> String {
-    let o = |x: Option<f64>| x.map_or(String::new(), |v| format!("{v}"));
+    let o = |x: Option<f64>| x.map_or(String::new(), crate::variants::short_num);
     let mut head = vec![
         "rank".to_string(),
         "variant".into(),
@@ -504,6 +542,7 @@ pub fn report_csv(r: &SweepReport) -> String {
             "sigma_rms_worst",
             "ratio_to_baseline",
             "t_reach_mean",
+            "t_sliding_mean",
             "final_error_mean",
             "overshoot_mean",
             "u_tv_mean",
@@ -536,6 +575,7 @@ pub fn report_csv(r: &SweepReport) -> String {
             o(v.sigma_rms_worst),
             o(v.ratio_to_baseline),
             o(v.t_reach_mean),
+            o(v.t_sliding_mean),
             o(v.final_error_mean),
             o(v.overshoot_mean),
             o(v.u_tv_mean),
@@ -574,6 +614,30 @@ mod tests {
         assert_eq!(vs.len(), 6);
         assert_eq!(vs[1].label, "smc@1,td_hat=0.2,h=2");
         assert_eq!(grid_variants(&base, &[]).len(), 1);
+    }
+
+    #[test]
+    fn repeated_grid_keys_and_values_are_refused() {
+        let a = parse_grid("td_hat=0.2,0.3").unwrap();
+        let b = parse_grid("td_hat=0.4").unwrap();
+        let e = check_grid(&[a.clone(), b]).unwrap_err().to_string();
+        assert!(e.contains("td_hat") && e.contains("twice"), "{e}");
+        let e = check_grid(&[parse_grid("h=1,1.0").unwrap()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("twice"), "{e}");
+        assert!(check_grid(&[a, parse_grid("h=1,2").unwrap()]).is_ok());
+    }
+
+    #[test]
+    fn labels_print_short_numbers() {
+        let base = Variant::parse("smc@1").unwrap();
+        let v = base
+            .with_override("v_max", 1e300)
+            .with_override("h", 0.1 + 0.2);
+        assert_eq!(v.label, "smc@1,v_max=1e300,h=0.30000000000000004");
+        assert_eq!(base.with_override("h", 2.0).label, "smc@1,h=2");
+        assert_eq!(base.with_override("h", 1e-7).label, "smc@1,h=1e-7");
     }
 
     #[test]

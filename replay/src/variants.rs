@@ -78,13 +78,23 @@ impl Variant {
     }
 }
 
-/// `NAME@VERSION,K=V,…` of a spec.
+/// `NAME@VERSION,K=V,…` of a spec, values in their shortest round-trip form.
 pub fn spec_text(spec: &ControllerSpec) -> String {
     let mut s = format!("{}@{}", spec.name, spec.version);
     for (k, v) in &spec.overrides {
-        s.push_str(&format!(",{k}={v}"));
+        s.push_str(&format!(",{k}={}", short_num(*v)));
     }
     s
+}
+
+/// A number in its shortest form that parses back to the same `f64` (`0.4`, `2`, `1e300`,
+/// `1e-7`), never hundreds of digits.
+pub fn short_num(x: f64) -> String {
+    let s = format!("{x:?}");
+    match s.strip_suffix(".0") {
+        Some(whole) => whole.to_string(),
+        None => s,
+    }
 }
 
 /// A JSON number, or `null` when not finite (JSON has no NaN).

@@ -79,20 +79,26 @@ pub fn ratio(a: Option<f64>, b: Option<f64>) -> Option<f64> {
     }
 }
 
-/// Mean over segments of a score (`None` if any segment lacks it): the single figure
-/// sweeps rank by.
+/// Mean over the scored segments (holds left out) of a score (`None` if any of them
+/// lacks it, or none is scored): the single figure sweeps rank by.
 pub fn mean_over_segments(
     segs: &[SegmentScores],
     f: impl Fn(&SegmentScores) -> Option<f64>,
 ) -> Option<f64> {
-    if segs.is_empty() {
-        return None;
-    }
     let mut s = 0.0;
-    for x in segs {
+    let mut n = 0usize;
+    for x in segs.iter().filter(|x| !x.hold) {
         s += f(x)?;
+        n += 1;
     }
-    Some(s / segs.len() as f64)
+    (n > 0).then(|| s / n as f64)
+}
+
+/// Whether the run reached the sliding band (on its own: its `t_reach`) in every scored
+/// segment (holds left out); a run of holds only has reached nothing.
+pub fn reached_every_segment(segs: &[SegmentScores]) -> bool {
+    let mut scored = segs.iter().filter(|x| !x.hold).peekable();
+    scored.peek().is_some() && scored.all(|x| x.t_reach.is_some())
 }
 
 #[cfg(test)]
@@ -111,6 +117,7 @@ mod tests {
             u: vec![0.0; n],
             p_hat: p.clone(),
             p,
+            engaged: Vec::new(),
             horizon: 0,
             h: 0.0,
         }
@@ -131,6 +138,24 @@ mod tests {
         let none = c.score_in_window(&[None, Some(6)]);
         assert_eq!(none[0].sigma_rms, None);
         assert_eq!(none[1], own[1]);
+    }
+
+    #[test]
+    fn holds_are_left_out_of_means() {
+        let mut c = cols();
+        let all = c.score_own();
+        c.engaged = vec![false, false, false, false, true, true, true, true];
+        let s = c.score_own();
+        assert!(s[0].hold && !s[1].hold);
+        assert_eq!(
+            mean_over_segments(&s, |x| x.sigma_rms),
+            all[1].sigma_rms,
+            "the hold's figures do not dilute the mean"
+        );
+        assert!(reached_every_segment(&s));
+        c.engaged = vec![false; 8];
+        assert!(!reached_every_segment(&c.score_own()));
+        assert_eq!(mean_over_segments(&c.score_own(), |x| x.sigma_rms), None);
     }
 
     #[test]

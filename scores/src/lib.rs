@@ -114,7 +114,10 @@ pub fn score(s: &Series) -> Result<Vec<SegmentScores>, ScoreError> {
 /// Scores every set-point segment of a run; `engaged[k]` says whether the controller was
 /// in charge at tick `k` (engaged and not overridden; `None`: on every tick). A segment
 /// with no engaged tick is a hold.
-pub fn score_engaged(s: &Series, engaged: Option<&[bool]>) -> Result<Vec<SegmentScores>, ScoreError> {
+pub fn score_engaged(
+    s: &Series,
+    engaged: Option<&[bool]>,
+) -> Result<Vec<SegmentScores>, ScoreError> {
     let n = s.t.len();
     if let Some(e) = engaged {
         if e.len() != n {
@@ -175,7 +178,9 @@ fn score_segment(s: &Series, segment: usize, a: usize, b: usize) -> SegmentScore
         }
     }
     let reached = reach.map(|r| b - r + 1).unwrap_or(0);
-    let last_outside = (a..=b).rev().find(|&k| !(sigma(k).abs() <= REACH_BAND));
+    // NaN is outside the band.
+    let inside = |k: usize| sigma(k).abs() <= REACH_BAND;
+    let last_outside = (a..=b).rev().find(|&k| !inside(k));
     let t_sliding = match last_outside {
         None => Some(0.0),
         Some(k) if k < b => Some(s.t[k + 1] - t0),
@@ -382,7 +387,10 @@ mod tests {
         };
         let sc = score_engaged(&s, Some(&[false, false, true, true])).unwrap();
         assert!(sc[0].hold && !sc[1].hold);
-        assert!(sc[0].fields().iter().all(|(k, v)| *k == "p_d" || v.is_none()));
+        assert!(sc[0]
+            .fields()
+            .iter()
+            .all(|(k, v)| *k == "p_d" || v.is_none()));
         assert_eq!(sc[0].table_row()[2], "hold");
         assert_eq!(sc[1].fields(), score(&s).unwrap()[1].fields());
         assert!(score_engaged(&s, Some(&[true])).is_err());
