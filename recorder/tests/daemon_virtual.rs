@@ -316,6 +316,12 @@ fn a_gyro_dropout_is_integrated_and_its_error_bound_logged() {
     println!("recorder {p_rec:.5} machine {p_true:.5} error {err:.5} bound {bound:.5}");
     assert!(machine.state().w_c.abs() < 1e-2, "{:?}", machine.state());
     assert!(err <= bound, "error {err} beyond the logged bound {bound}");
-    // Not a trivially loose bound: the machine moved much more than it.
-    assert!(bound < 0.5 * p_true.abs(), "bound {bound} vs travel {p_true}");
+    // The bound is the SPEC's gap × max |v|, with max |v| the fastest sample so far.
+    let v_max = log
+        .ticks()
+        .iter()
+        .map(|(_, t)| t.v.abs())
+        .filter(|v| v.is_finite())
+        .fold(0.0, f64::max);
+    assert!((bound - 0.51 * v_max).abs() < 1e-3, "bound {bound}, v_max {v_max}");
 }
