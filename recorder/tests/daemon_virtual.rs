@@ -60,27 +60,52 @@ fn injected_faults_zero_the_command_on_the_same_tick_and_are_logged() {
     use controller::faults as f;
     // (injection, fault bit, tick that must see it, whether the simulated operator's own
     // switching re-engages afterwards). Gyro frames come every 10 ms and are seen 2 ms
-    // later by the tick; operator frames every 20 ms.
+    // later by the tick; operator frames every 20 ms. The last column is the heartbeat's
+    // fault code.
     let cases = [
-        ("bad-crc@3.0", f::BAD_CRC, 300, false),
-        ("nan@3.0", f::NON_FINITE_INPUT, 300, false),
-        ("counter-jump@3.0", f::COUNTER_JUMP, 300, false),
-        ("sensor-status@3.0", f::SENSOR_STATUS, 300, false),
-        ("gyro-range@3.0", f::OUT_OF_RANGE, 300, false),
+        ("bad-crc@3.0", f::BAD_CRC, 300, false, 3),
+        ("nan@3.0", f::NON_FINITE_INPUT, 300, false, 4),
+        ("counter-jump@3.0", f::COUNTER_JUMP, 300, false, 2),
+        ("sensor-status@3.0", f::SENSOR_STATUS, 300, false, 5),
+        ("gyro-range@3.0", f::OUT_OF_RANGE, 300, false, 4),
         // Last gyro sample at 2.99 s (tick 299); older than 2 periods at tick 301.
-        ("gyro-dropout@3.0:0.1", f::STALE_SENSOR, 301, false),
-        ("gyro-freeze@3.0:0.1", f::STALE_SENSOR, 301, false),
-        ("operator-crc@3.0", f::OPERATOR_FRAME, 300, false),
-        ("operator-counter-jump@3.0", f::OPERATOR_FRAME, 300, false),
+        ("gyro-dropout@3.0:0.1", f::STALE_SENSOR, 301, false, 1),
+        ("gyro-freeze@3.0:0.1", f::STALE_SENSOR, 301, false, 1),
+        ("operator-crc@3.0", f::OPERATOR_FRAME, 300, false, 8),
+        (
+            "operator-counter-jump@3.0",
+            f::OPERATOR_FRAME,
+            300,
+            false,
+            8,
+        ),
         // Last operator frame at 2.98 s; older than 5 periods at tick 303 (3.032 s).
-        ("operator-dropout@3.0:0.2", f::OPERATOR_STALE, 303, false),
+        (
+            "operator-dropout@3.0:0.2",
+            f::OPERATOR_STALE,
+            303,
+            false,
+            12,
+        ),
         // Enable 0 then 1 with the dead-man held: an engaging edge at 3.5 s.
-        ("operator-release@3.0:0.5", f::OPERATOR_RELEASE, 300, true),
-        ("enable-off@3.0:0.5", f::OPERATOR_RELEASE, 300, true),
+        (
+            "operator-release@3.0:0.5",
+            f::OPERATOR_RELEASE,
+            300,
+            true,
+            6,
+        ),
+        ("enable-off@3.0:0.5", f::OPERATOR_RELEASE, 300, true, 6),
         // The dead-man pressed again while Enable stays 1: no edge, stays disarmed.
-        ("deadman-release@3.0:0.5", f::OPERATOR_RELEASE, 300, false),
+        (
+            "deadman-release@3.0:0.5",
+            f::OPERATOR_RELEASE,
+            300,
+            false,
+            7,
+        ),
     ];
-    for (inj, bit, tick, reengages) in cases {
+    for (inj, bit, tick, reengages, code) in cases {
         let (log, _dir) = record_with(inj, 5.0);
         let ticks: Vec<&schema::pb::Tick> = log.ticks().iter().map(|(_, t)| t).collect();
         let at = ticks[tick];
@@ -141,8 +166,10 @@ fn injected_faults_zero_the_command_on_the_same_tick_and_are_logged() {
                     .unwrap()
             })
             .unwrap();
-        assert!(hb.state == 3 || hb.state == 1, "{inj}: heartbeat {hb:?}");
-        assert_ne!(hb.fault, 0, "{inj}: heartbeat {hb:?}");
+        // On the fault's own tick: disarmed with a latched fault, and the fault's own code
+        // (the DBC's FaultCode table).
+        assert_eq!((hb.state, hb.fault), (3, code), "{inj}: heartbeat {hb:?}");
+        assert_eq!(hb.tick, tick as u64, "{inj}: heartbeat {hb:?}");
         let engages = log
             .operator_events()
             .iter()
@@ -323,5 +350,26 @@ fn a_gyro_dropout_is_integrated_and_its_error_bound_logged() {
         .map(|(_, t)| t.v.abs())
         .filter(|v| v.is_finite())
         .fold(0.0, f64::max);
-    assert!((bound - 0.51 * v_max).abs() < 1e-3, "bound {bound}, v_max {v_max}");
+    assert!(
+        (bound - 0.51 * v_max).abs() < 1e-3,
+        "bound {bound}, v_max {v_max}"
+    );
+}
+
+#[test]
+fn a_switch_held_from_power_up_never_engages() {
+    // SPEC §8.1: the recorder never engages on the first frames it sees; a switch already
+    // held at start (or stuck) must not move the machine. The simulated operator holds
+    // Enable and the dead-man from its first frame.
+    let mut trial = LoadedTrial::example().unwrap();
+    trial.config.sim.enable_at = 0.0;
+    let dir = tempfile::tempdir().unwrap();
+    let (s, machine) = record_virtual(&trial, &opts(dir.path(), 3.0)).unwrap();
+    let log = schema::Log::open(&s.writer.files[0]).unwrap();
+    assert!(log.ticks().iter().all(|(_, t)| t.u == 0.0 && !t.enabled));
+    assert_eq!(machine.state().x_c, 0.0, "the machine never moved");
+    assert!(log
+        .operator_events()
+        .iter()
+        .all(|(_, e)| e.what != "engage"));
 }
