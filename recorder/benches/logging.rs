@@ -122,7 +122,7 @@ fn loaded_loop(rate: u64, seconds: f64) -> (f64, f64, f64, f64, u64, u64) {
     let cpu0 = cpu_seconds();
     let t0 = Instant::now();
     let never = AtomicBool::new(false);
-    let s = record(&trial, &mut link, &opts, &never, counters, |_, _| {}).expect("record");
+    let s = record(&trial, &mut link, &opts, &never, counters).expect("record");
     let cpu = (cpu_seconds() - cpu0) / t0.elapsed().as_secs_f64();
     stop.store(true, Ordering::Relaxed);
     let _ = mt.join();
