@@ -45,6 +45,9 @@ use crate::error::{AnalysisError, Result};
 use crate::load::LoadedRun;
 use serde::Serialize;
 
+/// Most candidate delays one search fits.
+pub const MAX_GRID: usize = 100_000;
+
 /// Settings of the deadtime search.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DeadtimeOptions {
@@ -288,10 +291,19 @@ pub fn estimate_deadtime(
     if !(opts.step > 0.0 && tau_max > tau_min) {
         return Err(format!("empty delay range [{tau_min}, {tau_max}] s"));
     }
-    let need = ((tau_max / period).ceil() as usize) * 3 + 50;
-    if n < need {
+    // In floating point: a huge `tau_max` must not wrap into a small requirement.
+    let need = (tau_max / period).ceil() * 3.0 + 50.0;
+    if !(need <= n as f64) {
         return Err(format!(
             "{n} ticks are too few to search delays up to {tau_max} s (need at least {need})"
+        ));
+    }
+    // The grid is bounded by the log's length (checked above); a tiny step is not.
+    let grid = ((tau_max - tau_min) / opts.step).round();
+    if !(grid <= MAX_GRID as f64) {
+        return Err(format!(
+            "searching [{tau_min}, {tau_max}] s in steps of {} s takes {grid} fits (at most {MAX_GRID})",
+            opts.step
         ));
     }
     let u_span = u.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b))
@@ -315,7 +327,7 @@ pub fn estimate_deadtime(
     let sdu = rms(&mut u.windows(2).map(|w| w[1] - w[0]));
     let scale = [sv, sdv, su, sdu, 1.0];
 
-    let steps = ((tau_max - tau_min) / opts.step).round() as usize;
+    let steps = grid as usize;
     let mut taus = Vec::with_capacity(steps + 1);
     let mut fits = Vec::with_capacity(steps + 1);
     let mut ub = Vec::with_capacity(n);
@@ -557,6 +569,20 @@ mod tests {
         assert!(
             estimate_deadtime(&t[..10], &z[..10], &z[..10], &DeadtimeOptions::default()).is_err()
         );
+    }
+
+    #[test]
+    fn huge_or_fine_searches_are_refused_not_hung() {
+        let (t, u, v) = synthetic(0.2);
+        for (tau_max, step) in [(1e300, 1e-3), (f64::MAX, 1e-3), (0.5, 1e-12)] {
+            let opts = DeadtimeOptions {
+                tau_max,
+                step,
+                ..DeadtimeOptions::default()
+            };
+            let e = estimate_deadtime(&t, &u, &v, &opts).expect_err("refused");
+            assert!(e.contains("too few") || e.contains("fits"), "{e}");
+        }
     }
 
     #[test]

@@ -924,12 +924,17 @@ pub fn operator_events(log: &schema::Log) -> Result<RecordBatch> {
 }
 
 /// Unit and description of each SPEC §7 score, by key of [`scores::SegmentScores::fields`].
-const SCORE_UNITS: [(&str, &str, &str); 11] = [
+const SCORE_UNITS: [(&str, &str, &str); scores::SegmentScores::FIELDS] = [
     ("p_d", "rad", "set-point of the segment"),
     (
         "t_reach",
         "s",
         "time to the first tick with |sigma| <= 0.01 rad; null if never",
+    ),
+    (
+        "t_sliding",
+        "s",
+        "time after which |sigma| <= 0.01 rad holds to the segment's end; null if never",
     ),
     (
         "sigma_rms",
@@ -967,9 +972,16 @@ const SCORE_UNITS: [(&str, &str, &str); 11] = [
 ];
 
 fn score_fields() -> Vec<Field> {
-    SCORE_UNITS
-        .iter()
-        .map(|(k, u, d)| {
+    let mut md = HashMap::new();
+    md.insert(
+        "description".to_string(),
+        "the controller was not in charge (not engaged, or overridden, on every tick): a \
+         hold, its scores are null"
+            .to_string(),
+    );
+    let hold = Field::new("hold", Boolean, true).with_metadata(md);
+    std::iter::once(hold)
+        .chain(SCORE_UNITS.iter().map(|(k, u, d)| {
             let dt = if *k == "u_sign_changes" {
                 Int64
             } else {
@@ -979,29 +991,43 @@ fn score_fields() -> Vec<Field> {
             md.insert("unit".to_string(), u.to_string());
             md.insert("description".to_string(), d.to_string());
             Field::new(*k, dt, true).with_metadata(md)
-        })
+        }))
         .collect()
 }
 
 fn score_columns(rows: &[Option<&scores::SegmentScores>]) -> Vec<ArrayRef> {
-    SCORE_UNITS
+    debug_assert!(SCORE_UNITS
         .iter()
-        .enumerate()
-        .map(|(i, (k, _, _))| -> ArrayRef {
-            if *k == "u_sign_changes" {
-                opt_i64s(
-                    rows.iter()
-                        .map(|s| s.map(|s| i64::try_from(s.u_sign_changes).unwrap_or(i64::MAX)))
-                        .collect(),
-                )
-            } else {
-                opt_f64s(
-                    rows.iter()
-                        .map(|s| s.and_then(|s| s.fields()[i].1))
-                        .collect(),
-                )
-            }
-        })
+        .zip(scores::SegmentScores::keys())
+        .all(|((a, _, _), b)| *a == b));
+    let hold: ArrayRef = Arc::new(BooleanArray::from(
+        rows.iter().map(|s| s.map(|s| s.hold)).collect::<Vec<_>>(),
+    ));
+    std::iter::once(hold)
+        .chain(
+            SCORE_UNITS
+                .iter()
+                .enumerate()
+                .map(|(i, (k, _, _))| -> ArrayRef {
+                    if *k == "u_sign_changes" {
+                        opt_i64s(
+                            rows.iter()
+                                .map(|s| {
+                                    s.filter(|s| !s.hold).map(|s| {
+                                        i64::try_from(s.u_sign_changes).unwrap_or(i64::MAX)
+                                    })
+                                })
+                                .collect(),
+                        )
+                    } else {
+                        opt_f64s(
+                            rows.iter()
+                                .map(|s| s.and_then(|s| s.fields()[i].1))
+                                .collect(),
+                        )
+                    }
+                }),
+        )
         .collect()
 }
 
@@ -1114,15 +1140,17 @@ impl RunSummary {
     }
 }
 
-/// The segment that stands for a run in the `runs` table: its longest set-point segment
-/// (the first of equally long ones). A recorded trial often starts with a tick or two at
-/// the old set-point before the operator's arrives; the segment that matters is the long one.
+/// The segment that stands for a run in the `runs` table: its longest scored set-point
+/// segment (the first of equally long ones; a hold, where the controller was not in
+/// charge, only when there is nothing else). A recorded trial starts with a hold at the
+/// old set-point before the operator engages; the segment that matters is the long one.
 pub fn primary_segment(run: &LoadedRun) -> Option<&scores::SegmentScores> {
     let r = run.run.as_ref()?;
     let segs = scores::segments(&r.p_d);
-    let mut best: Option<(usize, usize)> = None;
+    let mut best: Option<(usize, (bool, usize))> = None;
     for (i, (a, b)) in segs.iter().enumerate() {
-        let len = b - a + 1;
+        let scored = run.scores.get(i).is_some_and(|s| !s.hold);
+        let len = (scored, b - a + 1);
         if best.is_none_or(|(_, l)| len > l) {
             best = Some((i, len));
         }
