@@ -42,7 +42,9 @@ fn stop_with(signal: libc::c_int, extra: &[&str]) {
         .map(|e| e.unwrap().path())
         .collect();
     assert!(
-        files.iter().all(|f| f.extension().is_some_and(|e| e == "mcap")),
+        files
+            .iter()
+            .all(|f| f.extension().is_some_and(|e| e == "mcap")),
         "no partial file left: {files:?}"
     );
     assert!(!files.is_empty());
