@@ -23,20 +23,20 @@ pub struct SimArgs {
     /// Inertia setting of the controller: A, B or C.
     #[arg(long, value_parser = Setting::parse)]
     setting: Option<Setting>,
-    /// Predictor look-ahead Td_hat [s] (0 disables the predictor).
-    #[arg(long = "td-hat")]
+    /// Predictor look-ahead Td_hat [s] (0 disables the predictor), 0 to 10.
+    #[arg(long = "td-hat", value_parser = td_hat_arg)]
     td_hat: Option<f64>,
-    /// Switching-surface time constant H [s].
-    #[arg(long)]
+    /// Switching-surface time constant H [s], > 0 and at most 1000.
+    #[arg(long, value_parser = h_arg)]
     h: Option<f64>,
-    /// Set-point [degrees].
-    #[arg(long = "pd-deg")]
+    /// Set-point [degrees], at most 5729 either way.
+    #[arg(long = "pd-deg", value_parser = recorder::trial::arg::set_point_deg)]
     pd_deg: Option<f64>,
-    /// Duration [s].
-    #[arg(long)]
+    /// Duration [s], > 0 and at most 1 000 000 periods (the trace is kept in memory).
+    #[arg(long, value_parser = duration_arg)]
     duration: Option<f64>,
-    /// The plant's true valve deadtime T_d [s].
-    #[arg(long = "plant-td")]
+    /// The plant's true valve deadtime T_d [s], 0 to 10.
+    #[arg(long = "plant-td", value_parser = recorder::trial::arg::deadtime)]
     plant_td: Option<f64>,
     /// Seed of the sensor noise (and of the robustness study's draws).
     #[arg(long)]
@@ -50,12 +50,60 @@ pub struct SimArgs {
     /// Run a study instead of one trial: `settings` (Figs. 8/9) or `robustness` (Fig. 10).
     #[arg(long)]
     study: Option<String>,
-    /// Trials per pose of the robustness study.
-    #[arg(long, default_value_t = 100)]
+    /// Trials per pose of the robustness study, 1 to 10000.
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..=MAX_TRIALS))]
     trials: u64,
     /// Output: a .mcap file for one trial, a directory for a study.
     #[arg(long)]
     out: PathBuf,
+}
+
+/// Most trials per pose of the robustness study (`--trials`).
+const MAX_TRIALS: u64 = 10_000;
+
+/// Parses a finite number for the scenario field `key` (named in the error, as the
+/// scenario file spells it).
+fn finite(s: &str, key: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() => Ok(v),
+        _ => Err(format!("`{key}` must be a finite number")),
+    }
+}
+
+/// `--td-hat`: 0 to 10 s (the controller also bounds it to 10000 periods).
+fn td_hat_arg(s: &str) -> Result<f64, String> {
+    let v = finite(s, "td_hat")?;
+    if (0.0..=10.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err("`td_hat` must be between 0 and 10 s".into())
+    }
+}
+
+/// `--h`: > 0 and at most 1000 s.
+fn h_arg(s: &str) -> Result<f64, String> {
+    let v = finite(s, "h")?;
+    if v > 0.0 && v <= 1000.0 {
+        Ok(v)
+    } else {
+        Err("`h` must be > 0 and at most 1000 s".into())
+    }
+}
+
+/// `--duration`: > 0 and at most 30 days; the scenario then bounds it to
+/// [`plant::limits::MAX_TICKS`] periods.
+fn duration_arg(s: &str) -> Result<f64, String> {
+    let v = finite(s, "duration")?;
+    if v > 0.0 && v <= plant::limits::TIME_MAX {
+        Ok(v)
+    } else {
+        Err(format!(
+            "`duration` must be a time > 0 and at most {} s (30 days), and at most {} \
+             periods (the trace is kept in memory)",
+            plant::limits::TIME_MAX,
+            plant::limits::MAX_TICKS
+        ))
+    }
 }
 
 /// Arguments of `excavlog score`.

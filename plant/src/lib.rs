@@ -6,6 +6,7 @@
 //! * [`run`]: closed-loop and open-loop runs producing a [`Trace`];
 //! * [`study`]: the paper's settings grid and robustness study.
 
+pub mod limits;
 pub mod rng;
 pub mod run;
 mod scenario;

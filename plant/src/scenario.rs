@@ -2,6 +2,7 @@
 //! seed and plant options, loadable from TOML; and their resolution into the parameter
 //! sets of the plant and the controller.
 
+use crate::limits;
 use crate::swing::{PlantParams, J_CAB, J_UP_EXTENDED, J_UP_FLEXED};
 use controller::{registry, ControllerSpec, Smc, SmcParams};
 use hydraulics::{positive, ActuatorParams, ParamError};
@@ -230,20 +231,37 @@ impl Scenario {
         )?)
     }
 
-    /// Checks the whole scenario, naming the field and value that is wrong.
+    /// Checks the whole scenario, naming the field and value that is wrong. The ranges
+    /// (see [`crate::limits`]): `period` 1 ms to 1 s (also the built controller's, after
+    /// the spec's overrides); `duration` > 0 and at most [`limits::MAX_TICKS`] periods;
+    /// 1 to [`limits::MAX_SETPOINTS`] set-point steps, each `t` in 0..=30 days and
+    /// increasing, `|p_d|` at most 100 rad; `m_c`, `m_p` finite and > 0; the plant's
+    /// `step` 1 µs to 1 ms and at most the period, `td` 0 to 10 s, and its realism
+    /// options bounded (see [`crate::Realism::validate`]).
     pub fn validate(&self) -> Result<(), ScenarioError> {
         positive("duration", self.duration)?;
-        positive("period", self.period)?;
+        limits::within(
+            "period",
+            self.period,
+            limits::PERIOD_MIN,
+            limits::PERIOD_MAX,
+            "must be between 0.001 and 1 s",
+        )?;
         if let Some(m) = self.m_c {
             positive("m_c", m)?;
         }
         if let Some(m) = self.m_p {
             positive("m_p", m)?;
         }
-        if self.duration / self.period > 1e8 {
+        let ticks = self.duration / self.period;
+        if ticks.round() > limits::MAX_TICKS as f64 {
             return Err(ScenarioError::Invalid(format!(
-                "duration {} s is more than 1e8 periods",
-                self.duration
+                "`duration` = {} s: must be at most {} periods ({} s at period {} s): \
+                 a simulated run keeps every tick in memory",
+                self.duration,
+                limits::MAX_TICKS,
+                limits::MAX_TICKS as f64 * self.period,
+                self.period
             )));
         }
         if self.setpoints.is_empty() {
@@ -251,12 +269,25 @@ impl Scenario {
                 "`setpoints` is empty: give at least one {t, p_d}".into(),
             ));
         }
+        if self.setpoints.len() > limits::MAX_SETPOINTS {
+            return Err(ScenarioError::Invalid(format!(
+                "`setpoints` has {} steps: must be at most {}",
+                self.setpoints.len(),
+                limits::MAX_SETPOINTS
+            )));
+        }
         let mut last = f64::NEG_INFINITY;
         for (i, s) in self.setpoints.iter().enumerate() {
-            if !s.t.is_finite() || !s.p_d.is_finite() || s.t < 0.0 {
+            let t_ok = s.t.is_finite() && (0.0..=limits::TIME_MAX).contains(&s.t);
+            let p_ok = s.p_d.is_finite() && s.p_d.abs() <= limits::P_D_MAX;
+            if !(t_ok && p_ok) {
                 return Err(ScenarioError::Invalid(format!(
-                    "setpoints[{i}] = {{t = {}, p_d = {}}}: t must be finite and >= 0, p_d finite",
-                    s.t, s.p_d
+                    "setpoints[{i}] = {{t = {}, p_d = {}}}: t must be between 0 and {} s \
+                     (30 days), |p_d| at most {} rad",
+                    s.t,
+                    s.p_d,
+                    limits::TIME_MAX,
+                    limits::P_D_MAX
                 )));
             }
             if s.t <= last {
@@ -267,8 +298,49 @@ impl Scenario {
             }
             last = s.t;
         }
-        self.plant_params().validate()?;
-        self.build_controller()?;
+        let plant = self.plant_params();
+        limits::within(
+            "step",
+            plant.step,
+            limits::STEP_MIN,
+            limits::STEP_MAX,
+            "must be between 1e-6 and 1e-3 s",
+        )?;
+        if plant.step > self.period {
+            return Err(ScenarioError::Invalid(format!(
+                "[plant] `step` = {} s: must not exceed the period {} s",
+                plant.step, self.period
+            )));
+        }
+        limits::within(
+            "td",
+            plant.td,
+            0.0,
+            limits::TD_MAX,
+            "must be between 0 and 10 s",
+        )?;
+        plant.validate()?;
+        for (k, v) in &self.controller_spec()?.overrides {
+            if k == "t" && !(v.is_finite() && (limits::PERIOD_MIN..=limits::PERIOD_MAX).contains(v))
+            {
+                return Err(ScenarioError::Invalid(format!(
+                    "controller `{}`: override t = {v}: must be between {} and {} s",
+                    self.controller,
+                    limits::PERIOD_MIN,
+                    limits::PERIOD_MAX
+                )));
+            }
+        }
+        let ctl = self.build_controller()?;
+        let t = controller::Controller::period(&ctl);
+        if !(limits::PERIOD_MIN..=limits::PERIOD_MAX).contains(&t) {
+            return Err(ScenarioError::Invalid(format!(
+                "controller `{}`: period t = {t} s: must be between {} and {} s",
+                self.controller,
+                limits::PERIOD_MIN,
+                limits::PERIOD_MAX
+            )));
+        }
         Ok(())
     }
 
@@ -322,6 +394,60 @@ mod tests {
         assert!(e.to_string().contains("`q`"), "{e}");
         let e = Scenario::from_toml_str("controller = \"pid@1\"").unwrap_err();
         assert!(e.to_string().contains("pid@1"), "{e}");
+    }
+
+    #[test]
+    fn numbers_out_of_range_are_named() {
+        let cases = [
+            ("period = 0.0", "`period`"),
+            ("period = 1e-12", "`period`"),
+            ("period = 2.0", "`period`"),
+            ("duration = 1e300", "`duration`"),
+            ("duration = 10001.0", "`duration`"),
+            ("duration = -1.0", "`duration`"),
+            ("[plant]\nstep = 1e-300", "`step`"),
+            ("[plant]\nstep = 0.02", "`step`"),
+            ("period = 0.001\n[plant]\nstep = 0.001", ""),
+            ("[plant]\ntd = 11.0", "`td`"),
+            (
+                "[plant.realism]\ngyro_noise_std = 1e300",
+                "`gyro_noise_std`",
+            ),
+            ("[plant.realism]\ngyro_bias = -11.0", "`gyro_bias`"),
+            (
+                "[plant.realism]\nexternal_torque = 1e10",
+                "`external_torque`",
+            ),
+            ("[[setpoints]]\nt = 0.0\np_d = 1e300", "setpoints[0]"),
+            ("[[setpoints]]\nt = 1e300\np_d = 1.0", "setpoints[0]"),
+            (
+                "controller = \"smc@1,t=1e-12\"",
+                "override t = 0.000000000001",
+            ),
+            ("controller = \"smc@1,t=5\"", "override t = 5"),
+        ];
+        for (text, needle) in cases {
+            match Scenario::from_toml_str(text) {
+                Ok(_) => assert!(needle.is_empty(), "{text} loaded"),
+                Err(e) => {
+                    assert!(!needle.is_empty(), "{text}: {e}");
+                    assert!(e.to_string().contains(needle), "{text}: {e}");
+                }
+            }
+        }
+        // The edges load: a million ticks, the shortest and longest periods.
+        for text in [
+            "duration = 10000.0",
+            "period = 0.001\nduration = 1000.0",
+            "period = 1.0\nduration = 1.0",
+        ] {
+            Scenario::from_toml_str(text).unwrap_or_else(|e| panic!("{text}: {e}"));
+        }
+        let many: String = (0..=limits::MAX_SETPOINTS)
+            .map(|i| format!("[[setpoints]]\nt = {i}.0\np_d = 0.0\n"))
+            .collect();
+        let e = Scenario::from_toml_str(&many).unwrap_err();
+        assert!(e.to_string().contains("`setpoints` has 1001 steps"), "{e}");
     }
 
     #[test]

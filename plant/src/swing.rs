@@ -34,36 +34,56 @@ pub struct Realism {
 }
 
 impl Realism {
-    /// Checks that every option is finite and nonnegative (torque and bias may be signed).
+    /// Checks that every option is finite and within its range: `gyro_noise_std` 0 to
+    /// 10 rad/s, `gyro_resolution` 0 to 1 rad/s, `coulomb_friction` and
+    /// `viscous_friction` 0 to 1e9; `gyro_bias` within ±10 rad/s and `external_torque`
+    /// within ±1e9 N m (both may be signed).
     pub fn validate(&self) -> Result<(), ParamError> {
-        let nonneg = [
-            ("gyro_noise_std", self.gyro_noise_std),
-            ("gyro_resolution", self.gyro_resolution),
-            ("coulomb_friction", self.coulomb_friction),
-            ("viscous_friction", self.viscous_friction),
-        ];
-        for (field, value) in nonneg {
-            if !value.is_finite() || value < 0.0 {
-                return Err(ParamError::Invalid {
-                    field,
-                    value,
-                    reason: "must be finite and >= 0",
-                });
-            }
-        }
-        for (field, value) in [
-            ("gyro_bias", self.gyro_bias),
-            ("external_torque", self.external_torque),
-        ] {
-            if !value.is_finite() {
-                return Err(ParamError::Invalid {
-                    field,
-                    value,
-                    reason: "must be finite",
-                });
-            }
-        }
-        Ok(())
+        use crate::limits::{
+            within, GYRO_BIAS_MAX, GYRO_NOISE_MAX, GYRO_RESOLUTION_MAX, TORQUE_MAX,
+        };
+        within(
+            "gyro_noise_std",
+            self.gyro_noise_std,
+            0.0,
+            GYRO_NOISE_MAX,
+            "must be between 0 and 10 rad/s",
+        )?;
+        within(
+            "gyro_resolution",
+            self.gyro_resolution,
+            0.0,
+            GYRO_RESOLUTION_MAX,
+            "must be between 0 and 1 rad/s",
+        )?;
+        within(
+            "coulomb_friction",
+            self.coulomb_friction,
+            0.0,
+            TORQUE_MAX,
+            "must be between 0 and 1e9 N m",
+        )?;
+        within(
+            "viscous_friction",
+            self.viscous_friction,
+            0.0,
+            TORQUE_MAX,
+            "must be between 0 and 1e9 N m s/rad",
+        )?;
+        within(
+            "gyro_bias",
+            self.gyro_bias,
+            -GYRO_BIAS_MAX,
+            GYRO_BIAS_MAX,
+            "must be between -10 and 10 rad/s",
+        )?;
+        within(
+            "external_torque",
+            self.external_torque,
+            -TORQUE_MAX,
+            TORQUE_MAX,
+            "must be between -1e9 and 1e9 N m",
+        )
     }
 }
 

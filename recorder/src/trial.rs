@@ -14,18 +14,205 @@ use std::path::{Path, PathBuf};
 /// scenario with Setting B.
 pub const EXAMPLE_TRIAL: &str = include_str!("../trials/sim-paper-b.toml");
 
+/// The ranges of the trial configuration's numbers (besides the `[model]` ones, which are
+/// [`plant::limits`]). Each keeps a bad value from dividing by zero, looping without end,
+/// allocating without bound or silently switching a check off.
+pub mod limits {
+    /// `[log] rotate_mb`: 1 MiB to 64 GiB.
+    pub const ROTATE_MB: (f64, f64) = (1.0, 65_536.0);
+    /// `[log] rotate_s`: 1 s to 30 days.
+    pub const ROTATE_S: (f64, f64) = (1.0, plant::limits::TIME_MAX);
+    /// `[log] chunk_s`: 10 ms to 1 s (SPEC §8.1: a chunk is written at least every second).
+    pub const CHUNK_S: (f64, f64) = (0.01, 1.0);
+    /// `[log] queue` [records]: the queue is allocated up front (160 bytes a record), so
+    /// at most 160 MB.
+    pub const QUEUE: (usize, usize) = (16, 1_000_000);
+    /// `[safety] stale_periods`.
+    pub const STALE_PERIODS: (u64, u64) = (1, 10);
+    /// `[safety] operator_timeout_periods`.
+    pub const OPERATOR_TIMEOUT_PERIODS: (u64, u64) = (1, 50);
+    /// `[safety] operator_timeout_periods` × the period: at most this [s].
+    pub const OPERATOR_TIMEOUT_MAX_S: f64 = 1.0;
+    /// `[rt] fifo_priority` (0: the default scheduler).
+    pub const FIFO_PRIORITY: (i32, i32) = (0, 99);
+    /// `[sim] enable_at`, an injection's start and duration [s]: 0 to 30 days.
+    pub const TIME: (f64, f64) = (0.0, plant::limits::TIME_MAX);
+    /// `[sim] injections`: at most this many.
+    pub const MAX_INJECTIONS: usize = 1_000;
+    /// `allowed_tx`: at most this many IDs, each at most the largest 29-bit ID.
+    pub const MAX_ALLOWED_TX: usize = 64;
+    /// Largest CAN ID (29 bits).
+    pub const MAX_CAN_ID: u32 = 0x1FFF_FFFF;
+    /// The recorder's period (`[controller_params] t`, after the controller spec's
+    /// overrides) [s]: 1 ms to 1 s.
+    pub const PERIOD: (f64, f64) = (plant::limits::PERIOD_MIN, plant::limits::PERIOD_MAX);
+    /// A recording's or the simulated machine's `--duration` [s]: > 0, at most 30 days.
+    pub const DURATION_MAX: f64 = plant::limits::TIME_MAX;
+}
+
+/// `[{section}] {key} = {value}: must be {range}`.
+fn range_error(section: &str, key: &str, value: impl std::fmt::Display, range: &str) -> String {
+    format!("[{section}] {key} = {value}: must be {range}")
+}
+
+/// Checks a float against a closed range; NaN and infinities fail.
+fn check_f64(
+    section: &str,
+    key: &str,
+    v: f64,
+    (lo, hi): (f64, f64),
+    unit: &str,
+) -> Result<(), String> {
+    if v.is_finite() && (lo..=hi).contains(&v) {
+        Ok(())
+    } else {
+        Err(range_error(
+            section,
+            key,
+            v,
+            &format!("between {lo} and {hi}{unit}"),
+        ))
+    }
+}
+
+/// Checks a time given on a command line (`--duration`): finite, > 0, at most 30 days.
+/// The message names the flag.
+pub fn check_cli_duration(flag: &str, d: f64) -> Result<(), String> {
+    if d.is_finite() && d > 0.0 && d <= limits::DURATION_MAX {
+        Ok(())
+    } else {
+        Err(format!(
+            "{flag} {d}: must be a time > 0 and at most {} s (30 days)",
+            limits::DURATION_MAX
+        ))
+    }
+}
+
+/// Checks an injected fault's start and duration (0 to 30 days); `what` names where it
+/// came from (`[sim] injections[2]`, `--inject`).
+pub fn check_injection(what: &str, i: &Injection) -> Result<(), String> {
+    let (lo, hi) = limits::TIME;
+    for (name, v) in [("start", i.at), ("duration", i.duration)] {
+        if !(v.is_finite() && (lo..=hi).contains(&v)) {
+            return Err(format!(
+                "{what}: {name} {v}: must be between {lo} and {hi} s (30 days)"
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Parsers of the command lines' numbers (clap `value_parser`s): each checks the range
+/// and says it, so that clap names the flag and exits 2.
+pub mod arg {
+    use super::limits;
+
+    fn number(s: &str) -> Result<f64, String> {
+        let v: f64 = s
+            .trim()
+            .parse()
+            .map_err(|_| format!("`{s}` is not a number"))?;
+        if v.is_finite() {
+            Ok(v)
+        } else {
+            Err(format!("`{s}` is not a finite number"))
+        }
+    }
+
+    fn between(s: &str, lo: f64, hi: f64, unit: &str) -> Result<f64, String> {
+        let v = number(s)?;
+        if (lo..=hi).contains(&v) {
+            Ok(v)
+        } else {
+            Err(format!("must be between {lo} and {hi}{unit}"))
+        }
+    }
+
+    /// `--duration` of `record` and `machine`: > 0 and at most 30 days [s].
+    pub fn duration(s: &str) -> Result<f64, String> {
+        let v = number(s)?;
+        if v > 0.0 && v <= limits::DURATION_MAX {
+            Ok(v)
+        } else {
+            Err(format!(
+                "must be a time > 0 and at most {} s (30 days)",
+                limits::DURATION_MAX
+            ))
+        }
+    }
+
+    /// A time from the start (`--enable-at`): 0 to 30 days [s].
+    pub fn time(s: &str) -> Result<f64, String> {
+        between(s, limits::TIME.0, limits::TIME.1, " s (30 days)")
+    }
+
+    /// The plant's valve deadtime (`--plant-td`): 0 to 10 s.
+    pub fn deadtime(s: &str) -> Result<f64, String> {
+        between(s, 0.0, plant::limits::TD_MAX, " s")
+    }
+
+    /// A set-point in degrees (`--pd-deg`): at most 100 rad (about 5730°) either way.
+    pub fn set_point_deg(s: &str) -> Result<f64, String> {
+        let m = plant::limits::P_D_MAX.to_degrees().floor();
+        between(s, -m, m, " degrees")
+    }
+
+    /// Gyro noise standard deviation (`--gyro-noise`): 0 to 10 rad/s.
+    pub fn gyro_noise(s: &str) -> Result<f64, String> {
+        between(s, 0.0, plant::limits::GYRO_NOISE_MAX, " rad/s")
+    }
+
+    /// Gyro bias (`--gyro-bias`): -10 to 10 rad/s.
+    pub fn gyro_bias(s: &str) -> Result<f64, String> {
+        let m = plant::limits::GYRO_BIAS_MAX;
+        between(s, -m, m, " rad/s")
+    }
+
+    /// External torque (`--external-torque`): -1e9 to 1e9 N m.
+    pub fn torque(s: &str) -> Result<f64, String> {
+        let m = plant::limits::TORQUE_MAX;
+        between(s, -m, m, " N m")
+    }
+}
+
 /// Logging settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LogSettings {
-    /// Start a new file after this many MiB.
+    /// Start a new file after this many MiB (1 to 65536).
     pub rotate_mb: f64,
-    /// Start a new file after this many seconds.
+    /// Start a new file after this many seconds (1 to 30 days).
     pub rotate_s: f64,
-    /// Close a chunk at least this often [s] (what a power cut can lose).
+    /// Close a chunk at least this often [s] (what a power cut can lose): 0.01 to 1.
     pub chunk_s: f64,
-    /// Capacity of the queue between the control thread and the writer [records].
+    /// Capacity of the queue between the control thread and the writer [records]: 16 to
+    /// 1 000 000 (allocated up front).
     pub queue: usize,
+}
+
+impl LogSettings {
+    /// Checks every field against [`limits`]; the error names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        check_f64(
+            "log",
+            "rotate_mb",
+            self.rotate_mb,
+            limits::ROTATE_MB,
+            " MiB",
+        )?;
+        check_f64("log", "rotate_s", self.rotate_s, limits::ROTATE_S, " s")?;
+        check_f64("log", "chunk_s", self.chunk_s, limits::CHUNK_S, " s")?;
+        let (lo, hi) = limits::QUEUE;
+        if !(lo..=hi).contains(&self.queue) {
+            return Err(range_error(
+                "log",
+                "queue",
+                self.queue,
+                &format!("between {lo} and {hi} records"),
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl Default for LogSettings {
@@ -49,17 +236,85 @@ pub struct RtSettings {
     pub mlockall: bool,
 }
 
+impl RtSettings {
+    /// Checks `fifo_priority` (0 to 99).
+    pub fn validate(&self) -> Result<(), String> {
+        let (lo, hi) = limits::FIFO_PRIORITY;
+        if !(lo..=hi).contains(&self.fifo_priority) {
+            return Err(range_error(
+                "rt",
+                "fifo_priority",
+                self.fifo_priority,
+                &format!("between {lo} (off) and {hi}"),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// Safety settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SafetySettings {
-    /// A gyro sample older than this many periods is stale (SPEC §8: 2).
+    /// A gyro sample older than this many periods is stale (SPEC §8.1: 2); 1 to 10.
     pub stale_periods: u64,
+    /// An operator frame older than this many periods is stale (SPEC §8.1
+    /// `operator_timeout`: 5); 1 to 50, and at most 1 s at the trial's period.
+    pub operator_timeout_periods: u64,
 }
 
 impl Default for SafetySettings {
     fn default() -> Self {
-        Self { stale_periods: 2 }
+        Self {
+            stale_periods: 2,
+            operator_timeout_periods: 5,
+        }
+    }
+}
+
+impl SafetySettings {
+    /// Checks both fields against [`limits`]; `period` is the recorder's period [s].
+    pub fn validate(&self, period: f64) -> Result<(), String> {
+        let (lo, hi) = limits::STALE_PERIODS;
+        if !(lo..=hi).contains(&self.stale_periods) {
+            return Err(range_error(
+                "safety",
+                "stale_periods",
+                self.stale_periods,
+                &format!("between {lo} and {hi} periods"),
+            ));
+        }
+        let (lo, hi) = limits::OPERATOR_TIMEOUT_PERIODS;
+        if !(lo..=hi).contains(&self.operator_timeout_periods) {
+            return Err(range_error(
+                "safety",
+                "operator_timeout_periods",
+                self.operator_timeout_periods,
+                &format!("between {lo} and {hi} periods"),
+            ));
+        }
+        let timeout = self.operator_timeout_periods as f64 * period;
+        // A little slack so that e.g. 50 periods of 20 ms count as 1 s.
+        if timeout > limits::OPERATOR_TIMEOUT_MAX_S * (1.0 + 1e-9) {
+            return Err(range_error(
+                "safety",
+                "operator_timeout_periods",
+                self.operator_timeout_periods,
+                &format!(
+                    "at most {} s, that is at most {} periods at the recorder's period \
+                     {period} s (`t` in [controller_params], or a `t=` override in \
+                     `controller`), not {timeout} s",
+                    limits::OPERATOR_TIMEOUT_MAX_S,
+                    (limits::OPERATOR_TIMEOUT_MAX_S / period + 1e-9).floor()
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The operator timeout [ns] at `period_ns`.
+    pub fn operator_timeout_ns(&self, period_ns: u64) -> u64 {
+        self.operator_timeout_periods.saturating_mul(period_ns)
     }
 }
 
@@ -67,10 +322,26 @@ impl Default for SafetySettings {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SimSettings {
-    /// When the simulated operator enables [s].
+    /// When the simulated operator enables [s]: 0 to 30 days.
     pub enable_at: f64,
-    /// Faults to inject, `KIND@T[:DURATION]`.
+    /// Faults to inject, `KIND@T[:DURATION]` (start and duration 0 to 30 days); at most
+    /// 1000.
     pub injections: Vec<String>,
+}
+
+impl SimSettings {
+    /// Checks `enable_at` and the number of injections (each is checked when parsed).
+    pub fn validate(&self) -> Result<(), String> {
+        check_f64("sim", "enable_at", self.enable_at, limits::TIME, " s")?;
+        if self.injections.len() > limits::MAX_INJECTIONS {
+            return Err(format!(
+                "[sim] injections: {} of them: must be at most {}",
+                self.injections.len(),
+                limits::MAX_INJECTIONS
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl Default for SimSettings {
@@ -135,6 +406,46 @@ impl Default for TrialConfig {
     }
 }
 
+impl TrialConfig {
+    /// Checks the numbers that need nothing else: `[log]`, `[rt]`, `[sim]`, the
+    /// `[safety]` counts, `allowed_tx` and `[controller_params] t`. The error names the
+    /// section and the field.
+    pub fn validate_numbers(&self) -> Result<(), String> {
+        self.log.validate()?;
+        self.rt.validate()?;
+        self.sim.validate()?;
+        check_f64(
+            "controller_params",
+            "t",
+            self.controller_params.t,
+            limits::PERIOD,
+            " s (the recorder's period)",
+        )?;
+        // The counts alone (the timeout in seconds needs the built controller's period).
+        self.safety.validate(limits::PERIOD.0)?;
+        if let Some(ids) = &self.allowed_tx {
+            if ids.len() > limits::MAX_ALLOWED_TX {
+                return Err(format!(
+                    "allowed_tx: {} IDs: must be at most {}",
+                    ids.len(),
+                    limits::MAX_ALLOWED_TX
+                ));
+            }
+            if let Some((k, id)) = ids
+                .iter()
+                .enumerate()
+                .find(|(_, id)| **id > limits::MAX_CAN_ID)
+            {
+                return Err(format!(
+                    "allowed_tx[{k}] = {id:#X}: must be a CAN ID, at most {:#X}",
+                    limits::MAX_CAN_ID
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// A trial configuration with its files loaded and checked.
 #[derive(Debug, Clone)]
 pub struct LoadedTrial {
@@ -154,10 +465,14 @@ pub struct LoadedTrial {
 
 impl LoadedTrial {
     /// Parses and checks a trial configuration; `base` is the folder relative paths start
-    /// from. Every error names the file, field or value.
+    /// from. Every error names the file, field or value; every number is checked against
+    /// its range ([`limits`], [`plant::limits`]).
     pub fn from_toml(text: &str, origin: &str, base: &Path) -> Result<Self, String> {
         let config: TrialConfig =
             toml::from_str(text).map_err(|e| format!("trial config {origin}: {e}"))?;
+        let bad = |e: String| format!("trial config {origin}: {e}");
+        // The numbers first: cheap, and nothing below should see an absurd one.
+        config.validate_numbers().map_err(bad)?;
         let (dbc, dbc_name) = match &config.dbc {
             Some(p) => {
                 let path = base.join(p);
@@ -188,14 +503,14 @@ impl LoadedTrial {
             .sim
             .injections
             .iter()
-            .map(|s| Injection::parse(s).map_err(|e| format!("trial config {origin}: [sim] {e}")))
-            .collect::<Result<Vec<_>, _>>()?;
-        if !(config.sim.enable_at.is_finite() && config.sim.enable_at >= 0.0) {
-            return Err(format!(
-                "trial config {origin}: [sim] enable_at = {} must be a time >= 0",
-                config.sim.enable_at
-            ));
-        }
+            .enumerate()
+            .map(|(k, s)| {
+                let i = Injection::parse(s)
+                    .map_err(|e| format!("trial config {origin}: [sim] injections[{k}]: {e}"))?;
+                check_injection(&format!("[sim] injections[{k}] = {s:?}"), &i).map_err(bad)?;
+                Ok(i)
+            })
+            .collect::<Result<Vec<_>, String>>()?;
         let loaded = Self {
             text: text.to_string(),
             config,
@@ -204,37 +519,50 @@ impl LoadedTrial {
             roles,
             injections,
         };
-        loaded
-            .build_controller()
-            .map_err(|e| format!("trial config {origin}: {e}"))?;
-        let l = &loaded.config.log;
-        for (name, v) in [
-            ("log.rotate_mb", l.rotate_mb),
-            ("log.rotate_s", l.rotate_s),
-            ("log.chunk_s", l.chunk_s),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("trial config {origin}: `{name}` = {v} must be > 0"));
+        loaded.validate().map_err(bad)?;
+        Ok(loaded)
+    }
+
+    /// Checks what needs the built controller: the recorder's period (after the
+    /// controller spec's overrides) is 1 ms to 1 s, and the safety timeouts fit it. Also
+    /// for a configuration changed after loading; the error names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        let c = &self.config;
+        c.validate_numbers()?;
+        // A period override in the spec, before the controller's own checks (which would
+        // complain about the predictor horizon of a tiny period instead).
+        let (lo, hi) = limits::PERIOD;
+        let spec = registry::parse_spec(&c.controller).map_err(|e| e.to_string())?;
+        for (k, v) in &spec.overrides {
+            if k == "t" && !(v.is_finite() && (lo..=hi).contains(v)) {
+                return Err(format!(
+                    "controller = {:?}: override t = {v}: must be between {lo} and {hi} s \
+                     (the recorder's period)",
+                    c.controller
+                ));
             }
         }
-        if l.queue < 16 {
+        let ctl = self.build_controller().map_err(|e| e.to_string())?;
+        let period = controller::Controller::period(&ctl);
+        if !(period.is_finite() && (lo..=hi).contains(&period)) {
             return Err(format!(
-                "trial config {origin}: `log.queue` = {} must be at least 16",
-                l.queue
+                "controller = {:?}: the recorder's period t = {period} s: must be between {lo} \
+                 and {hi} s",
+                c.controller
             ));
         }
-        if !(0..=99).contains(&loaded.config.rt.fifo_priority) {
+        c.safety.validate(period)?;
+        if self.injections.len() > limits::MAX_INJECTIONS {
             return Err(format!(
-                "trial config {origin}: `rt.fifo_priority` = {} must be 0 (off) to 99",
-                loaded.config.rt.fifo_priority
+                "{} injections: must be at most {}",
+                self.injections.len(),
+                limits::MAX_INJECTIONS
             ));
         }
-        if loaded.config.safety.stale_periods == 0 {
-            return Err(format!(
-                "trial config {origin}: `safety.stale_periods` must be at least 1"
-            ));
+        for (k, i) in self.injections.iter().enumerate() {
+            check_injection(&format!("injection {k}"), i)?;
         }
-        Ok(loaded)
+        Ok(())
     }
 
     /// Loads a trial configuration file.
@@ -304,7 +632,7 @@ mod tests {
             ("bogus = 1", "bogus"),
             ("[controller_params]\nh = -1.0", "`h`"),
             ("controller = \"pid@1\"", "pid@1"),
-            ("[log]\nqueue = 1", "log.queue"),
+            ("[log]\nqueue = 1", "[log] queue = 1"),
             ("[sim]\ninjections = [\"smoke@1\"]", "smoke"),
             ("dbc = \"/nonexistent.dbc\"", "nonexistent.dbc"),
             ("[model.plant]\nk_s = 0.0", "k_s"),
