@@ -300,6 +300,17 @@ pub fn safety_config(
         gyro_counter_bits: codecs.gyro.counter_bits(),
         operator_counter_bits: codecs.operator.counter_bits(),
         listen_only,
+        yaw_rate_range: dbc_range(codecs.gyro.yaw_rate_signal()),
+        set_point_range: dbc_range(codecs.operator.set_point_signal()),
+    }
+}
+
+/// A signal's DBC range (unbounded when the DBC gives none, `[0|0]`).
+fn dbc_range(s: &crate::dbc::SignalDef) -> (f64, f64) {
+    if s.has_range() {
+        (s.min(), s.max())
+    } else {
+        (f64::NEG_INFINITY, f64::INFINITY)
     }
 }
 

@@ -609,6 +609,10 @@ impl OperatorCodec {
     pub fn message(&self) -> &MessageDef {
         &self.env.message
     }
+    /// The set-point signal.
+    pub fn set_point_signal(&self) -> &SignalDef {
+        &self.set_point
+    }
     /// Bit width of the rolling counter, if any.
     pub fn counter_bits(&self) -> Option<u8> {
         self.counter.as_ref().map(|c| c.size() as u8)

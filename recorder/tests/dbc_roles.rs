@@ -37,7 +37,7 @@ fn messages_ids_and_scalings() {
         ("SwingGyro", 0x120, Some(10), "GYRO"),
         ("SpoolCommand", 0x200, Some(10), "RECORDER"),
         ("Operator", 0x300, Some(20), "PANEL"),
-        ("RecorderStatus", 0x7A0, Some(100), "RECORDER"),
+        ("RecorderStatus", 0x7A0, Some(10), "RECORDER"),
     ];
     assert_eq!(d.messages().len(), expect.len());
     for (name, id, cycle, tx) in expect {

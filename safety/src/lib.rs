@@ -26,7 +26,7 @@ pub use text::ShortText;
 use controller::faults;
 
 /// Settings of the state machine.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Config {
     /// A gyro sample older than this [ns] (by its receive time) is stale (SPEC: 2 periods).
     pub gyro_stale_ns: u64,
@@ -39,11 +39,17 @@ pub struct Config {
     pub operator_counter_bits: Option<u8>,
     /// Listen-only: never engage, `u_sent = 0` always.
     pub listen_only: bool,
+    /// Allowed yaw rates `[lo, hi]` [rad/s] (the DBC's range); outside it a sample is a
+    /// fault even if the decoder let it through.
+    pub yaw_rate_range: (f64, f64),
+    /// Allowed set-points `[lo, hi]` [rad] (the DBC's range).
+    pub set_point_range: (f64, f64),
 }
 
 impl Config {
     /// The SPEC defaults for a controller period [ns]: gyro stale after 2 periods,
-    /// operator after 5, 4-bit counters on both frames, transmitting.
+    /// operator after 5, 4-bit counters on both frames, transmitting, the trial machine's
+    /// DBC ranges (|v| ≤ 4 rad/s, set-point in [-20, 20] rad).
     pub fn for_period(period_ns: u64) -> Self {
         Self {
             gyro_stale_ns: 2 * period_ns,
@@ -51,6 +57,8 @@ impl Config {
             gyro_counter_bits: 4,
             operator_counter_bits: Some(4),
             listen_only: false,
+            yaw_rate_range: (-4.0, 4.0),
+            set_point_range: (-20.0, 20.0),
         }
     }
 }
@@ -379,7 +387,7 @@ impl Verdict {
     /// latched fault.
     pub fn heartbeat_state(&self) -> u8 {
         match self.state {
-            State::Disarmed if self.fault != 0 => 3,
+            State::Disarmed if self.fault & faults::LATCHED != 0 => 3,
             State::Disarmed => 0,
             State::Armed => 1,
             State::Engaged => 2,
@@ -526,6 +534,16 @@ impl Safety {
         let s = match frame {
             Ok(s) if !s.yaw_rate.is_finite() => Err(FrameFault::NonFinite { signal: "yaw_rate" }),
             Ok(s) if s.status != 0 => Err(FrameFault::SensorStatus { status: s.status }),
+            // `!(lo <= v && v <= hi)`: a NaN bound refuses everything.
+            Ok(s)
+                if !(s.yaw_rate >= self.cfg.yaw_rate_range.0
+                    && s.yaw_rate <= self.cfg.yaw_rate_range.1) =>
+            {
+                Err(FrameFault::OutOfRange {
+                    signal: "yaw_rate",
+                    value: s.yaw_rate,
+                })
+            }
             other => other,
         };
         let s = match s {
@@ -561,6 +579,15 @@ impl Safety {
             Ok(s) if !s.set_point.is_finite() => Err(FrameFault::NonFinite {
                 signal: "set_point",
             }),
+            Ok(s)
+                if !(s.set_point >= self.cfg.set_point_range.0
+                    && s.set_point <= self.cfg.set_point_range.1) =>
+            {
+                Err(FrameFault::OutOfRange {
+                    signal: "set_point",
+                    value: s.set_point,
+                })
+            }
             other => other,
         };
         let s = match s {
