@@ -166,6 +166,7 @@ fn sim_reproduces_the_recorded_run_and_compares_variants() {
     let spec_keys = [
         "p_d",
         "t_reach",
+        "t_sliding",
         "sigma_rms",
         "sigma_max",
         "penetration",
@@ -418,9 +419,18 @@ fn ci_blesses_then_catches_regressions_and_divergences() {
     std::fs::write(&manifest, &loose).unwrap();
     let o = run(&["replay", "ci", s(&g)]);
     assert_eq!(code(&o), 0, "{}", stdout(&o));
-    // Bless says what changed and restores a passing manifest.
+    // Bless says what changed and restores a passing manifest; a regression needs
+    // --accept-regressions to be written.
     std::fs::write(&manifest, &tampered).unwrap();
     let o = run(&["replay", "ci", s(&g), "--bless"]);
+    assert_eq!(code(&o), 1, "{}", stdout(&o));
+    assert!(
+        stdout(&o).contains("--accept-regressions"),
+        "{}",
+        stdout(&o)
+    );
+    assert_eq!(std::fs::read_to_string(&manifest).unwrap(), tampered);
+    let o = run(&["replay", "ci", s(&g), "--bless", "--accept-regressions"]);
     assert_eq!(code(&o), 0);
     assert!(
         stdout(&o).contains("sigma_rms:") && stdout(&o).contains("->"),
@@ -445,8 +455,14 @@ fn ci_blesses_then_catches_regressions_and_divergences() {
             args.push("--bless");
         }
         let o = run(&args);
-        assert_eq!(code(&o), 1, "{}", stdout(&o));
+        // Blessing is refused (exit 2, naming it).
+        assert_eq!(code(&o), if bless { 2 } else { 1 }, "{}", stdout(&o));
         assert!(stdout(&o).contains("diverged at tick 77"), "{}", stdout(&o));
+        assert!(
+            !bless || stdout(&o).contains("--bless refused"),
+            "{}",
+            stdout(&o)
+        );
     }
 
     // A log the manifest does not know fails; a missing one is an error.

@@ -60,6 +60,7 @@ fn sim_then_score_gives_the_check_value_with_exact_keys() {
         "segment",
         "p_d",
         "t_reach",
+        "t_sliding",
         "sigma_rms",
         "sigma_max",
         "penetration",

@@ -293,14 +293,14 @@ pub fn estimate_deadtime(
     }
     // In floating point: a huge `tau_max` must not wrap into a small requirement.
     let need = (tau_max / period).ceil() * 3.0 + 50.0;
-    if !(need <= n as f64) {
+    if need.is_nan() || need > n as f64 {
         return Err(format!(
             "{n} ticks are too few to search delays up to {tau_max} s (need at least {need})"
         ));
     }
     // The grid is bounded by the log's length (checked above); a tiny step is not.
     let grid = ((tau_max - tau_min) / opts.step).round();
-    if !(grid <= MAX_GRID as f64) {
+    if grid.is_nan() || grid > MAX_GRID as f64 {
         return Err(format!(
             "searching [{tau_min}, {tau_max}] s in steps of {} s takes {grid} fits (at most {MAX_GRID})",
             opts.step
