@@ -317,7 +317,7 @@ fn record_on(
                 .map_err(|e| anyhow!(e))?
                 .0
         } else {
-            let machine = SimMachine::new(daemon::machine_config(&trial), &trial.dbc, &trial.roles)
+            let machine = SimMachine::new(daemon::machine_config(trial), &trial.dbc, &trial.roles)
                 .map_err(|e| anyhow!(e))?;
             let hub = Hub::new(HubConfig::default());
             let mut machine_ep = hub.endpoint();

@@ -97,11 +97,13 @@ impl Checker {
                     if !self.held {
                         self.edge = false;
                     }
-                    if self.prev_enable == Some(false) && o.enable && o.dead_man {
-                        if self.gyro_fresh(t) {
-                            self.edge = true;
-                            self.edges += 1;
-                        }
+                    if self.prev_enable == Some(false)
+                        && o.enable
+                        && o.dead_man
+                        && self.gyro_fresh(t)
+                    {
+                        self.edge = true;
+                        self.edges += 1;
                     }
                     self.prev_enable = Some(o.enable);
                 }

@@ -290,7 +290,7 @@ fn an_unbalanced_bracket_is_a_protocol_error() {
 #[test]
 fn a_megabyte_without_a_closing_bracket_is_bounded() {
     let mut g = b"< frame 123 1.000000 ".to_vec();
-    g.extend(std::iter::repeat(b'a').take(1 << 20));
+    g.extend(std::iter::repeat_n(b'a', 1 << 20));
     g.extend_from_slice(GOOD);
     let out = feed(g);
     assert!(errors(&out) >= 1, "{out:?}");
