@@ -201,8 +201,9 @@ fn status_line(c: &Counters, dir: &Path, tty: bool) {
     }
 }
 
+/// The summary goes to stdout: a stalled stderr (a pipe nobody reads) must not keep the
+/// process from exiting once its file is finished.
 fn print_summary(s: &RecordSummary) {
-    eprintln!();
     println!(
         "recorded {} ticks, {} frames received, {} sent, {} faults, {} records dropped, \
          {} deadline misses, max lateness {:.3} ms",
@@ -236,7 +237,7 @@ fn print_summary(s: &RecordSummary) {
         );
     }
     for e in &s.writer.errors {
-        eprintln!("disk error: {e}");
+        println!("disk error: {e}");
     }
 }
 
@@ -287,7 +288,18 @@ pub fn run_record(a: RecordArgs) -> Result<ExitCode> {
     };
     let summary = record_on(&a, &trial, &opts, &counters);
     status_stop.store(true, Ordering::Relaxed);
-    let _ = status_thread.join();
+    // The status thread may be stuck writing to a stalled stderr: wait a moment for it,
+    // never longer (the process's exit ends it).
+    let t0 = std::time::Instant::now();
+    while !status_thread.is_finished() && t0.elapsed() < Duration::from_millis(300) {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    if status_thread.is_finished() {
+        let _ = status_thread.join();
+        if tty {
+            eprintln!();
+        }
+    }
     let summary = summary?;
     print_summary(&summary);
     if summary.writer.files.is_empty() {

@@ -54,13 +54,18 @@ pub trait Link {
     /// Drops the bus after an error (the loop goes on without it).
     fn close(&mut self) {}
     /// Opens the bus again after [`Link::close`].
-    fn reopen(&mut self) -> Result<(), BusError> {
-        Ok(())
+    /// `Ok(true)` when it is open again, `Ok(false)` while an attempt is still under way
+    /// (never blocks the caller).
+    fn reopen(&mut self) -> Result<bool, BusError> {
+        Ok(true)
     }
 }
 
 /// Opens a bus again after an error.
 pub type Reopen<B> = Box<dyn FnMut() -> Result<B, BusError> + Send>;
+
+/// Where a re-open thread hands back the opener and its result.
+type ReopenResult<B> = std::sync::mpsc::Receiver<(Reopen<B>, Result<B, BusError>)>;
 
 /// A bus in real time: `clock_nanosleep` to absolute deadlines, frames read while waiting
 /// and stamped with `CLOCK_MONOTONIC` on receipt (or the kernel's receive time, when the
@@ -68,6 +73,9 @@ pub type Reopen<B> = Box<dyn FnMut() -> Result<B, BusError> + Send>;
 pub struct RealLink<B: Bus> {
     bus: Option<B>,
     reopen: Option<Reopen<B>>,
+    /// A re-open attempt running on its own thread (a connect and handshake can take
+    /// seconds; the control thread never waits for it).
+    pending: Option<ReopenResult<B>>,
     start_mono: u64,
     start_wall: u64,
 }
@@ -78,6 +86,7 @@ impl<B: Bus> RealLink<B> {
         Self {
             bus: Some(bus),
             reopen: None,
+            pending: None,
             start_mono: crate::rt::monotonic_ns(),
             start_wall: crate::rt::realtime_ns(),
         }
@@ -92,7 +101,7 @@ impl<B: Bus> RealLink<B> {
     }
 }
 
-impl<B: Bus> Link for RealLink<B> {
+impl<B: Bus + 'static> Link for RealLink<B> {
     fn now_ns(&self) -> u64 {
         crate::rt::monotonic_ns() - self.start_mono
     }
@@ -139,14 +148,36 @@ impl<B: Bus> Link for RealLink<B> {
     fn close(&mut self) {
         self.bus = None;
     }
-    fn reopen(&mut self) -> Result<(), BusError> {
-        match self.reopen.as_mut() {
-            Some(open) => {
-                self.bus = Some(open()?);
-                Ok(())
-            }
-            None => Err(BusError::Unsupported("this bus cannot be re-opened".into())),
+    fn reopen(&mut self) -> Result<bool, BusError> {
+        use std::sync::mpsc::TryRecvError;
+        if let Some(rx) = &self.pending {
+            return match rx.try_recv() {
+                Err(TryRecvError::Empty) => Ok(false),
+                Err(TryRecvError::Disconnected) => {
+                    self.pending = None;
+                    Err(BusError::Closed("the re-open thread died".into()))
+                }
+                Ok((open, result)) => {
+                    self.pending = None;
+                    self.reopen = Some(open);
+                    self.bus = Some(result?);
+                    Ok(true)
+                }
+            };
         }
+        let Some(mut open) = self.reopen.take() else {
+            return Err(BusError::Unsupported("this bus cannot be re-opened".into()));
+        };
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::Builder::new()
+            .name("excavlog-bus-reopen".into())
+            .spawn(move || {
+                let r = open();
+                let _ = tx.send((open, r));
+            })
+            .map_err(|e| BusError::io("starting the bus re-open thread", e))?;
+        self.pending = Some(rx);
+        Ok(false)
     }
 }
 
@@ -431,7 +462,9 @@ impl Io<'_> {
             return;
         }
         match link.reopen() {
-            Ok(()) => {
+            // Under way on its own thread: look again next tick.
+            Ok(false) => self.reopen_at = Some(now + 1),
+            Ok(true) => {
                 self.reopen_at = None;
                 self.backoff = REOPEN_BACKOFF_NS.0;
                 let mut text = ShortText::new("");

@@ -185,9 +185,9 @@ impl Link for ScriptedLink {
     fn close(&mut self) {
         self.open = false;
     }
-    fn reopen(&mut self) -> Result<(), BusError> {
+    fn reopen(&mut self) -> Result<bool, BusError> {
         self.open = true;
-        Ok(())
+        Ok(true)
     }
 }
 
