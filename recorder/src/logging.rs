@@ -3,13 +3,21 @@
 //! when full), and a writer thread turns them into MCAP messages, closes a chunk at least
 //! every `chunk_s`, rotates files by size and duration, and keeps going (dropping and
 //! counting) when the disk fails.
+//!
+//! Durability (SPEC §8.1): every closed chunk is flushed out of the writer's buffer and
+//! `fdatasync`ed, and chunks close at least every second of log time, so a power cut loses
+//! at most about one second; a finished file is `fsync`ed before its rename from
+//! `STEM-NNN.mcap.partial` to `STEM-NNN.mcap`, and the directory is synced after the partial
+//! file is created and after each rename. A recording never overwrites a file: numbering
+//! continues after the highest `STEM-NNN` already in the directory, files are created with
+//! `create_new`, and the rename refuses an existing target.
 
 use crate::frame::Frame;
-use crate::safety::Cause;
 use crossbeam_queue::ArrayQueue;
+use safety::{Cause, ShortText};
 use schema::{pb, LogWriter, RunMetadata, WriterOptions};
-use std::fs::File;
-use std::io::{BufWriter, Seek, SeekFrom, Write};
+use std::fs::{File, OpenOptions};
+use std::io::{BufWriter, ErrorKind, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
@@ -88,11 +96,24 @@ pub enum Record {
         /// Its cause.
         cause: Cause,
     },
-    /// An operator event (enable, release, set-point change).
+    /// Something worth a line on `/fault` that latches nothing (a gap closed with its
+    /// error bound, the bus re-opened, a latched fault cleared): written with
+    /// `latched = false`.
+    Note {
+        /// Time [s].
+        t: f64,
+        /// Tick.
+        tick: u64,
+        /// Fault bits it concerns (0: a latched fault was cleared).
+        code: u32,
+        /// What happened.
+        text: ShortText,
+    },
+    /// A state change of the safety state machine (arm, engage, release, disarm).
     Operator {
         /// Time [s].
         t: f64,
-        /// Enable switch and dead-man both on.
+        /// Engaged after the event.
         enable: bool,
         /// Set-point in force [rad].
         p_d: f64,
@@ -146,6 +167,13 @@ pub struct Counters {
     pub lateness_max_ns: AtomicU64,
     /// Bytes of finished files plus the current file's bytes so far.
     pub bytes: AtomicU64,
+    /// The heartbeat's state code of the last tick (0 disarmed, 1 armed, 2 engaged,
+    /// 3 disarmed with a latched fault).
+    pub state: AtomicU64,
+    /// Records waiting in the queue after the last tick.
+    pub queue_depth: AtomicU64,
+    /// Times the bus failed and was dropped.
+    pub bus_outages: AtomicU64,
 }
 
 impl Counters {
@@ -163,12 +191,22 @@ pub struct LogQueue {
 }
 
 impl LogQueue {
-    /// A queue of `capacity` records.
+    /// Largest queue [`LogQueue::new`] allocates, in records (a record is a few hundred
+    /// bytes, so about 200 MB at most).
+    pub const MAX_CAPACITY: usize = 1 << 20;
+
+    /// A queue of `capacity` records, clamped to `1..=`[`Self::MAX_CAPACITY`] (configs are
+    /// validated before; this only bounds the allocation).
     pub fn new(capacity: usize, counters: Arc<Counters>) -> Self {
         Self {
-            q: Arc::new(ArrayQueue::new(capacity.max(1))),
+            q: Arc::new(ArrayQueue::new(capacity.clamp(1, Self::MAX_CAPACITY))),
             counters,
         }
+    }
+
+    /// Records the queue holds at most.
+    pub fn capacity(&self) -> usize {
+        self.q.capacity()
     }
 
     /// Pushes a record; when the queue is full it is dropped and counted. Never blocks.
@@ -191,27 +229,129 @@ impl LogQueue {
     }
 }
 
-/// Where and how the writer writes.
+/// Where and how the writer writes. Out-of-range values are clamped by the writer (see
+/// [`SinkConfig::clamped`]); none makes it panic, spin or allocate without bound.
 #[derive(Debug, Clone)]
 pub struct SinkConfig {
     /// Output directory.
     pub dir: PathBuf,
-    /// File name stem; files are `STEM-NNN.mcap`.
+    /// File name stem; files are `STEM-NNN.mcap`, numbered after the highest `NNN` already
+    /// in `dir`. Path separators are replaced by `_`; an empty stem is `log`.
     pub stem: String,
-    /// Run metadata written into every file (with `file_index` added).
+    /// Run metadata written into every file, with `file_index` added: the file's position
+    /// in this recording (0, 1, ...), whatever its `NNN`.
     pub meta: RunMetadata,
     /// Attachments written into every file (name, media type, bytes).
     pub attachments: Vec<(String, String, Vec<u8>)>,
-    /// Rotate after this many bytes.
+    /// Rotate after this many bytes (at least [`SinkConfig::MIN_ROTATE_BYTES`]).
     pub rotate_bytes: u64,
-    /// Rotate after this much log time [ns].
+    /// Rotate after this much log time [ns] (at least [`SinkConfig::MIN_ROTATE_NS`]).
     pub rotate_ns: u64,
-    /// Close a chunk at least this often [ns of log time].
+    /// Close (and sync) a chunk at least this often [ns of log time], within
+    /// [`SinkConfig::MIN_CHUNK_NS`]`..=`[`SinkConfig::MAX_CHUNK_NS`].
     pub chunk_ns: u64,
     /// Test hook: the disk fails after this many bytes in all (across files).
     pub fail_after_bytes: Option<u64>,
     /// Log times are wall-clock times: an idle writer closes chunks by the wall clock.
     pub wall_clock: bool,
+}
+
+impl SinkConfig {
+    /// Shortest chunk span: 10 ms (each closed chunk costs an `fdatasync`).
+    pub const MIN_CHUNK_NS: u64 = 10_000_000;
+    /// Longest chunk span: 1 s, what SPEC §8.1 allows a power cut to lose.
+    pub const MAX_CHUNK_NS: u64 = 1_000_000_000;
+    /// Smallest rotation size: 64 KiB (below, every record would start a file).
+    pub const MIN_ROTATE_BYTES: u64 = 64 * 1024;
+    /// Shortest rotation period: 100 ms of log time.
+    pub const MIN_ROTATE_NS: u64 = 100_000_000;
+
+    /// The configuration the writer uses: chunk span, rotation limits and stem brought
+    /// into range (see the field docs).
+    pub fn clamped(mut self) -> Self {
+        self.chunk_ns = self.chunk_ns.clamp(Self::MIN_CHUNK_NS, Self::MAX_CHUNK_NS);
+        self.rotate_bytes = self.rotate_bytes.max(Self::MIN_ROTATE_BYTES);
+        self.rotate_ns = self.rotate_ns.max(Self::MIN_ROTATE_NS);
+        self.stem = self
+            .stem
+            .chars()
+            .map(|c| {
+                if std::path::is_separator(c) || c == '\0' {
+                    '_'
+                } else {
+                    c
+                }
+            })
+            .collect();
+        if self.stem.is_empty() {
+            self.stem = "log".into();
+        }
+        self
+    }
+}
+
+/// The `NNN` of `name` if it is `STEM-NNN.mcap` or `STEM-NNN.mcap.partial`.
+fn file_index(name: &str, stem: &str) -> Option<u32> {
+    let rest = name.strip_prefix(stem)?.strip_prefix('-')?;
+    let digits = rest
+        .strip_suffix(".mcap")
+        .or_else(|| rest.strip_suffix(".mcap.partial"))?;
+    if digits.is_empty() || !digits.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    digits.parse().ok()
+}
+
+/// The first file index after every `STEM-NNN.mcap(.partial)` in `dir` (0 when none).
+fn next_index(dir: &Path, stem: &str) -> std::io::Result<u32> {
+    let mut next = 0u32;
+    for entry in std::fs::read_dir(dir)? {
+        let entry = entry?;
+        if let Some(i) = entry.file_name().to_str().and_then(|n| file_index(n, stem)) {
+            next = next.max(i.saturating_add(1));
+        }
+    }
+    Ok(next)
+}
+
+/// Renames `from` to `to` unless `to` exists (then fails with `AlreadyExists`), atomically
+/// where the file system supports it.
+fn rename_no_replace(from: &Path, to: &Path) -> std::io::Result<()> {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::unix::ffi::OsStrExt;
+        let cstr = |p: &Path| {
+            std::ffi::CString::new(p.as_os_str().as_bytes())
+                .map_err(|_| std::io::Error::new(ErrorKind::InvalidInput, "NUL in a path"))
+        };
+        let (a, b) = (cstr(from)?, cstr(to)?);
+        // SAFETY: two valid NUL-terminated paths; renameat2 reads them only.
+        let r = unsafe {
+            libc::syscall(
+                libc::SYS_renameat2,
+                libc::AT_FDCWD,
+                a.as_ptr(),
+                libc::AT_FDCWD,
+                b.as_ptr(),
+                libc::RENAME_NOREPLACE,
+            )
+        };
+        if r == 0 {
+            return Ok(());
+        }
+        let e = std::io::Error::last_os_error();
+        // EINVAL / ENOSYS: this file system or kernel has no RENAME_NOREPLACE.
+        if !matches!(e.raw_os_error(), Some(libc::EINVAL | libc::ENOSYS)) {
+            return Err(e);
+        }
+    }
+    if to.symlink_metadata().is_ok() {
+        return Err(std::io::Error::new(
+            ErrorKind::AlreadyExists,
+            "the finished file's name is taken",
+        ));
+    }
+    std::fs::rename(from, to)
 }
 
 /// A file that starts failing every write after a byte budget (for testing a failing
@@ -263,6 +403,14 @@ pub struct WriterReport {
     pub partial_files: Vec<PathBuf>,
     /// Disk errors seen (the first few, with their file).
     pub errors: Vec<String>,
+    /// Successful `fdatasync`s of log files (one per closed chunk, plus one per file for
+    /// its header and attachments).
+    pub data_syncs: u64,
+    /// Successful `fsync`s of finished files (one per file, before its rename).
+    pub file_syncs: u64,
+    /// Successful `fsync`s of the output directory (after each partial file is created and
+    /// after each rename).
+    pub dir_syncs: u64,
 }
 
 /// The writer thread's state.
@@ -271,7 +419,10 @@ struct Writer {
     counters: Arc<Counters>,
     budget: Option<Arc<AtomicU64>>,
     file: Option<OpenFile>,
+    /// Index in the name (`NNN`) of the next file to try.
     seq: u32,
+    /// Files started by this recording (the next file's `file_index`).
+    started: u32,
     finished_bytes: u64,
     report: WriterReport,
     /// After a disk error, no new file before this log time.
@@ -280,19 +431,103 @@ struct Writer {
 }
 
 impl Writer {
+    /// Creates the next `STEM-NNN.mcap.partial` whose name and final name are both free
+    /// (`create_new`: never truncates), and syncs the directory.
+    fn create_partial(&mut self) -> Result<(File, PathBuf, PathBuf), String> {
+        // Bounded: another recorder racing for the same names takes at most a few.
+        for _ in 0..1000 {
+            let seq = self.seq;
+            let next = seq
+                .checked_add(1)
+                .ok_or_else(|| format!("{}: no file index left", self.cfg.dir.display()))?;
+            let path = self
+                .cfg
+                .dir
+                .join(format!("{}-{:03}.mcap", self.cfg.stem, seq));
+            let partial = schema::partial_path(&path);
+            self.seq = next;
+            if path.symlink_metadata().is_ok() {
+                continue;
+            }
+            match OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(&partial)
+            {
+                Ok(file) => {
+                    self.sync_dir(&partial);
+                    return Ok((file, partial, path));
+                }
+                Err(e) if e.kind() == ErrorKind::AlreadyExists => continue,
+                Err(e) => return Err(format!("{}: creating: {e}", partial.display())),
+            }
+        }
+        Err(format!(
+            "{}: no free `{}-NNN.mcap` name after 1000 tries",
+            self.cfg.dir.display(),
+            self.cfg.stem
+        ))
+    }
+
+    /// Syncs the directory of `path`; a failure is reported, not fatal (the data is synced).
+    fn sync_dir(&mut self, path: &Path) {
+        match schema::writer::sync_parent_dir(path) {
+            Ok(()) => self.report.dir_syncs += 1,
+            Err(e) => self.note(format!("{}: syncing its directory: {e}", path.display())),
+        }
+    }
+
+    fn note(&mut self, what: String) {
+        if self.report.errors.len() < 8 {
+            self.report.errors.push(what);
+        }
+    }
+
     fn open(&mut self) -> Result<(), String> {
-        let path = self
-            .cfg
-            .dir
-            .join(format!("{}-{:03}.mcap", self.cfg.stem, self.seq));
-        let partial = schema::partial_path(&path);
-        let file = File::create(&partial).map_err(|e| format!("{}: {e}", partial.display()))?;
+        let (file, partial, path) = self.create_partial()?;
+        let r = self.start_file(file, &partial);
+        match r {
+            Ok(writer) => {
+                self.started += 1;
+                self.file = Some(OpenFile {
+                    writer,
+                    partial,
+                    path,
+                    first_log_ns: None,
+                    base_bytes: self.finished_bytes,
+                });
+                Ok(())
+            }
+            Err(e) => {
+                // The file is ours (`create_new`) and holds no message: remove it and retry
+                // under the same name, so a dead disk does not leave one file per retry.
+                if std::fs::remove_file(&partial).is_ok() {
+                    if let Some(i) = partial
+                        .file_name()
+                        .and_then(|n| n.to_str())
+                        .and_then(|n| file_index(n, &self.cfg.stem))
+                    {
+                        self.seq = self.seq.min(i);
+                    }
+                } else if !self.report.partial_files.contains(&partial) {
+                    self.report.partial_files.push(partial);
+                }
+                Err(e)
+            }
+        }
+    }
+
+    /// Writes the header, metadata and attachments into a new file and syncs them.
+    fn start_file(&mut self, file: File, partial: &Path) -> Result<Sink, String> {
+        let sync = file
+            .try_clone()
+            .map_err(|e| format!("{}: duplicating the handle: {e}", partial.display()))?;
         let inner = FailAfter {
             inner: file,
             budget: self.budget.clone(),
         };
         let mut meta = self.cfg.meta.clone();
-        meta.set("file_index", self.seq.to_string());
+        meta.set("file_index", self.started.to_string());
         let opts = WriterOptions::default()
             .max_chunk_span(Some(self.cfg.chunk_ns))
             .sync_on_flush(true);
@@ -302,49 +537,50 @@ impl Writer {
             &meta,
             opts,
         )
-        .map_err(|e| e.to_string())?;
+        .map_err(|e| chain(&e))?;
         for (name, media, data) in &self.cfg.attachments {
-            writer
-                .attach(name, media, data)
-                .map_err(|e| e.to_string())?;
+            writer.attach(name, media, data).map_err(|e| chain(&e))?;
         }
-        self.seq += 1;
-        self.file = Some(OpenFile {
-            writer,
-            partial,
-            path,
-            first_log_ns: None,
-            base_bytes: self.finished_bytes,
-        });
-        Ok(())
+        // From here on every closed chunk is synced; this first sync covers the header,
+        // definitions and attachments.
+        writer.set_sync_file(sync, partial).map_err(|e| chain(&e))?;
+        Ok(writer)
     }
 
     fn fail(&mut self, what: String) {
         if let Some(f) = self.file.take() {
+            self.report.data_syncs += f.writer.data_syncs();
             if !self.report.partial_files.contains(&f.partial) {
                 self.report.partial_files.push(f.partial);
             }
         }
-        if self.report.errors.len() < 8 {
-            self.report.errors.push(what);
-        }
+        self.note(what);
         self.retry_at_ns = self.last_log_ns.saturating_add(1_000_000_000);
     }
 
     fn close(&mut self) {
         if let Some(f) = self.file.take() {
+            self.report.data_syncs += f.writer.data_syncs();
             let partial = f.partial.clone();
             let path = f.path.clone();
-            match finish_file(f.writer, &partial, &path) {
+            match finish_file(f.writer, &partial) {
                 Ok(bytes) => {
-                    self.finished_bytes += bytes;
-                    self.report.files.push(path);
+                    self.report.file_syncs += 1;
+                    match rename_no_replace(&partial, &path) {
+                        Ok(()) => {
+                            self.sync_dir(&path);
+                            self.finished_bytes += bytes;
+                            self.report.files.push(path);
+                        }
+                        Err(e) => {
+                            self.report.partial_files.push(partial);
+                            self.note(format!("{}: renaming: {e}", path.display()));
+                        }
+                    }
                 }
                 Err(e) => {
                     self.report.partial_files.push(partial);
-                    if self.report.errors.len() < 8 {
-                        self.report.errors.push(e);
-                    }
+                    self.note(e);
                 }
             }
         }
@@ -398,7 +634,9 @@ impl Writer {
     }
 }
 
-fn finish_file(writer: Sink, partial: &Path, path: &Path) -> Result<u64, String> {
+/// Writes the summary and footer, flushes the buffer and `fsync`s the file; returns the
+/// bytes written before the summary.
+fn finish_file(writer: Sink, partial: &Path) -> Result<u64, String> {
     let bytes = writer.bytes_written();
     let buf = writer.finish_into_inner().map_err(|e| chain(&e))?;
     let inner = buf
@@ -408,7 +646,6 @@ fn finish_file(writer: Sink, partial: &Path, path: &Path) -> Result<u64, String>
         .inner
         .sync_all()
         .map_err(|e| format!("{}: syncing: {e}", partial.display()))?;
-    std::fs::rename(partial, path).map_err(|e| format!("{}: renaming: {e}", path.display()))?;
     Ok(bytes)
 }
 
@@ -482,7 +719,22 @@ fn write_record(w: &mut Sink, s: &Stamped) -> Result<(), schema::SchemaError> {
                 tick: *tick,
                 code: cause.bit(),
                 cause: cause.to_string(),
-                latched: !matches!(cause, Cause::OperatorRelease),
+                latched: true,
+            },
+        ),
+        Record::Note {
+            t,
+            tick,
+            code,
+            text,
+        } => w.write_fault(
+            ns,
+            &pb::Fault {
+                t: *t,
+                tick: *tick,
+                code: *code,
+                cause: text.to_string(),
+                latched: false,
             },
         ),
         Record::Operator {
@@ -536,8 +788,12 @@ pub struct WriterHandle {
 
 impl WriterHandle {
     /// Starts the writer thread on `queue`.
+    /// Files are numbered after the highest `STEM-NNN` already in the directory; `cfg` is
+    /// [`SinkConfig::clamped`] first.
     pub fn start(queue: &LogQueue, cfg: SinkConfig) -> std::io::Result<Self> {
+        let cfg = cfg.clamped();
         std::fs::create_dir_all(&cfg.dir)?;
+        let seq = next_index(&cfg.dir, &cfg.stem)?;
         let stop = Arc::new(AtomicBool::new(false));
         let q = queue.q.clone();
         let counters = queue.counters.clone();
@@ -551,7 +807,8 @@ impl WriterHandle {
                     counters,
                     budget,
                     file: None,
-                    seq: 0,
+                    seq,
+                    started: 0,
                     finished_bytes: 0,
                     report: WriterReport::default(),
                     retry_at_ns: 0,

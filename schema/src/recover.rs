@@ -6,15 +6,17 @@
 //! attachments, and every message of every chunk that decompresses and passes its CRC.
 //! Reading stops at the first record whose framing is unreadable, normally the one the cut
 //! went through; a chunk that is complete but corrupt is dropped and reading goes on. The
-//! output is written like a [`crate::LogWriter`] file (to `OUTPUT.partial`, renamed when
-//! complete) with the original schema and channel ids, sequence numbers and times, plus a
-//! metadata record named `excavlog.recovery` that says what was lost.
+//! output has the original schema and channel ids, sequence numbers and times, plus a
+//! metadata record named `excavlog.recovery` that says what was lost. [`recover()`] writes
+//! it to a temporary name next to the output and renames it only when it is complete and
+//! holds an excavlog log (its `excavlog` metadata and at least one message); otherwise it
+//! removes the temporary file and fails, so no output that looks complete is left behind.
 
 use std::{
     collections::BTreeMap,
-    fs::File,
-    io::{BufWriter, Cursor, Seek, Write},
-    path::Path,
+    fs::{File, OpenOptions},
+    io::{self, BufWriter, Cursor, Seek, Write},
+    path::{Path, PathBuf},
 };
 
 use mcap::records::MessageHeader;
@@ -23,7 +25,7 @@ use crate::{
     error::SchemaError,
     metadata::{keys, METADATA_NAME},
     scan::{scan, AttachmentRec, ChannelDef, Mode, SchemaDef, Visitor},
-    writer::{partial_path, WriterOptions},
+    writer::{sync_parent_dir, WriterOptions},
 };
 
 /// Name of the metadata record that [`recover()`] adds to its output.
@@ -56,6 +58,8 @@ pub struct RecoverReport {
     pub input_complete: bool,
     /// The input's schema version, if its `excavlog` metadata was read.
     pub schema_version: Option<String>,
+    /// Whether a metadata record named `excavlog` was read (with or without a version).
+    pub excavlog_metadata: bool,
     /// Why reading stopped before the end of the input, if it did.
     pub stop_reason: Option<String>,
     /// Records and chunks skipped or dropped, one line each.
@@ -94,9 +98,12 @@ impl std::fmt::Display for RecoverReport {
     }
 }
 
-/// Recovers the log at `input` into a new, valid log at `output` (written to
-/// `output.partial` first, renamed when complete). Fails only when `input` cannot be read,
-/// is not MCAP at all, or `output` cannot be written; damage inside it is reported.
+/// Recovers the log at `input` into a new, valid log at `output` (written to a temporary
+/// file next to it first, renamed when complete; an existing `output` is replaced). Fails,
+/// leaving no output, when `input` cannot be read or is not MCAP at all, when what could be
+/// read holds no `excavlog` metadata ([`SchemaError::MissingMetadata`] or
+/// [`SchemaError::MissingSchemaVersion`]) or no message ([`SchemaError::Malformed`]), or
+/// when `output` cannot be written. Damage inside a usable log is reported.
 pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport, SchemaError> {
     let same = match (input.canonicalize(), output.canonicalize()) {
         (Ok(a), Ok(b)) => a == b,
@@ -109,30 +116,89 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport, SchemaError
     }
     let bytes = std::fs::read(input)
         .map_err(|e| SchemaError::io(input, "reading the log to recover", e))?;
-    let partial = partial_path(output);
-    let file = File::create(&partial)
-        .map_err(|e| SchemaError::io(&partial, "creating the recovered log", e))?;
     let name = input.display().to_string();
-    let result =
-        recover_into(&bytes, &name, BufWriter::new(file)).and_then(|(buffered, report)| {
-            let file = buffered.into_inner().map_err(|e| {
-                SchemaError::io(&partial, "writing the recovered log", e.into_error())
-            })?;
+    let (file, temp) = create_temp(output)?;
+    let result = recover_into(&bytes, &name, BufWriter::new(file))
+        .and_then(|(buffered, report)| {
+            check_usable(&report, &name)?;
+            let file = buffered
+                .into_inner()
+                .map_err(|e| SchemaError::io(&temp, "writing the recovered log", e.into_error()))?;
             file.sync_all()
-                .map_err(|e| SchemaError::io(&partial, "syncing the recovered log", e))?;
+                .map_err(|e| SchemaError::io(&temp, "syncing the recovered log", e))?;
+            Ok(report)
+        })
+        .and_then(|report| {
+            std::fs::rename(&temp, output)
+                .map_err(|e| SchemaError::io(output, "renaming the recovered log", e))?;
             Ok(report)
         });
-    let report = match result {
-        Ok(report) => report,
-        Err(e) => {
-            // Nothing usable was written; do not leave a stray partial file behind.
-            let _ = std::fs::remove_file(&partial);
-            return Err(e);
+    match result {
+        Ok(report) => {
+            // Best effort: the file itself is synced.
+            let _ = sync_parent_dir(output);
+            Ok(report)
         }
-    };
-    std::fs::rename(&partial, output)
-        .map_err(|e| SchemaError::io(output, "renaming the recovered log", e))?;
-    Ok(report)
+        Err(e) => {
+            // Never leave a half-written or unusable output behind.
+            let _ = std::fs::remove_file(&temp);
+            Err(e)
+        }
+    }
+}
+
+/// Creates (`create_new`: never truncating anything) a temporary file next to `output`,
+/// named `OUTPUT.recovering-PID[-N]`.
+fn create_temp(output: &Path) -> Result<(File, PathBuf), SchemaError> {
+    let pid = std::process::id();
+    let mut last = None;
+    for n in 0..100u32 {
+        let mut s = output.as_os_str().to_owned();
+        s.push(if n == 0 {
+            format!(".recovering-{pid}")
+        } else {
+            format!(".recovering-{pid}-{n}")
+        });
+        let temp = PathBuf::from(s);
+        match OpenOptions::new().write(true).create_new(true).open(&temp) {
+            Ok(f) => return Ok((f, temp)),
+            Err(e) if e.kind() == io::ErrorKind::AlreadyExists => last = Some((temp, e)),
+            Err(e) => return Err(SchemaError::io(&temp, "creating the recovered log", e)),
+        }
+    }
+    let (temp, e) = last.unwrap_or_else(|| (output.to_owned(), io::ErrorKind::Other.into()));
+    Err(SchemaError::io(&temp, "creating the recovered log", e))
+}
+
+/// Whether a recovered log is worth keeping: the `excavlog` metadata with its schema
+/// version, and at least one message.
+fn check_usable(report: &RecoverReport, name: &str) -> Result<(), SchemaError> {
+    if !report.excavlog_metadata {
+        return Err(SchemaError::MissingMetadata {
+            file: name.to_owned(),
+        });
+    }
+    if report.schema_version.is_none() {
+        return Err(SchemaError::MissingSchemaVersion {
+            file: name.to_owned(),
+        });
+    }
+    if report.messages == 0 {
+        let why = match &report.stop_reason {
+            Some(r) => format!("; reading stopped: {r}"),
+            None => String::new(),
+        };
+        return Err(SchemaError::Malformed {
+            file: name.to_owned(),
+            offset: report.bytes_kept,
+            what: format!(
+                "nothing to recover: no message in the {} readable bytes ({} corrupt chunks \
+                 dropped){why}",
+                report.bytes_kept, report.chunks_dropped
+            ),
+        });
+    }
+    Ok(())
 }
 
 /// Recovers a log held in memory (errors call it `name`); returns the repaired file.
@@ -164,6 +230,7 @@ fn recover_into<W: Write + Seek>(
         attachments: 0,
         metadata_records: 0,
         schema_version: None,
+        excavlog_metadata: false,
     };
     let outcome = scan(input, name, Mode::Lenient, &mut v)?;
     let report = RecoverReport {
@@ -178,6 +245,7 @@ fn recover_into<W: Write + Seek>(
         metadata_records: v.metadata_records,
         input_complete: outcome.complete,
         schema_version: v.schema_version.clone(),
+        excavlog_metadata: v.excavlog_metadata,
         stop_reason: outcome.stop_reason,
         problems: outcome.problems,
     };
@@ -226,6 +294,7 @@ struct RecoverVisitor<W: Write + Seek> {
     attachments: u64,
     metadata_records: u64,
     schema_version: Option<String>,
+    excavlog_metadata: bool,
 }
 
 impl<W: Write + Seek> RecoverVisitor<W> {
@@ -277,6 +346,7 @@ impl<W: Write + Seek> Visitor for RecoverVisitor<W> {
         entries: BTreeMap<String, String>,
     ) -> Result<(), SchemaError> {
         if name == METADATA_NAME && self.schema_version.is_none() {
+            self.excavlog_metadata = true;
             self.schema_version = entries.get(keys::SCHEMA_VERSION).cloned();
         }
         self.writer

@@ -11,7 +11,9 @@
 //! reaches [`WriterOptions::chunk_size`], when a message comes [`WriterOptions::max_chunk_span`]
 //! or more of log time after the chunk's first message, on [`LogWriter::flush_chunk`], and
 //! by [`LogWriter::flush_if_due`]. With [`WriterOptions::sync_on_flush`] every closed chunk
-//! is also synced to the disk, which bounds what a power cut loses.
+//! is also flushed out of any buffer and synced to the disk (`fdatasync`), which bounds what
+//! a power cut loses: files made by [`LogWriter::create`] sync themselves, any other writer
+//! syncs the handle given to [`LogWriter::set_sync_file`].
 //!
 //! Chunk boundaries depend only on the messages and their log times, never on the wall
 //! clock, so a simulation writes the same bytes every time.
@@ -87,9 +89,10 @@ impl WriterOptions {
         self
     }
 
-    /// After closing each chunk, sync the file's data to the disk (`fdatasync`). Only has an
-    /// effect for files made by [`LogWriter::create`]. Default `false`; the recorder turns it
-    /// on so that a power cut loses at most about one [`Self::max_chunk_span`].
+    /// After closing each chunk (or attachment), flush the inner writer and sync the file's
+    /// data to the disk (`fdatasync`). Has an effect for files made by [`LogWriter::create`]
+    /// and writers given a [`LogWriter::set_sync_file`]. Default `false`; the recorder turns
+    /// it on so that a power cut loses at most about one [`Self::max_chunk_span`].
     pub fn sync_on_flush(mut self, sync: bool) -> Self {
         self.sync_on_flush = sync;
         self
@@ -159,8 +162,14 @@ impl<W: Seek> Seek for Counting<W> {
 struct FileTarget {
     partial: PathBuf,
     final_path: PathBuf,
-    /// A second handle on the open file, to sync it while the first is inside the writer.
-    sync: File,
+}
+
+/// A second handle on the open file, to sync it while the first is inside the writer.
+#[derive(Debug)]
+struct SyncTarget {
+    file: File,
+    /// Name for error messages.
+    path: PathBuf,
 }
 
 /// Writes one excavlog log. See the [module documentation](self) for the layout.
@@ -182,6 +191,9 @@ pub struct LogWriter<W: Write + Seek> {
     messages: u64,
     written: Arc<AtomicU64>,
     file: Option<FileTarget>,
+    sync: Option<SyncTarget>,
+    /// `fdatasync` calls made on `sync` (successful or not).
+    data_syncs: u64,
 }
 
 impl<W: Write + Seek> std::fmt::Debug for LogWriter<W> {
@@ -229,12 +241,14 @@ impl LogWriter<BufWriter<File>> {
         let name = partial.display().to_string();
         let mut writer = Self::start(BufWriter::new(file), name, meta, options)?;
         writer.file = Some(FileTarget {
-            partial,
+            partial: partial.clone(),
             final_path: path.to_owned(),
-            sync,
         });
         // The definitions chunk is already closed; make it durable like any other.
-        writer.sync_if_asked()?;
+        writer.set_sync_target(SyncTarget {
+            file: sync,
+            path: partial,
+        })?;
         Ok(writer)
     }
 
@@ -258,7 +272,8 @@ impl LogWriter<BufWriter<File>> {
         drop(file);
         std::fs::rename(&target.partial, &target.final_path)
             .map_err(|e| SchemaError::io(&target.final_path, "renaming the finished log", e))?;
-        sync_parent_dir(&target.final_path);
+        // Best effort: the data itself is synced.
+        let _ = sync_parent_dir(&target.final_path);
         Ok(target.final_path)
     }
 
@@ -268,16 +283,15 @@ impl LogWriter<BufWriter<File>> {
     }
 }
 
-/// Syncs the directory holding `path`, so the rename survives a power cut. Best effort:
-/// some file systems refuse to sync directories, and the data itself is already synced.
-fn sync_parent_dir(path: &Path) {
+/// Syncs the directory holding `path` (`fsync` on the directory), so that a file created or
+/// renamed in it survives a power cut. Some file systems refuse to sync directories; callers
+/// that treat this as best effort ignore the error.
+pub fn sync_parent_dir(path: &Path) -> io::Result<()> {
     let dir = match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),
     };
-    if let Ok(d) = File::open(dir) {
-        let _ = d.sync_all();
-    }
+    File::open(dir)?.sync_all()
 }
 
 fn check_metadata(meta: &RunMetadata) -> Result<(), SchemaError> {
@@ -339,6 +353,8 @@ impl<W: Write + Seek> LogWriter<W> {
             messages: 0,
             written,
             file: None,
+            sync: None,
+            data_syncs: 0,
         };
 
         let mut entries = meta.entries.clone();
@@ -549,6 +565,30 @@ impl<W: Write + Seek> LogWriter<W> {
         }
     }
 
+    /// With [`WriterOptions::sync_on_flush`], syncs `file` to the disk (`fdatasync`, after
+    /// flushing the inner writer) after every chunk or attachment written from now on, and
+    /// once now (the header, definitions and any attachments so far). `file` must be a
+    /// handle on the file the inner writer writes (e.g. from [`File::try_clone`]); `path`
+    /// names it in errors. For writers made by [`Self::new`] or [`Self::with_options`] on
+    /// a file, typically through a buffer or wrapper; [`Self::create`] does this itself.
+    pub fn set_sync_file(&mut self, file: File, path: &Path) -> Result<(), SchemaError> {
+        self.set_sync_target(SyncTarget {
+            file,
+            path: path.to_owned(),
+        })
+    }
+
+    fn set_sync_target(&mut self, target: SyncTarget) -> Result<(), SchemaError> {
+        self.sync = Some(target);
+        self.sync_if_asked()
+    }
+
+    /// `fdatasync` calls made so far (see [`WriterOptions::sync_on_flush`]); 0 without a
+    /// file to sync.
+    pub fn data_syncs(&self) -> u64 {
+        self.data_syncs
+    }
+
     /// Whether a chunk is open, i.e. messages were written since the last chunk closed.
     pub fn has_open_chunk(&self) -> bool {
         self.chunk_first_log_time.is_some()
@@ -575,15 +615,22 @@ impl<W: Write + Seek> LogWriter<W> {
         self.chunk_bytes = 0;
     }
 
+    /// Called with no chunk open (one was just closed, or an attachment written): flushes
+    /// the inner writer, so every byte so far is in the operating system, then syncs them.
     fn sync_if_asked(&mut self) -> Result<(), SchemaError> {
-        if !self.options.sync_on_flush {
+        if !self.options.sync_on_flush || self.sync.is_none() {
             return Ok(());
         }
-        if let Some(target) = &self.file {
+        // No chunk is open here, so this only flushes the writers below (a `BufWriter`...).
+        self.mcap
+            .flush()
+            .map_err(|e| write_err(&self.name, "flushing before a sync", e))?;
+        if let Some(target) = &self.sync {
+            self.data_syncs += 1;
             target
-                .sync
+                .file
                 .sync_data()
-                .map_err(|e| SchemaError::io(&target.partial, "syncing the log to disk", e))?;
+                .map_err(|e| SchemaError::io(&target.path, "syncing the log to disk", e))?;
         }
         Ok(())
     }
