@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The project's whole test suite, runnable on a fresh machine: installs what the interop
 # tests need (Python packages, Debian packages), builds once in the release profile, fuzzes
-# the log reader for a bounded time, runs the Rust tests, the Python interop tests and the
-# golden-log replay check.
+# the log reader for a bounded time, runs the Rust tests (the safety property tests and the
+# cross-process fault campaign among them), one bounded shard of mutation testing of the
+# safety state machine, the Python interop tests and the golden-log replay check.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -28,6 +29,9 @@ bash fuzz/run.sh "${FUZZ_SECONDS:-60}"
 
 echo "== Rust tests"
 cargo test --release --workspace
+
+echo "== mutation testing of the safety state machine (one bounded shard)"
+bash scripts/mutants.sh
 
 echo "== Python interop tests"
 EXCAVLOG_STRICT=1 python3 -m pytest -q tests/python

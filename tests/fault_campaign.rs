@@ -1291,8 +1291,6 @@ fn a_peer_that_stops_reading_leaves_the_loop_on_time() {
 }
 
 #[test]
-#[ignore = "needs minutes: the TX buffer overflow is behind the recorder's autotuned kernel \
-            send buffer (MBs on loopback); run with --ignored"]
 fn a_peer_that_stops_reading_is_a_tx_fault() {
     const DUR: f64 = 600.0;
     let dir = tempfile::tempdir().unwrap();

@@ -61,6 +61,10 @@ pub trait Link {
     }
 }
 
+/// Most frames taken at a deadline before the tick runs (about a period of a saturated
+/// 1 Mbit/s bus, 8 periods of the trial machine's traffic).
+const MAX_DRAIN: usize = 256;
+
 /// Opens a bus again after an error.
 pub type Reopen<B> = Box<dyn FnMut() -> Result<B, BusError> + Send>;
 
@@ -131,7 +135,10 @@ impl<B: Bus + 'static> Link for RealLink<B> {
             }
         }
         crate::rt::sleep_until(self.start_mono + deadline_ns);
-        while let Some(f) = bus.try_recv()? {
+        // What came in the last moments, bounded: a flood must not hold the tick (what is
+        // left waits for the next period).
+        for _ in 0..MAX_DRAIN {
+            let Some(f) = bus.try_recv()? else { break };
             on_frame(f, now(self.start_mono));
         }
         Ok(())
@@ -387,6 +394,9 @@ pub fn check_allow_list(trial: &LoadedTrial, codecs: &RoleCodecs) -> Result<(), 
 /// The loop's side of a tick's bus traffic: sends, and what happens on a bus error.
 struct Io<'a> {
     queue: &'a LogQueue,
+    status: &'a crate::roles::StatusCodec,
+    /// The tick being run (for the heartbeat sent on a bus error).
+    tick: u64,
     spool: &'a crate::roles::SpoolCodec,
     spool_counter: RollingCounter,
     counters: &'a Counters,
@@ -411,6 +421,18 @@ impl Io<'_> {
                 {
                     if link.send(&closed).is_ok() {
                         self.logged_tx(link, &closed);
+                        // And the heartbeat: disarmed with the fault, on this tick.
+                        let st = RecorderStatus {
+                            state: 3,
+                            fault: safety.current().code,
+                            tick: self.tick,
+                            drops: self.counters.dropped(),
+                        };
+                        if let Ok(hb) = self.status.encode(&st) {
+                            if link.send(&hb).is_ok() {
+                                self.logged_tx(link, &hb);
+                            }
+                        }
                     }
                 }
             }
@@ -435,23 +457,32 @@ impl Io<'_> {
     }
 
     /// Sends `f` (nothing when listen-only or the bus is down).
-    fn send(&mut self, link: &mut dyn Link, safety: &mut Safety, f: &Frame) {
+    /// Sends `f`; whether it went out (nothing goes out when listen-only or the bus is
+    /// down; a failure is a bus error).
+    fn send(&mut self, link: &mut dyn Link, safety: &mut Safety, f: &Frame) -> bool {
         if self.listen_only || !link.is_open() {
-            return;
+            return false;
         }
         match link.send(f) {
-            Ok(()) => self.logged_tx(link, f),
-            Err(e) => self.bus_error(link, safety, &e, true),
+            Ok(()) => {
+                self.logged_tx(link, f);
+                true
+            }
+            Err(e) => {
+                self.bus_error(link, safety, &e, true);
+                false
+            }
         }
     }
 
     /// Sends the spool command of this tick.
-    fn send_command(&mut self, link: &mut dyn Link, safety: &mut Safety, cmd: Command) {
-        if let Ok(f) = self
+    fn send_command(&mut self, link: &mut dyn Link, safety: &mut Safety, cmd: Command) -> bool {
+        match self
             .spool
             .encode(cmd.u(), cmd.enable(), self.spool_counter.next_value())
         {
-            self.send(link, safety, &f);
+            Ok(f) => self.send(link, safety, &f),
+            Err(_) => false,
         }
     }
 
@@ -562,6 +593,8 @@ pub fn record(
     let na_raw = -(1i128 << (yaw_sig.size() - 1));
     let mut io = Io {
         queue: &queue,
+        status: &codecs.status,
+        tick: 0,
         spool: &codecs.spool,
         spool_counter: RollingCounter::new(codecs.spool.counter_bits()),
         counters: &counters,
@@ -585,12 +618,14 @@ pub fn record(
     let mut tick: u64 = 0;
     let mut lat_max = 0u64;
     let mut gaps: [Option<Gap>; 4] = [None; 4];
+    let mut lost_logged = 0u64;
 
     loop {
         if stop.load(Ordering::Relaxed) || end_ns.is_some_and(|e| deadline > e) {
             break;
         }
         let t = tick as f64 * period;
+        io.tick = tick;
         // The frames of this period.
         let log_base = link.log_time_ns(0);
         let waited = {
@@ -605,7 +640,13 @@ pub fn record(
                         frame: f,
                     },
                 );
-                if codecs.gyro.matches(&f) {
+                if f.is_error() {
+                    // An error frame is the interface reporting a bus error (bus-off,
+                    // a failed transmission...): SPEC §8.1, any bus error disarms.
+                    let mut text = ShortText::new("");
+                    let _ = write!(text, "error frame, class 0x{:X}", f.id());
+                    safety.on_bus_error(BusFaultKind::Receive, text.as_str());
+                } else if codecs.gyro.matches(&f) {
                     let na = f.data().len() >= yaw_sig.min_len()
                         && yaw_sig.raw_value(f.data()) == na_raw;
                     let decoded = if na {
@@ -661,6 +702,30 @@ pub fn record(
         };
         let out = ctl.tick(&TickInput { p, v, p_d });
         let cmd = safety.command(out.u, out.fault);
+        let verdict = safety.current();
+        // The heartbeat with the state and fault of this very tick, then the command frame
+        // (every tick: u = 0 and the enable bit clear unless engaged). A heartbeat that
+        // cannot be sent is a bus error: the command is then the closed one.
+        let st = RecorderStatus {
+            state: verdict.heartbeat_state(),
+            fault: verdict.code,
+            tick,
+            drops: counters.dropped(),
+        };
+        if let Ok(f) = codecs.status.encode(&st) {
+            io.send(link, &mut safety, &f);
+        }
+        let cmd = if safety.state() == safety::State::Engaged {
+            cmd
+        } else {
+            Command::CLOSED
+        };
+        // What the valve got: nothing sent is u = 0 (the predictor's U holds that).
+        let cmd = if io.send_command(link, &mut safety, cmd) {
+            cmd
+        } else {
+            Command::CLOSED
+        };
         if cmd.u().to_bits() != out.u.to_bits() {
             ctl.override_sent(cmd.u());
         }
@@ -669,6 +734,24 @@ pub fn record(
         for cause in safety.take_causes() {
             counters.faults.fetch_add(1, Ordering::Relaxed);
             queue.push(log_ns, Record::Fault { t, tick, cause });
+        }
+        if safety.lost_causes() > lost_logged {
+            let mut text = ShortText::new("");
+            let _ = write!(
+                text,
+                "{} faults or events in one tick were not logged one by one",
+                safety.lost_causes() - lost_logged
+            );
+            lost_logged = safety.lost_causes();
+            queue.push(
+                log_ns,
+                Record::Note {
+                    t,
+                    tick,
+                    code: verdict.fault,
+                    text,
+                },
+            );
         }
         for ev in safety.take_events() {
             match ev {
@@ -720,19 +803,7 @@ pub fn record(
             last_p_d = Some(p_d);
         }
 
-        // The command frame every tick (u = 0 and the enable bit clear unless engaged),
-        // then the heartbeat with the state and fault of this very tick.
-        io.send_command(link, &mut safety, cmd);
         let fault = verdict.fault | out.fault;
-        let st = RecorderStatus {
-            state: verdict.heartbeat_state(),
-            fault: verdict.code,
-            tick,
-            drops: counters.dropped(),
-        };
-        if let Ok(f) = codecs.status.encode(&st) {
-            io.send(link, &mut safety, &f);
-        }
         // A send failure this tick is logged this tick.
         for cause in safety.take_causes() {
             counters.faults.fetch_add(1, Ordering::Relaxed);

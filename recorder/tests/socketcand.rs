@@ -87,14 +87,19 @@ fn many_frames_in_order_and_url_open() {
     let url = BusUrl::parse(&format!("socketcand://{}/can0", s.local_addr())).unwrap();
     let mut a = url.open().unwrap();
     let mut b = url.open().unwrap();
-    for i in 0..500u32 {
-        let f = Frame::new(i & 0x7FF, false, &i.to_le_bytes()).unwrap();
-        a.send(&f).unwrap();
-    }
-    for i in 0..500u32 {
-        let f = b.recv(T).unwrap().expect("frame");
-        assert_eq!(f.id(), i & 0x7FF);
-        assert_eq!(f.data(), i.to_le_bytes());
+    // In bursts of 25 (the client's outgoing buffer is bounded to a few dozen ticks of
+    // traffic on purpose: a burst of 500 unread frames is an overflow, a bus fault).
+    for burst in 0..20u32 {
+        for i in burst * 25..(burst + 1) * 25 {
+            let f = Frame::new(i & 0x7FF, false, &i.to_le_bytes()).unwrap();
+            a.send(&f).unwrap();
+        }
+        for i in burst * 25..(burst + 1) * 25 {
+            let _ = a.try_recv(); // lets the client flush its outgoing buffer
+            let f = b.recv(T).unwrap().expect("frame");
+            assert_eq!(f.id(), i & 0x7FF);
+            assert_eq!(f.data(), i.to_le_bytes());
+        }
     }
 }
 

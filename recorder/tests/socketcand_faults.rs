@@ -86,7 +86,8 @@ fn a_peer_that_stops_reading_never_blocks_a_send_and_overflows_the_buffer() {
         let mut buf = vec![0u8; 65536];
         let mut sends = 0u64;
         loop {
-            let n = s.read(&mut buf).unwrap();
+            // The client closes with SO_LINGER 0 (a reset): the end of the stream either way.
+            let n = s.read(&mut buf).unwrap_or(0);
             if n == 0 {
                 break;
             }
@@ -183,6 +184,9 @@ fn a_peer_that_stops_reading_never_blocks_a_send_and_overflows_the_buffer() {
         assert!(Instant::now() < end);
         let _ = c.recv(Duration::from_millis(5)).unwrap();
     }
+    // What the kernel still holds at the close is discarded on purpose (SO_LINGER 0: no
+    // late commands), so let the peer take it first.
+    std::thread::sleep(Duration::from_millis(300));
     drop(c);
     assert_eq!(h.join().unwrap(), sent_ok);
 }

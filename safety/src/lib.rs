@@ -430,7 +430,7 @@ pub enum GyroUse {
     Refused,
 }
 
-const PENDING: usize = 8;
+const PENDING: usize = 32;
 
 /// The safety state machine of SPEC §8.1.
 #[derive(Debug, Clone)]
@@ -494,15 +494,17 @@ impl Safety {
         self.latched
     }
 
-    /// Faults not kept for [`Safety::take_causes`] because more than 8 came between two
-    /// calls.
+    /// Faults and events not kept for [`Safety::take_causes`] / [`Safety::take_events`]
+    /// because more than 32 came between two calls (the state stays right; only their
+    /// log lines are lost, and the daemon logs the count).
     pub fn lost_causes(&self) -> u64 {
         self.lost_causes
     }
 
     fn push_event(&mut self, e: Event) {
-        if let Some(slot) = self.events.iter_mut().find(|s| s.is_none()) {
-            *slot = Some(e);
+        match self.events.iter_mut().find(|s| s.is_none()) {
+            Some(slot) => *slot = Some(e),
+            None => self.lost_causes += 1,
         }
     }
 

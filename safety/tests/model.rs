@@ -11,7 +11,7 @@
 //! code, set-point), command (`u`, enable bit), latched cause, causes and events logged, the
 //! use of each gyro frame, and the position integrated from the gyro.
 //!
-//! Budget: `SAFETY_MODEL_TICKS` (default 120 000) ticks in total over all cases.
+//! Budget: `SAFETY_MODEL_TICKS` (default 500 000) ticks in total over all cases.
 
 use controller::faults;
 use proptest::prelude::*;
@@ -21,6 +21,9 @@ use safety::{
     OperatorSample, Position, Refusal, Safety, State, Verdict,
 };
 use std::collections::BTreeMap;
+
+mod common;
+use common::{model_bit, model_code};
 use std::sync::Mutex;
 
 const MS: u64 = 1_000_000;
@@ -30,22 +33,17 @@ const TICK: u64 = 10 * MS;
 const YAW_MAX: f64 = 4.0;
 const SET_POINT_MAX: f64 = 20.0;
 
-/// The implementation checks only finiteness of a decoded value; the range is the frame
-/// decoder's job (it reports [`FrameFault::OutOfRange`]). SPEC §8.1 lists "out-of-range
-/// value" as a fault of the state machine, so the model checks the DBC range. Until the
-/// implementation does too (see tests/disagreements.rs), the generator does not hand the
-/// state machine a decoded, finite, out-of-range value as `Ok`; it sends what the decoder
-/// would send, `Err(OutOfRange)`. Set to `true` once `Safety` checks ranges itself.
-const IMPL_CHECKS_RANGE: bool = false;
-
-/// The DBC has a heartbeat code 11 "SetPointRange"; the implementation reports a bad
-/// set-point as 8 "OperatorFrame" (tests/disagreements.rs). Set to `true` once it uses 11.
-const IMPL_USES_SET_POINT_RANGE_CODE: bool = false;
+/// SPEC §8.1 lists "out-of-range value" as a fault of the state machine, so the model checks
+/// the configured (DBC) range of a decoded value. The first implementation checked only
+/// finiteness and left the range to the frame decoder (tests/disagreements.rs); with this
+/// switch off the generator sends what the decoder would, `Err(OutOfRange)`, instead of a
+/// decoded out-of-range value.
+const IMPL_CHECKS_RANGE: bool = true;
 
 /// Listen-only with nothing latched: the implementation's heartbeat state is 3 ("disarmed
 /// with a latched fault"), because it looks at any fault bit, and `LISTEN_ONLY` is one
 /// (tests/disagreements.rs). Set to `true` once it reports 0.
-const IMPL_HEARTBEAT_IGNORES_LISTEN_ONLY: bool = false;
+const IMPL_HEARTBEAT_IGNORES_LISTEN_ONLY: bool = true;
 
 // ---------------------------------------------------------------------------------------
 // The reference model
@@ -100,57 +98,16 @@ struct Model {
     taken: usize,
 }
 
+fn in_range(v: f64, (lo, hi): (f64, f64)) -> bool {
+    lo <= v && v <= hi
+}
+
 fn state_after(e: &Event) -> Option<State> {
     match e {
         Event::Armed => Some(State::Armed),
         Event::Engaged => Some(State::Engaged),
         Event::Disarmed(_) => Some(State::Disarmed),
         Event::EngageRefused(_) => None,
-    }
-}
-
-/// The fault bit of a cause (the meanings of `controller::faults`).
-fn model_bit(c: &Cause) -> u32 {
-    match c {
-        Cause::GyroStale { .. } => faults::STALE_SENSOR,
-        Cause::GyroFrame(f) => match f {
-            FrameFault::BadCrc { .. } => faults::BAD_CRC,
-            FrameFault::NonFinite { .. } | FrameFault::NotAvailable => faults::NON_FINITE_INPUT,
-            FrameFault::SensorStatus { .. } => faults::SENSOR_STATUS,
-            FrameFault::OutOfRange { .. } | FrameFault::Malformed { .. } => faults::OUT_OF_RANGE,
-        },
-        Cause::GyroCounter { .. } => faults::COUNTER_JUMP,
-        Cause::OperatorStale { .. } => faults::OPERATOR_STALE,
-        Cause::OperatorFrame(_) | Cause::OperatorCounter { .. } => faults::OPERATOR_FRAME,
-        Cause::EnableCleared | Cause::DeadManReleased => faults::OPERATOR_RELEASE,
-        Cause::Controller { .. } => faults::CONTROLLER_OUTPUT,
-        Cause::Bus { kind, .. } => match kind {
-            BusFaultKind::Send | BusFaultKind::Overflow => faults::TX,
-            BusFaultKind::Receive | BusFaultKind::Closed | BusFaultKind::Malformed => faults::BUS,
-        },
-    }
-}
-
-/// The heartbeat's fault code (the DBC's `FaultCode` table; 12 and 13 are not in the DBC,
-/// see tests/disagreements.rs).
-fn model_code(c: &Cause) -> u8 {
-    match c {
-        Cause::GyroStale { .. } => 1,
-        Cause::GyroCounter { .. } => 2,
-        Cause::GyroFrame(FrameFault::BadCrc { .. }) => 3,
-        Cause::GyroFrame(FrameFault::SensorStatus { .. }) => 5,
-        Cause::GyroFrame(_) => 4,
-        Cause::EnableCleared => 6,
-        Cause::DeadManReleased => 7,
-        Cause::OperatorFrame(FrameFault::OutOfRange { .. } | FrameFault::NonFinite { .. })
-            if IMPL_USES_SET_POINT_RANGE_CODE =>
-        {
-            11
-        }
-        Cause::OperatorFrame(_) | Cause::OperatorCounter { .. } => 8,
-        Cause::Bus { .. } => 9,
-        Cause::OperatorStale { .. } => 12,
-        Cause::Controller { .. } => 13,
     }
 }
 
@@ -329,10 +286,12 @@ impl Model {
             Err(f) => Err(f),
             Ok(s) if !s.yaw_rate.is_finite() => Err(FrameFault::NonFinite { signal: "yaw_rate" }),
             Ok(s) if s.status != 0 => Err(FrameFault::SensorStatus { status: s.status }),
-            Ok(s) if s.yaw_rate.abs() > YAW_MAX => Err(FrameFault::OutOfRange {
-                signal: "yaw_rate",
-                value: s.yaw_rate,
-            }),
+            Ok(s) if !in_range(s.yaw_rate, self.cfg.yaw_rate_range) => {
+                Err(FrameFault::OutOfRange {
+                    signal: "yaw_rate",
+                    value: s.yaw_rate,
+                })
+            }
             Ok(s) => Ok(s),
         };
         let s = match checked {
@@ -396,10 +355,12 @@ impl Model {
             Ok(s) if !s.set_point.is_finite() => Err(FrameFault::NonFinite {
                 signal: "set_point",
             }),
-            Ok(s) if s.set_point.abs() > SET_POINT_MAX => Err(FrameFault::OutOfRange {
-                signal: "set_point",
-                value: s.set_point,
-            }),
+            Ok(s) if !in_range(s.set_point, self.cfg.set_point_range) => {
+                Err(FrameFault::OutOfRange {
+                    signal: "set_point",
+                    value: s.set_point,
+                })
+            }
             Ok(s) if self.cfg.operator_counter_bits.is_some() && s.counter.is_none() => {
                 Err(FrameFault::Malformed { need: 0, got: 0 })
             }
@@ -691,10 +652,27 @@ fn scenario(ticks: u64) -> impl Strategy<Value = Scenario> {
         ],
         prop::bool::weighted(0.75),
         prop::bool::weighted(0.7),
+        prop_oneof![6 => Just(None), 1 => (0.5f64..4.0, 0.5f64..4.0).prop_map(Some)],
     )
         .prop_map(
-            move |(seed, stale, timeout, gbits, obits, listen_only, fault_rate, realistic, cf)| {
+            move |(
+                seed,
+                stale,
+                timeout,
+                gbits,
+                obits,
+                listen_only,
+                fault_rate,
+                realistic,
+                cf,
+                rng,
+            )| {
                 let mut cfg = Config::for_period(TICK);
+                if let Some((lo, hi)) = rng {
+                    // A narrower range than the DBC's: values beyond it are faults.
+                    cfg.yaw_rate_range = (-lo, hi);
+                    cfg.set_point_range = (-lo * 5.0, hi * 5.0);
+                }
                 if let Some(ms) = stale {
                     cfg.gyro_stale_ns = ms * MS;
                 }
@@ -756,7 +734,7 @@ fn random_fault(rng: &mut Rng, signal: &'static str) -> FrameFault {
 }
 
 fn weird_value(rng: &mut Rng, max: f64) -> f64 {
-    let out_of_range = [max * 1.5, -max * 2.0, 1e300, -1e300, f64::MAX];
+    let out_of_range = [max * 1.5, -max * 2.0, max + 1e-9, 1e300, -1e300, f64::MAX];
     let non_finite = [f64::NAN, f64::INFINITY, f64::NEG_INFINITY];
     if IMPL_CHECKS_RANGE && rng.chance(0.5) {
         rng.pick(&out_of_range)
@@ -1059,6 +1037,17 @@ impl Sim {
                 _ => "é".repeat(60), // longer than the 95 bytes a cause keeps
             };
             out.push((r.below(TICK), BusEvent::Bus(r.pick(&BUS_KINDS), detail)));
+        }
+        if r.chance(self.sc.fault_rate * 0.05) {
+            // A storm: more faults in one tick than the log keeps (8).
+            for _ in 0..6 + r.below(10) {
+                let ev = match r.below(3) {
+                    0 => BusEvent::Gyro(Err(random_fault(r, "yaw_rate"))),
+                    1 => BusEvent::Op(Err(random_fault(r, "set_point"))),
+                    _ => BusEvent::Bus(r.pick(&BUS_KINDS), "storm".into()),
+                };
+                out.push((r.below(TICK), ev));
+            }
         }
         out.sort_by_key(|e| e.0);
         out
@@ -1425,7 +1414,7 @@ fn implementation_matches_model() {
     let total: u64 = std::env::var("SAFETY_MODEL_TICKS")
         .ok()
         .and_then(|s| s.parse().ok())
-        .unwrap_or(120_000);
+        .unwrap_or(500_000);
     let ticks_per_case = 2_000u64.min(total);
     let cases = total.div_ceil(ticks_per_case) as u32;
     let mut runner = TestRunner::new(PtConfig {

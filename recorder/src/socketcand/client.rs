@@ -32,10 +32,16 @@ use crate::bus::{Bus, BusError};
 use crate::frame::Frame;
 
 /// Default size of a client's outgoing buffer [bytes]: what the kernel's
-/// socket buffer has not taken yet may wait here. 64 KiB is about 3000
-/// `< send … >` segments, over a second of the recorder's traffic, so only a
-/// peer that has stopped reading fills it.
-pub const TX_BUFFER_BYTES: usize = 64 * 1024;
+/// socket buffer has not taken yet may wait here. 4 KiB is about 30 ticks of
+/// the recorder's traffic (a command and a heartbeat per 10 ms tick): together
+/// with the kernel send buffer pinned to [`KERNEL_SNDBUF_BYTES`], a peer that
+/// stops reading overflows it within about a second, a bus fault, instead of
+/// receiving minutes of stale commands when it reads again.
+pub const TX_BUFFER_BYTES: usize = 4 * 1024;
+
+/// The kernel send buffer the client asks for (`SO_SNDBUF`; Linux doubles it and
+/// enforces a minimum), so the kernel cannot hold minutes of commands either.
+pub const KERNEL_SNDBUF_BYTES: libc::c_int = 4 * 1024;
 
 /// Settings of a [`SocketcandClient`].
 #[derive(Debug, Clone, Copy)]
@@ -190,6 +196,8 @@ impl SocketcandClient {
         })?;
         // From here on nothing blocks: reads wait with poll(2) (or a read
         // timeout elsewhere), writes go through the outgoing buffer.
+        #[cfg(unix)]
+        pin_kernel_buffers(&c.stream);
         #[cfg(unix)]
         let r = c.stream.set_nonblocking(true);
         #[cfg(not(unix))]
@@ -487,5 +495,36 @@ mod tests {
             write_error("p", Error::from(ErrorKind::PermissionDenied)),
             Some(BusError::Io { .. })
         ));
+    }
+}
+
+/// A small kernel send buffer, and `SO_LINGER` 0: when the recorder drops the
+/// connection after a bus error, commands still queued in the kernel are
+/// discarded (the peer sees a reset), never delivered late.
+#[cfg(unix)]
+fn pin_kernel_buffers(stream: &TcpStream) {
+    use std::os::fd::AsRawFd;
+    let fd = stream.as_raw_fd();
+    let size: libc::c_int = KERNEL_SNDBUF_BYTES;
+    let linger = libc::linger {
+        l_onoff: 1,
+        l_linger: 0,
+    };
+    // SAFETY: setsockopt on a socket this stream owns, with values of the sizes given.
+    unsafe {
+        libc::setsockopt(
+            fd,
+            libc::SOL_SOCKET,
+            libc::SO_SNDBUF,
+            (&size as *const libc::c_int).cast(),
+            std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+        );
+        libc::setsockopt(
+            fd,
+            libc::SOL_SOCKET,
+            libc::SO_LINGER,
+            (&linger as *const libc::linger).cast(),
+            std::mem::size_of::<libc::linger>() as libc::socklen_t,
+        );
     }
 }
