@@ -5,7 +5,7 @@
 # over MUTANTS_SHARDS consecutive CI runs on a rotating shard, and fails if any mutant in
 # the shard is missed (cargo-mutants exits 2) or times out (3).
 #
-#   MUTANTS_SHARDS  number of shards (default 12: ~15 mutants, a few minutes on 2 cores)
+#   MUTANTS_SHARDS  number of shards (default 16: ~11 mutants, about 3 minutes on 2 cores)
 #   MUTANTS_SHARD   which one, 0-based (default: the day of the year modulo MUTANTS_SHARDS)
 #   MUTANTS_ALL=1   run every mutant instead (about an hour on 2 cores)
 #
@@ -19,7 +19,7 @@ if ! cargo mutants --version 2>/dev/null | grep -q "$version"; then
   cargo install --locked cargo-mutants --version "$version"
 fi
 
-shards=${MUTANTS_SHARDS:-12}
+shards=${MUTANTS_SHARDS:-16}
 shard=${MUTANTS_SHARD:-$(( 10#$(date -u +%j) % shards ))}
 args=(-p safety -o target/mutants-ci)
 if [ "${MUTANTS_ALL:-0}" != 1 ]; then

@@ -5,8 +5,8 @@
 use controller::faults;
 use proptest::prelude::*;
 use safety::{
-    BusFaultKind, Cause, Command, Config, CounterCheck, CounterStatus, Event, FrameFault, Position,
-    Refusal, ShortText, State, Verdict,
+    BusFaultKind, Cause, Command, Config, CounterCheck, CounterStatus, Event, FrameFault,
+    GyroSample, OperatorSample, Position, Refusal, Safety, ShortText, State, Verdict,
 };
 use std::collections::BTreeSet;
 
@@ -202,6 +202,73 @@ fn heartbeat_state_and_engaged() {
     assert!(v(State::Engaged, 0).engaged());
     assert!(!v(State::Armed, 0).engaged());
     assert!(!v(State::Disarmed, 0).engaged());
+}
+
+/// Fresh means "not older than" the limit: an age of exactly the limit is fresh, one
+/// nanosecond more is stale.
+#[test]
+fn staleness_limits_are_inclusive() {
+    let cfg = Config::for_period(10 * MS);
+    let start = |s: &mut Safety| {
+        s.on_gyro(100 * MS, gyro(0));
+        s.on_operator(100 * MS, op(0, false));
+        s.on_gyro(105 * MS, gyro(1));
+        s.on_operator(105 * MS, op(1, true));
+        assert_eq!(s.evaluate(105 * MS).state, State::Engaged);
+    };
+    let mut s = Safety::new(cfg);
+    start(&mut s);
+    assert_eq!(
+        s.evaluate(105 * MS + cfg.gyro_stale_ns).state,
+        State::Engaged
+    );
+    assert_eq!(
+        s.evaluate(105 * MS + cfg.gyro_stale_ns + 1).state,
+        State::Disarmed
+    );
+    assert_eq!(
+        s.latched(),
+        Some(Cause::GyroStale {
+            age_ns: cfg.gyro_stale_ns + 1
+        })
+    );
+    let mut s = Safety::new(cfg);
+    start(&mut s);
+    let mut c = 2;
+    for t in (115..)
+        .step_by(10)
+        .take_while(|t| t * MS <= 105 * MS + cfg.operator_timeout_ns)
+    {
+        s.on_gyro(t * MS, gyro(c));
+        c = (c + 1) % 16;
+    }
+    let edge = 105 * MS + cfg.operator_timeout_ns;
+    assert_eq!(s.evaluate(edge).state, State::Engaged);
+    s.on_gyro(edge + 1, gyro(c));
+    assert_eq!(s.evaluate(edge + 1).state, State::Disarmed);
+    assert_eq!(
+        s.latched(),
+        Some(Cause::OperatorStale {
+            age_ns: cfg.operator_timeout_ns + 1
+        })
+    );
+}
+
+fn gyro(counter: u8) -> Result<GyroSample, FrameFault> {
+    Ok(GyroSample {
+        yaw_rate: 0.5,
+        status: 0,
+        counter,
+    })
+}
+
+fn op(counter: u8, enable: bool) -> Result<OperatorSample, FrameFault> {
+    Ok(OperatorSample {
+        enable,
+        dead_man: true,
+        set_point: 1.0,
+        counter: Some(counter),
+    })
 }
 
 #[test]

@@ -27,6 +27,8 @@ use common::{model_bit, model_code};
 use std::sync::Mutex;
 
 const MS: u64 = 1_000_000;
+/// Causes (and events) the state machine keeps for the log between two `take_*` calls.
+const LOG_KEEPS: usize = 32;
 const TICK: u64 = 10 * MS;
 
 /// The DBC's physical range of the yaw rate [rad/s] and of the set-point [rad].
@@ -895,7 +897,7 @@ impl Sim {
                 counter: c,
             }))
         };
-        let at = |r: &mut Rng| r.below(TICK);
+        let at = arrival;
         if !r.chance(fr) {
             let c = self.gyro.next_counter();
             out.push((at(r), sample(c, self.yaw)));
@@ -972,7 +974,7 @@ impl Sim {
                 counter: c,
             }))
         };
-        let at = |r: &mut Rng| r.below(TICK);
+        let at = arrival;
         let counter = |s: &mut Sender| has_counter.then(|| s.next_counter());
         if !r.chance(fr) {
             let c = counter(&mut self.op);
@@ -1039,8 +1041,8 @@ impl Sim {
             out.push((r.below(TICK), BusEvent::Bus(r.pick(&BUS_KINDS), detail)));
         }
         if r.chance(self.sc.fault_rate * 0.05) {
-            // A storm: more faults in one tick than the log keeps (8).
-            for _ in 0..6 + r.below(10) {
+            // A storm: up to more faults in one tick than the log keeps.
+            for _ in 0..6 + r.below(LOG_KEEPS as u64 + 10) {
                 let ev = match r.below(3) {
                     0 => BusEvent::Gyro(Err(random_fault(r, "yaw_rate"))),
                     1 => BusEvent::Op(Err(random_fault(r, "set_point"))),
@@ -1074,6 +1076,16 @@ impl Sim {
             }
         }
         (u, fault)
+    }
+}
+
+/// Receive time inside the tick: random, or exactly on the tick's start (so ages land
+/// exactly on the staleness limits, which are whole ticks by default).
+fn arrival(r: &mut Rng) -> u64 {
+    if r.chance(0.2) {
+        0
+    } else {
+        r.below(TICK)
     }
 }
 
@@ -1130,7 +1142,7 @@ fn required_kinds() -> Vec<String> {
         "position gap",
         "tick engaged",
         "tick u != 0",
-        "cause lost (more than 8 in a tick)",
+        "cause lost (more than the log keeps in a tick)",
     ]
     .iter()
     .map(|s| s.to_string())
@@ -1272,26 +1284,28 @@ fn run_ticks(
         })?;
         check_invariant(&imp, &cmd, model, now, tick)?;
 
-        // The log: the causes (at most 8 kept per tick, the rest counted) and events.
+        // The log: the causes and events (at most LOG_KEEPS each kept per tick, the rest
+        // counted).
         let (mcauses, mevents) = model.take();
         let causes: Vec<Cause> = imp.take_causes().collect();
         let events: Vec<Event> = imp.take_events().collect();
-        let kept = mcauses.len().min(8);
+        let kept = mcauses.len().min(LOG_KEEPS);
         check(causes[..] == mcauses[..kept], || {
             format!("tick {tick}: causes {causes:?}, model {mcauses:?}")
         })?;
-        lost += (mcauses.len() - kept) as u64;
+        let kept_events = mevents.len().min(LOG_KEEPS);
+        check(events[..] == mevents[..kept_events], || {
+            format!("tick {tick}: events {events:?}, model {mevents:?}")
+        })?;
+        lost += (mcauses.len() - kept + mevents.len() - kept_events) as u64;
         if mcauses.len() > kept {
-            bump("cause lost (more than 8 in a tick)");
+            bump("cause lost (more than the log keeps in a tick)");
         }
         check(imp.lost_causes() == lost, || {
             format!(
                 "tick {tick}: lost_causes {}, model {lost}",
                 imp.lost_causes()
             )
-        })?;
-        check(events == mevents, || {
-            format!("tick {tick}: events {events:?}, model {mevents:?}")
         })?;
         check(
             close(pos.p(), pos_model.p(p0)) && close(pos.error_bound(), pos_model.error_bound()),
