@@ -279,3 +279,21 @@ fn short_text_truncates_at_char_boundary() {
     let t = ShortText::new(&s);
     assert_eq!(t.as_str().len(), 94);
 }
+
+#[test]
+fn events_beyond_the_buffer_are_counted_not_lost_silently() {
+    let mut b = Bench::new();
+    b.t += P;
+    b.gyro();
+    b.op(false, false); // armed: 1 event
+    for _ in 0..20 {
+        b.op(true, true); // engaged
+        b.op(false, false); // Enable cleared: disarmed (one fault)
+        b.op(false, false); // armed again
+    }
+    // 61 events and 20 faults in one tick: 32 events kept, 29 counted as lost.
+    assert_eq!(b.s.take_events().count(), 32);
+    assert_eq!(b.s.take_causes().count(), 20);
+    assert_eq!(b.s.lost_causes(), 29);
+    assert_eq!(b.s.state(), State::Armed);
+}
