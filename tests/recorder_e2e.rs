@@ -71,6 +71,22 @@ fn scores(files: &[PathBuf]) -> Vec<serde_json::Value> {
 fn recorded_trial_over_socketcand_agrees_with_the_simulation() {
     let (mut machine, addr) = start_machine(&[]);
     let dir = tempfile::tempdir().unwrap();
+    // This test judges agreement with the simulation, not real-time faults: on a loaded
+    // 2-core CI machine a gyro or operator frame can be scheduled 20-50 ms late, which the
+    // SPEC's limits (2 and 5 periods) rightly treat as a latched fault. The fault campaign
+    // tests those limits; here they are widened so scheduler noise cannot end the trial.
+    let shipped = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("recorder/trials/sim-paper-b.toml"),
+    )
+    .unwrap();
+    let cfg_text = shipped.replace(
+        "stale_periods = 2",
+        "stale_periods = 10\noperator_timeout_periods = 50",
+    );
+    assert_ne!(cfg_text, shipped);
+    let cfg = dir.path().join("trial.toml");
+    std::fs::write(&cfg, cfg_text).unwrap();
+    let logs = dir.path().join("logs");
     let out = excavlog()
         .args([
             "record",
@@ -78,9 +94,11 @@ fn recorded_trial_over_socketcand_agrees_with_the_simulation() {
             &format!("socketcand://{addr}/can0"),
             "--duration",
             "12.6",
-            "--out",
+            "--config",
         ])
-        .arg(dir.path())
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&logs)
         .output()
         .unwrap();
     let _ = machine.kill();
@@ -91,7 +109,7 @@ fn recorded_trial_over_socketcand_agrees_with_the_simulation() {
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
-    let files = mcaps(dir.path(), ".mcap");
+    let files = mcaps(&logs, ".mcap");
     assert_eq!(files.len(), 1);
     let segs = scores(&files);
     let trial = segs
