@@ -447,6 +447,37 @@ impl Bus for SocketcandClient {
     }
 }
 
+/// A small kernel send buffer, and `SO_LINGER` 0: when the recorder drops the
+/// connection after a bus error, commands still queued in the kernel are
+/// discarded (the peer sees a reset), never delivered late.
+#[cfg(unix)]
+fn pin_kernel_buffers(stream: &TcpStream) {
+    use std::os::fd::AsRawFd;
+    let fd = stream.as_raw_fd();
+    let size: libc::c_int = KERNEL_SNDBUF_BYTES;
+    let linger = libc::linger {
+        l_onoff: 1,
+        l_linger: 0,
+    };
+    // SAFETY: setsockopt on a socket this stream owns, with values of the sizes given.
+    unsafe {
+        libc::setsockopt(
+            fd,
+            libc::SOL_SOCKET,
+            libc::SO_SNDBUF,
+            (&size as *const libc::c_int).cast(),
+            std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+        );
+        libc::setsockopt(
+            fd,
+            libc::SOL_SOCKET,
+            libc::SO_LINGER,
+            (&linger as *const libc::linger).cast(),
+            std::mem::size_of::<libc::linger>() as libc::socklen_t,
+        );
+    }
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
 mod tests {
@@ -495,36 +526,5 @@ mod tests {
             write_error("p", Error::from(ErrorKind::PermissionDenied)),
             Some(BusError::Io { .. })
         ));
-    }
-}
-
-/// A small kernel send buffer, and `SO_LINGER` 0: when the recorder drops the
-/// connection after a bus error, commands still queued in the kernel are
-/// discarded (the peer sees a reset), never delivered late.
-#[cfg(unix)]
-fn pin_kernel_buffers(stream: &TcpStream) {
-    use std::os::fd::AsRawFd;
-    let fd = stream.as_raw_fd();
-    let size: libc::c_int = KERNEL_SNDBUF_BYTES;
-    let linger = libc::linger {
-        l_onoff: 1,
-        l_linger: 0,
-    };
-    // SAFETY: setsockopt on a socket this stream owns, with values of the sizes given.
-    unsafe {
-        libc::setsockopt(
-            fd,
-            libc::SOL_SOCKET,
-            libc::SO_SNDBUF,
-            (&size as *const libc::c_int).cast(),
-            std::mem::size_of::<libc::c_int>() as libc::socklen_t,
-        );
-        libc::setsockopt(
-            fd,
-            libc::SOL_SOCKET,
-            libc::SO_LINGER,
-            (&linger as *const libc::linger).cast(),
-            std::mem::size_of::<libc::linger>() as libc::socklen_t,
-        );
     }
 }
