@@ -254,6 +254,39 @@ fn staleness_limits_are_inclusive() {
     );
 }
 
+/// More events between two `take_events` than the log keeps (32): the first 32 are kept,
+/// the rest counted in `lost_causes`, and the state stays right.
+#[test]
+fn events_beyond_the_log_are_counted() {
+    let mut s = Safety::new(Config::for_period(10 * MS));
+    for i in 0..20u8 {
+        s.on_operator(MS * u64::from(i), op(i % 16, false)); // Armed
+        s.on_bus_error(BusFaultKind::Receive, "x"); // Disarmed(Bus)
+    }
+    assert_eq!(s.state(), State::Disarmed);
+    let events: Vec<Event> = s.take_events().collect();
+    assert_eq!(events.len(), 32);
+    assert_eq!(events[0], Event::Armed);
+    assert!(matches!(events[31], Event::Disarmed(Cause::Bus { .. })));
+    assert_eq!(s.take_causes().count(), 20);
+    assert_eq!(s.lost_causes(), 8);
+    // Taking empties the log: the next round starts from nothing lost anew.
+    s.on_operator(30 * MS, op(4, false));
+    assert_eq!(s.take_events().collect::<Vec<_>>(), vec![Event::Armed]);
+    assert_eq!(s.lost_causes(), 8);
+    // Causes beyond 32 are counted too.
+    for _ in 0..40 {
+        s.on_bus_error(BusFaultKind::Send, "y");
+    }
+    assert_eq!(s.take_causes().count(), 32);
+    assert_eq!(s.lost_causes(), 16);
+    assert_eq!(
+        s.take_events().count(),
+        1,
+        "one disarm: the other faults came disarmed"
+    );
+}
+
 fn gyro(counter: u8) -> Result<GyroSample, FrameFault> {
     Ok(GyroSample {
         yaw_rate: 0.5,
