@@ -763,7 +763,9 @@ pub fn record(
                 log_ns,
                 Record::Operator {
                     t,
-                    enable: verdict.engaged(),
+                    // Engaged after this event (not at the end of the tick: several
+                    // events can come in one tick).
+                    enable: matches!(ev, Event::Engaged),
                     p_d,
                     what: ev.what(),
                 },
@@ -804,25 +806,6 @@ pub fn record(
         }
 
         let fault = verdict.fault | out.fault;
-        // A send failure this tick is logged this tick.
-        for cause in safety.take_causes() {
-            counters.faults.fetch_add(1, Ordering::Relaxed);
-            queue.push(log_ns, Record::Fault { t, tick, cause });
-        }
-        for ev in safety.take_events() {
-            if let Event::Disarmed(_) = ev {
-                p_hold = Some(p);
-            }
-            queue.push(
-                log_ns,
-                Record::Operator {
-                    t,
-                    enable: false,
-                    p_d,
-                    what: ev.what(),
-                },
-            );
-        }
         counters.state.store(
             u64::from(safety.current().heartbeat_state()),
             Ordering::Relaxed,
