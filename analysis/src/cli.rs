@@ -9,7 +9,7 @@
 use crate::error::{describe, AnalysisError};
 use crate::export::export_run;
 use crate::identify::{identify, DeadtimeOptions};
-use crate::load::{open_all, LoadedRun};
+use crate::load::{open_logs, LoadedRun};
 use crate::report::report;
 use crate::view::{view, Sink};
 use anyhow::{bail, Context, Result};
@@ -73,9 +73,22 @@ fn flat(e: AnalysisError) -> anyhow::Error {
     anyhow::anyhow!("{}", describe(&e))
 }
 
+/// Reads every log (see [`open_logs`]), warning on stderr about each one given twice.
+fn open_noting(files: &[PathBuf]) -> (Vec<LoadedRun>, Vec<AnalysisError>) {
+    let o = open_logs(files);
+    for (p, first) in &o.duplicates {
+        eprintln!(
+            "warning: {} is the same log as {} (same bytes): read once",
+            p.display(),
+            first.display()
+        );
+    }
+    (o.runs, o.errors)
+}
+
 /// Loads every log, or fails naming each one that cannot be read.
 fn load_strict(files: &[PathBuf]) -> Result<Vec<LoadedRun>> {
-    let (runs, errors) = open_all(files);
+    let (runs, errors) = open_noting(files);
     match errors.len() {
         0 => Ok(runs),
         1 => Err(errors
@@ -97,7 +110,7 @@ fn load_strict(files: &[PathBuf]) -> Result<Vec<LoadedRun>> {
 
 /// `excavlog export`.
 pub fn run_export(a: ExportArgs) -> Result<ExitCode> {
-    let (runs, errors) = open_all(&a.files);
+    let (runs, errors) = open_noting(&a.files);
     let mut failed = errors.len();
     for e in &errors {
         eprintln!("error: {}", describe(e));

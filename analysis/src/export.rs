@@ -20,8 +20,13 @@
 //! (`.part-0.parquet.<pid>.tmp`, ignored by dataset readers) and renamed into place, so
 //! a file that has its final name is complete, whenever the export is killed. (Files are
 //! not fsynced: this is derived data, re-exported from the logs after a power loss.) A run's `runs` file is written
-//! last: a run listed in `runs` has all its tables. Exporting a run again replaces its
-//! partitions.
+//! last: a run listed in `runs` has all its tables.
+//!
+//! Identity: the partition value is the run id of [`crate::load::content_run_id`] (the
+//! log's trial id and a digest of its bytes), and every file carries the full digest
+//! (`excavlog.content_sha256`). Exporting the same log again rewrites the same partitions
+//! with the same rows; a different log whose id is taken (a digest-prefix collision) is
+//! refused, naming both, before anything is written.
 
 use crate::error::{AnalysisError, Result};
 use crate::load::LoadedRun;
@@ -118,6 +123,10 @@ pub fn file_metadata(run: &LoadedRun, table: &str) -> Vec<KeyValue> {
     kv.push(KeyValue::new("excavlog.run_id".into(), run.run_id.clone()));
     kv.push(KeyValue::new("excavlog.table".into(), table.to_string()));
     kv.push(KeyValue::new("excavlog.source_file".into(), run.file()));
+    kv.push(KeyValue::new(
+        "excavlog.content_sha256".into(),
+        run.content_sha256.clone(),
+    ));
     kv
 }
 
@@ -341,8 +350,47 @@ pub fn partition_file(dir: &Path, table: &str, run_id: &str) -> PathBuf {
         .join("part-0.parquet")
 }
 
-/// Exports one run: every table, `runs` last.
+/// The `(content digest, source file)` recorded in an already exported `runs` file of
+/// `run_id` under `dir`, if there is one that names a digest.
+fn exported_identity(dir: &Path, run_id: &str) -> Result<Option<(String, String)>> {
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+    let path = partition_file(dir, "runs", run_id);
+    let file = match fs::File::open(&path) {
+        Ok(f) => f,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(AnalysisError::io(&path, "opening the exported run", e)),
+    };
+    let reader = SerializedFileReader::new(file).map_err(|e| AnalysisError::Input {
+        file: path.display().to_string(),
+        why: format!("an existing file of the dataset is not readable Parquet: {e}"),
+    })?;
+    let kv = reader.metadata().file_metadata().key_value_metadata();
+    let get = |k: &str| {
+        kv.and_then(|kv| kv.iter().find(|x| x.key == k))
+            .and_then(|x| x.value.clone())
+    };
+    Ok(get("excavlog.content_sha256")
+        .filter(|s| !s.is_empty())
+        .map(|sha| (sha, get("excavlog.source_file").unwrap_or_default())))
+}
+
+/// Exports one run: every table, `runs` last. Refused, with nothing written, when the
+/// dataset already holds a different log under the same run id.
 pub fn export_run(run: &LoadedRun, dir: &Path) -> Result<RunExport> {
+    if let Some((sha, source)) = exported_identity(dir, &run.run_id)? {
+        if !run.content_sha256.is_empty() && sha != run.content_sha256 {
+            return Err(AnalysisError::Input {
+                file: run.file(),
+                why: format!(
+                    "run id {} is already taken in {} by a different log ({source}, \
+                     sha256 {sha}; this one is {}): not replacing it",
+                    run.run_id,
+                    dir.display(),
+                    run.content_sha256
+                ),
+            });
+        }
+    }
     let tables = tables::run_tables(run)?;
     let mut files = Vec::with_capacity(tables.len());
     for (name, batch) in tables {

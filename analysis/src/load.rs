@@ -2,6 +2,12 @@
 //! checked, format version known), with its run id and, when it describes a controlled
 //! run, the per-tick series and SPEC §7 scores.
 //!
+//! A run's id comes from the log's content, not its file name ([`content_run_id`]): the
+//! trial id (or scenario name) the log names, then 12 hex digits of the SHA-256 of the
+//! file's bytes. The same log gets the same id wherever it lies, two different logs get
+//! different ids (the full digest is kept, and export checks it), and the id is never
+//! a number to a dataset reader that infers partition types.
+//!
 //! A log that is not a controlled run (no controller metadata, no ticks) still loads: its
 //! tables export and its CAN frames show, only the scores and series are absent
 //! ([`LoadedRun::run_problem`] says why).
@@ -10,7 +16,8 @@ use crate::error::{AnalysisError, Result};
 use runlog::LogRun;
 use schema::Log;
 use scores::SegmentScores;
-use std::collections::BTreeSet;
+use sha2::{Digest, Sha256};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// One log, read and ready for every kind of analysis.
@@ -18,9 +25,13 @@ use std::path::{Path, PathBuf};
 pub struct LoadedRun {
     /// The path as given.
     pub path: PathBuf,
-    /// Identifier of the run in datasets and recordings: the file stem made safe for a
-    /// path segment and a Hive partition value (`[A-Za-z0-9._-]`), unique within one call.
+    /// Identifier of the run in datasets and recordings, safe as a path segment and a
+    /// Hive partition value (`[A-Za-z0-9._-]`): [`content_run_id`] for logs opened by
+    /// [`open_logs`], or the id a caller gave.
     pub run_id: String,
+    /// SHA-256 of the file's bytes, lowercase hex (empty for a log wrapped from memory
+    /// by [`Self::from_log`]).
+    pub content_sha256: String,
     /// The whole log.
     pub log: Log,
     /// The log as a controlled run, if it is one.
@@ -34,14 +45,27 @@ pub struct LoadedRun {
 impl LoadedRun {
     /// Reads the log at `path` with the given run id.
     pub fn open(path: &Path, run_id: String) -> Result<Self> {
+        let mut r = Self::open_identified(path)?;
+        r.run_id = run_id;
+        Ok(r)
+    }
+
+    /// Reads the log at `path`; its run id is [`content_run_id`].
+    pub fn open_identified(path: &Path) -> Result<Self> {
         if path.is_dir() {
             return Err(AnalysisError::Input {
                 file: path.display().to_string(),
                 why: "is a directory, not a log file".into(),
             });
         }
-        let log = Log::open(path)?;
-        Ok(Self::from_log(path.to_path_buf(), run_id, log))
+        let bytes =
+            std::fs::read(path).map_err(|e| AnalysisError::io(path, "reading the log", e))?;
+        let log = Log::from_bytes_named(&bytes, &path.display().to_string())?;
+        let sha = hex(&Sha256::digest(&bytes));
+        let id = content_run_id(&log, path, &sha);
+        let mut r = Self::from_log(path.to_path_buf(), id, log);
+        r.content_sha256 = sha;
+        Ok(r)
     }
 
     /// Wraps a log already read.
@@ -56,6 +80,7 @@ impl LoadedRun {
         Self {
             path,
             run_id,
+            content_sha256: String::new(),
             log,
             run,
             run_problem,
@@ -103,41 +128,83 @@ pub fn sanitize_run_id(stem: &str) -> String {
     s
 }
 
-/// Run ids for `paths`: each file's sanitised stem, with `-2`, `-3`… appended to repeats.
-pub fn run_ids(paths: &[PathBuf]) -> Vec<String> {
-    let mut seen = BTreeSet::new();
-    paths
+/// Lowercase hex of `bytes`.
+fn hex(bytes: &[u8]) -> String {
+    use std::fmt::Write;
+    bytes
         .iter()
-        .map(|p| {
-            let stem = p
-                .file_stem()
-                .map(|s| s.to_string_lossy().into_owned())
-                .unwrap_or_default();
-            let base = sanitize_run_id(&stem);
-            let mut id = base.clone();
-            let mut k = 2;
-            while !seen.insert(id.clone()) {
-                id = format!("{base}-{k}");
-                k += 1;
-            }
-            id
+        .fold(String::with_capacity(bytes.len() * 2), |mut s, b| {
+            let _ = write!(s, "{b:02x}");
+            s
         })
-        .collect()
 }
 
-/// Reads every log. A log that fails is reported in the error list with the file named;
-/// the others are returned, so a caller can go on and still exit with an error.
-pub fn open_all(paths: &[PathBuf]) -> (Vec<LoadedRun>, Vec<AnalysisError>) {
-    let ids = run_ids(paths);
-    let mut runs = Vec::new();
-    let mut errors = Vec::new();
-    for (p, id) in paths.iter().zip(ids) {
-        match LoadedRun::open(p, id) {
-            Ok(r) => runs.push(r),
-            Err(e) => errors.push(e),
+/// Hex digits of the content digest in a run id (48 bits: a collision among a million
+/// logs has odds near 2e-3; export compares the full digest, so one is refused, not
+/// merged).
+pub const RUN_ID_HASH_DIGITS: usize = 12;
+
+/// The run id of `log`, whose file `path` has SHA-256 `sha256_hex`: the log's name (its
+/// `trial_id`, else its `scenario_name`, else the file stem), made safe by
+/// [`sanitize_run_id`], then `-` and the first [`RUN_ID_HASH_DIGITS`] hex digits of the
+/// digest. The `-` and the hex digits keep it a string to pyarrow and DuckDB whatever the
+/// name is (`001` gives `001-3fa2…`, not the integer 1).
+pub fn content_run_id(log: &Log, path: &Path, sha256_hex: &str) -> String {
+    let meta = log.metadata();
+    let name = ["trial_id", "scenario_name"]
+        .iter()
+        .filter_map(|k| meta.get(*k))
+        .map(|v| v.trim())
+        .find(|v| !v.is_empty())
+        .map(str::to_string)
+        .unwrap_or_else(|| {
+            path.file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default()
+        });
+    let hash: String = sha256_hex.chars().take(RUN_ID_HASH_DIGITS).collect();
+    format!("{}-{hash}", sanitize_run_id(&name))
+}
+
+/// What [`open_logs`] read.
+#[derive(Debug, Default)]
+pub struct Opened {
+    /// The logs read, in the order given, each once.
+    pub runs: Vec<LoadedRun>,
+    /// One error per log that cannot be read, naming its file.
+    pub errors: Vec<AnalysisError>,
+    /// Logs left out because an earlier argument is the same log (same bytes):
+    /// `(path, path of the one kept)`.
+    pub duplicates: Vec<(PathBuf, PathBuf)>,
+}
+
+/// Reads every log, each with its [`content_run_id`]. A log that fails is reported in
+/// the error list with the file named; the others are returned, so a caller can go on
+/// and still exit with an error. A log given twice (the same path, or a copy) is read
+/// once and the repeat listed in [`Opened::duplicates`].
+pub fn open_logs(paths: &[PathBuf]) -> Opened {
+    let mut out = Opened::default();
+    let mut seen: BTreeMap<String, PathBuf> = BTreeMap::new();
+    for p in paths {
+        match LoadedRun::open_identified(p) {
+            Ok(r) => {
+                if let Some(first) = seen.get(&r.content_sha256) {
+                    out.duplicates.push((p.clone(), first.clone()));
+                } else {
+                    seen.insert(r.content_sha256.clone(), p.clone());
+                    out.runs.push(r);
+                }
+            }
+            Err(e) => out.errors.push(e),
         }
     }
-    (runs, errors)
+    out
+}
+
+/// [`open_logs`] without the list of repeats: `(runs, errors)`.
+pub fn open_all(paths: &[PathBuf]) -> (Vec<LoadedRun>, Vec<AnalysisError>) {
+    let o = open_logs(paths);
+    (o.runs, o.errors)
 }
 
 #[cfg(test)]
@@ -150,11 +217,10 @@ mod tests {
         assert_eq!(sanitize_run_id("a b/c=d"), "a_b_c_d");
         assert_eq!(sanitize_run_id(".hidden"), "rhidden");
         assert_eq!(sanitize_run_id(""), "run");
-        let ids = run_ids(&[
-            PathBuf::from("x/trial.mcap"),
-            PathBuf::from("y/trial.mcap"),
-            PathBuf::from("z/trial.mcap"),
-        ]);
-        assert_eq!(ids, ["trial", "trial-2", "trial-3"]);
+    }
+
+    #[test]
+    fn hex_is_lowercase_two_digits_per_byte() {
+        assert_eq!(hex(&[0x00, 0x0f, 0xa0, 0xff]), "000fa0ff");
     }
 }

@@ -44,9 +44,17 @@ fn sim_and_recorder_logs_export_with_values_units_and_metadata() {
     for r in &runs {
         export_run(r, &out).expect("exports");
     }
+    let id_of = |p: &Path| {
+        runs.iter()
+            .find(|r| r.path == p)
+            .map(|r| r.run_id.clone())
+            .expect("run")
+    };
+    let (sim_id, rec_id) = (id_of(&sim), id_of(&rec));
+    assert!(sim_id.starts_with("sim-a-"), "{sim_id}");
     // Ticks of the simulation: every value as in the log.
     let log = schema::Log::open(&sim).expect("log");
-    let (ticks, kv) = read(&partition_file(&out, "ticks", "sim-a"));
+    let (ticks, kv) = read(&partition_file(&out, "ticks", &sim_id));
     assert_eq!(ticks.num_rows(), log.ticks().len());
     let col = |name: &str| {
         ticks
@@ -79,7 +87,10 @@ fn sim_and_recorder_logs_export_with_values_units_and_metadata() {
     assert_eq!(unit("f").as_deref(), Some("N m"));
     assert_eq!(unit("t").as_deref(), Some("s"));
     let kv: std::collections::HashMap<_, _> = kv.into_iter().collect();
-    assert_eq!(kv.get("excavlog.run_id").map(String::as_str), Some("sim-a"));
+    assert_eq!(
+        kv.get("excavlog.run_id").map(String::as_str),
+        Some(sim_id.as_str())
+    );
     assert_eq!(kv.get("kind").map(String::as_str), Some("sim"));
     assert!(kv
         .get("controller")
@@ -89,19 +100,19 @@ fn sim_and_recorder_logs_export_with_values_units_and_metadata() {
             && kv.contains_key("plant")
             && kv.contains_key("schema_version")
     );
-    let (plant, _) = read(&partition_file(&out, "plant_state", "sim-a"));
+    let (plant, _) = read(&partition_file(&out, "plant_state", &sim_id));
     assert_eq!(plant.num_rows(), log.plant_states().len());
 
     // The recorder-like log: frames, decoded signals, status, faults, runs row.
     let rlog = schema::Log::open(&rec).expect("log");
-    let (frames, _) = read(&partition_file(&out, "can_frames", "trial-1"));
+    let (frames, _) = read(&partition_file(&out, "can_frames", &rec_id));
     assert_eq!(frames.num_rows(), 2 * n_rec);
     let msg = frames
         .column_by_name("message")
         .expect("message")
         .as_string::<i32>();
     assert!((0..frames.num_rows()).all(|i| matches!(msg.value(i), "SwingGyro" | "SpoolCommand")));
-    let (sig, _) = read(&partition_file(&out, "can_signals", "trial-1"));
+    let (sig, _) = read(&partition_file(&out, "can_signals", &rec_id));
     let names = sig
         .column_by_name("signal")
         .expect("signal")
@@ -137,9 +148,9 @@ fn sim_and_recorder_logs_export_with_values_units_and_metadata() {
         .find(|&i| names.value(i) == "YawRate")
         .expect("yaw");
     assert_eq!(units.value(i), "rad/s");
-    let (status, _) = read(&partition_file(&out, "recorder_status", "trial-1"));
+    let (status, _) = read(&partition_file(&out, "recorder_status", &rec_id));
     assert_eq!(status.num_rows(), rlog.recorder_statuses().len());
-    let (faults, _) = read(&partition_file(&out, "faults", "trial-1"));
+    let (faults, _) = read(&partition_file(&out, "faults", &rec_id));
     assert_eq!(faults.num_rows(), 1);
     assert_eq!(
         faults
@@ -150,7 +161,7 @@ fn sim_and_recorder_logs_export_with_values_units_and_metadata() {
         "GYRO_COUNTER"
     );
 
-    let (runs_t, _) = read(&partition_file(&out, "runs", "trial-1"));
+    let (runs_t, _) = read(&partition_file(&out, "runs", &rec_id));
     assert_eq!(runs_t.num_rows(), 1);
     let kind = runs_t
         .column_by_name("kind")
@@ -310,4 +321,101 @@ fn runs_row_scores_the_longest_segment() {
     assert_eq!(Some(sr.value(0)), run.scores[1].sigma_rms);
     let (scores_t, _) = read(&partition_file(&out, "scores", "two-seg"));
     assert_eq!(scores_t.num_rows(), 2);
+}
+
+/// Issue 13, defect 8: run ids come from the log's content, not its file name.
+mod run_identity {
+    use super::*;
+    use analysis::load::open_logs;
+
+    fn runs_source(out: &Path, id: &str) -> String {
+        let (_, kv) = read(&partition_file(out, "runs", id));
+        kv.into_iter()
+            .find(|(k, _)| k == "excavlog.source_file")
+            .map(|(_, v)| v)
+            .expect("source_file")
+    }
+
+    #[test]
+    fn two_logs_with_one_file_name_keep_both_runs() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+        std::fs::create_dir_all(&a).expect("a");
+        std::fs::create_dir_all(&b).expect("b");
+        let la = common::sim_log(&a, "baseline", 0.3, 0.3, 2.0);
+        let lb = common::sim_log(&b, "baseline", 0.3, 0.45, 2.0);
+        let out = dir.path().join("ds");
+        let ra = LoadedRun::open_identified(&la).expect("a");
+        let rb = LoadedRun::open_identified(&lb).expect("b");
+        assert_ne!(ra.run_id, rb.run_id);
+        export_run(&ra, &out).expect("a exports");
+        export_run(&rb, &out).expect("b exports");
+        let parts: Vec<_> = std::fs::read_dir(out.join("runs"))
+            .expect("runs")
+            .map(|e| e.expect("entry").file_name())
+            .collect();
+        assert_eq!(parts.len(), 2, "{parts:?}");
+        assert_eq!(runs_source(&out, &ra.run_id), la.display().to_string());
+        assert_eq!(runs_source(&out, &rb.run_id), lb.display().to_string());
+    }
+
+    #[test]
+    fn the_same_log_anywhere_has_one_id_and_re_exports_identically() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let log = common::sim_log(dir.path(), "ext", 0.3, 0.3, 2.0);
+        let copy = dir.path().join("renamed-copy.mcap");
+        std::fs::copy(&log, &copy).expect("copy");
+        let r1 = LoadedRun::open_identified(&log).expect("log");
+        let r2 = LoadedRun::open_identified(&copy).expect("copy");
+        assert_eq!(r1.run_id, r2.run_id);
+        assert!(r1.run_id.starts_with("ext-"), "{}", r1.run_id);
+        assert_eq!(r1.content_sha256.len(), 64);
+        let out = dir.path().join("ds");
+        export_run(&r1, &out).expect("first");
+        let (t1, _) = read(&partition_file(&out, "ticks", &r1.run_id));
+        export_run(&r2, &out).expect("again, from the copy");
+        let (t2, _) = read(&partition_file(&out, "ticks", &r1.run_id));
+        assert_eq!(t1.columns(), t2.columns(), "same rows");
+        assert_eq!(
+            std::fs::read_dir(out.join("ticks")).expect("ticks").count(),
+            1
+        );
+        // Given twice in one call: read once, the repeat named.
+        let o = open_logs(&[log.clone(), copy.clone(), log.clone()]);
+        assert_eq!(o.runs.len(), 1);
+        assert_eq!(o.duplicates.len(), 2);
+        assert_eq!(o.duplicates[0], (copy.clone(), log.clone()));
+    }
+
+    #[test]
+    fn a_different_log_under_a_taken_id_is_refused_and_nothing_replaced() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let la = common::sim_log(dir.path(), "x", 0.3, 0.3, 2.0);
+        let lb = common::sim_log(dir.path(), "y", 0.3, 0.45, 2.0);
+        let out = dir.path().join("ds");
+        let ra = LoadedRun::open_identified(&la).expect("a");
+        let mut rb = LoadedRun::open_identified(&lb).expect("b");
+        export_run(&ra, &out).expect("a");
+        let before = std::fs::read(partition_file(&out, "ticks", &ra.run_id)).expect("ticks");
+        // A digest-prefix collision, forced: b under a's id.
+        rb.run_id = ra.run_id.clone();
+        let e = export_run(&rb, &out).expect_err("refused");
+        let msg = e.to_string();
+        assert!(msg.contains("already taken"), "{msg}");
+        assert!(msg.contains(&ra.content_sha256), "{msg}");
+        let after = std::fs::read(partition_file(&out, "ticks", &ra.run_id)).expect("ticks");
+        assert_eq!(before, after);
+    }
+
+    #[test]
+    fn numeric_names_give_ids_that_are_not_numbers() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        for name in ["001", "1", "1e5", "2026-12-16"] {
+            let log = common::sim_log(dir.path(), name, 0.3, 0.3, 1.0);
+            let r = LoadedRun::open_identified(&log).expect("log");
+            assert!(r.run_id.starts_with(&format!("{name}-")), "{}", r.run_id);
+            assert!(r.run_id.parse::<f64>().is_err(), "{}", r.run_id);
+            assert!(r.run_id.parse::<i64>().is_err(), "{}", r.run_id);
+        }
+    }
 }
