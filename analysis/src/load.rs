@@ -17,7 +17,7 @@ use runlog::LogRun;
 use schema::Log;
 use scores::SegmentScores;
 use sha2::{Digest, Sha256};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 /// One log, read and ready for every kind of analysis.
@@ -29,6 +29,11 @@ pub struct LoadedRun {
     /// Hive partition value (`[A-Za-z0-9._-]`): [`content_run_id`] for logs opened by
     /// [`open_logs`], or the id a caller gave.
     pub run_id: String,
+    /// Name of the run for people (entity paths in a Rerun recording, legends, report
+    /// headings): the file stem made safe by [`sanitize_run_id`], unique within one
+    /// [`open_logs`] call (`-2`, `-3`… on repeats). Not stable across calls: datasets use
+    /// [`Self::run_id`].
+    pub label: String,
     /// SHA-256 of the file's bytes, lowercase hex (empty for a log wrapped from memory
     /// by [`Self::from_log`]).
     pub content_sha256: String,
@@ -46,6 +51,7 @@ impl LoadedRun {
     /// Reads the log at `path` with the given run id.
     pub fn open(path: &Path, run_id: String) -> Result<Self> {
         let mut r = Self::open_identified(path)?;
+        r.label = run_id.clone();
         r.run_id = run_id;
         Ok(r)
     }
@@ -64,6 +70,7 @@ impl LoadedRun {
         let sha = hex(&Sha256::digest(&bytes));
         let id = content_run_id(&log, path, &sha);
         let mut r = Self::from_log(path.to_path_buf(), id, log);
+        r.label = sanitize_run_id(&stem(path));
         r.content_sha256 = sha;
         Ok(r)
     }
@@ -79,6 +86,7 @@ impl LoadedRun {
         };
         Self {
             path,
+            label: run_id.clone(),
             run_id,
             content_sha256: String::new(),
             log,
@@ -128,6 +136,13 @@ pub fn sanitize_run_id(stem: &str) -> String {
     s
 }
 
+/// The file stem of `path`, lossily as text.
+fn stem(path: &Path) -> String {
+    path.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default()
+}
+
 /// Lowercase hex of `bytes`.
 fn hex(bytes: &[u8]) -> String {
     use std::fmt::Write;
@@ -157,11 +172,7 @@ pub fn content_run_id(log: &Log, path: &Path, sha256_hex: &str) -> String {
         .map(|v| v.trim())
         .find(|v| !v.is_empty())
         .map(str::to_string)
-        .unwrap_or_else(|| {
-            path.file_stem()
-                .map(|s| s.to_string_lossy().into_owned())
-                .unwrap_or_default()
-        });
+        .unwrap_or_else(|| stem(path));
     let hash: String = sha256_hex.chars().take(RUN_ID_HASH_DIGITS).collect();
     format!("{}-{hash}", sanitize_run_id(&name))
 }
@@ -185,13 +196,20 @@ pub struct Opened {
 pub fn open_logs(paths: &[PathBuf]) -> Opened {
     let mut out = Opened::default();
     let mut seen: BTreeMap<String, PathBuf> = BTreeMap::new();
+    let mut labels = BTreeSet::new();
     for p in paths {
         match LoadedRun::open_identified(p) {
-            Ok(r) => {
+            Ok(mut r) => {
                 if let Some(first) = seen.get(&r.content_sha256) {
                     out.duplicates.push((p.clone(), first.clone()));
                 } else {
                     seen.insert(r.content_sha256.clone(), p.clone());
+                    let base = r.label.clone();
+                    let mut k = 2;
+                    while !labels.insert(r.label.clone()) {
+                        r.label = format!("{base}-{k}");
+                        k += 1;
+                    }
                     out.runs.push(r);
                 }
             }

@@ -1,10 +1,11 @@
 //! `excavlog view`: logs as one Rerun recording, saved to `.rrd` or streamed to a viewer.
 //!
-//! Each log goes under its own entity path, `/<run_id>/…`, so a trial and its
+//! Each log goes under its own entity path, `/<label>/…` (the file's stem, [`crate::load::LoadedRun::label`]), so a trial and its
 //! counterfactuals sit side by side in one recording:
 //!
 //! | entity | what |
 //! |---|---|
+//! | `run` | the log's file, dataset run id and SHA-256 (text) |
 //! | `angle/p`, `angle/p_d` | measured angle and set-point [rad] |
 //! | `velocity/v` | measured velocity [rad/s] |
 //! | `input/u`, `input/u_ctrl` | command sent and controller output |
@@ -36,7 +37,9 @@ use re_sdk::blueprint::{
 };
 use re_sdk::log::TimeColumn;
 use re_sdk::{EntityPath, EntityPathPart, RecordingStream, RecordingStreamBuilder};
-use re_sdk_types::archetypes::{LineStrips2D, Points2D, Scalars, SeriesLines, TextLog};
+use re_sdk_types::archetypes::{
+    LineStrips2D, Points2D, Scalars, SeriesLines, TextDocument, TextLog,
+};
 use re_sdk_types::components::{Color, TextLogLevel};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -190,14 +193,25 @@ fn tick_at(tick_times: &[u64], ticks: &[i64], lt: u64) -> i64 {
     }
 }
 
-/// Logs one run under `/<run_id>`; `idx` picks its colours.
+/// Logs one run under `/<label>`; `idx` picks its colours.
 pub fn log_run(rec: &RecordingStream, run: &LoadedRun, idx: usize, wall: bool) -> Result<()> {
     let lc = LogClock {
         wall,
         origin: log_origin(&run.log),
     };
-    let id = run.run_id.as_str();
+    let id = run.label.as_str();
     let log = &run.log;
+    // Which log this is, as the dataset names it (the label is only this call's name).
+    rec.log_static(
+        path(id, &["run"]),
+        &TextDocument::new(format!(
+            "file: {}\nrun_id: {}\nsha256: {}",
+            run.file(),
+            run.run_id,
+            run.content_sha256
+        )),
+    )
+    .map_err(|e| rerr("logging the run's identity", e))?;
     let ticks = log.ticks();
     let tick_times: Vec<u64> = ticks.iter().map(|(lt, _)| *lt).collect();
     let tick_idx: Vec<i64> = ticks
@@ -546,8 +560,8 @@ fn log_can_rates(
         series(
             rec,
             &times,
-            path(&run.run_id, &["can", &name]),
-            &format!("{name} [Hz] ({})", run.run_id),
+            path(&run.label, &["can", &name]),
+            &format!("{name} [Hz] ({})", run.label),
             color(idx + j),
             rates,
         )?;
@@ -560,7 +574,7 @@ fn log_can_rates(
 pub fn blueprint(runs: &[LoadedRun]) -> Blueprint {
     let q = |sub: &str| -> Vec<String> {
         runs.iter()
-            .map(|r| format!("+ /{}/{sub}/**", r.run_id))
+            .map(|r| format!("+ /{}/{sub}/**", r.label))
             .collect()
     };
     let ts = |name: &str, subs: &[&str]| -> ContainerLike {
@@ -571,7 +585,7 @@ pub fn blueprint(runs: &[LoadedRun]) -> Blueprint {
         .with_contents(q("phase"))
         .into();
     let faults: ContainerLike = TextLogView::new("faults")
-        .with_contents(runs.iter().map(|r| format!("+ /{}/faults", r.run_id)))
+        .with_contents(runs.iter().map(|r| format!("+ /{}/faults", r.label)))
         .into();
     Blueprint::new(Vertical::new([
         Horizontal::new([
@@ -657,7 +671,7 @@ fn log_all(rec: &RecordingStream, runs: &[LoadedRun], wall: bool) -> Result<()> 
     // process, a timestamp) would clash with it, and `log_tick` means nothing here.
     rec.set_log_time_enabled(false);
     rec.set_log_tick_enabled(false);
-    let names: Vec<&str> = runs.iter().map(|r| r.run_id.as_str()).collect();
+    let names: Vec<&str> = runs.iter().map(|r| r.label.as_str()).collect();
     rec.send_recording_name(names.join(" + "))
         .map_err(|e| rerr("naming the recording", e))?;
     for (i, r) in runs.iter().enumerate() {

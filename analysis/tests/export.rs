@@ -357,6 +357,10 @@ mod run_identity {
         assert_eq!(parts.len(), 2, "{parts:?}");
         assert_eq!(runs_source(&out, &ra.run_id), la.display().to_string());
         assert_eq!(runs_source(&out, &rb.run_id), lb.display().to_string());
+        // For people (recordings, reports) they are `baseline` and `baseline-2`.
+        let o = open_logs(&[la.clone(), lb.clone()]);
+        let labels: Vec<_> = o.runs.iter().map(|r| r.label.as_str()).collect();
+        assert_eq!(labels, ["baseline", "baseline-2"]);
     }
 
     #[test]

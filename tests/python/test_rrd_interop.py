@@ -80,6 +80,10 @@ def test_every_run_has_its_series_and_values(recording):
         got = dict(zip(ticks, vals))
         for lt, m in ref[::37]:
             assert got[m.tick] == m.v
+    # The run's identity as the dataset names it (file, content run id, SHA-256).
+    doc = [c for c in by["/trial-sim/run"]][0].to_record_batch()
+    text = str(doc.column(doc.schema.names.index("TextDocument:text")).to_pylist())
+    assert str(logs[0]) in text and "run_id: " in text and "sha256: " in text, text
     # Phase plane with the switching line, CAN rates and faults of the recorder-like log.
     assert "/trial-sim/phase/switching_line" in by
     assert "/trial-sim/phase/trajectory" in by
