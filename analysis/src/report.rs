@@ -5,15 +5,20 @@
 //! figures are also written beside it as PNG files (`run-<id>.png`, `overlay.png` when
 //! several runs are given, `predictor.png`) for slides and papers.
 //!
-//! The page holds, in order: the SPEC §7 score table (every run, every set-point segment),
-//! the deadtime identification and the predictor's realised error per run, the overlay
-//! of all runs, and each run's figure (the paper's: angle, velocity, input, `sigma`
-//! against time, and the phase portrait with the switching line) with its metadata.
+//! The page holds, in order: the runs (each with its line style in the figures), the
+//! SPEC §7 score table (every run, every set-point segment, every score under its SPEC
+//! name, `t_sliding` included; a hold segment is a row saying so, with no scores), the
+//! deadtime identification and the predictor's realised error of every run (a histogram
+//! per run; a run whose identification failed is named under the figure), the overlay of
+//! all runs, and each run's figure (the paper's: angle, velocity, input, `sigma` against
+//! time, the sliding phase zoomed to the band, and the phase portrait with the switching
+//! line; see [`crate::plot`]) with its metadata.
 //!
 //! A small inline script records script errors into the page (`#page-errors`) and marks
-//! `<body data-status>` once every image has decoded, so a headless browser can check
-//! the page. Every file is written through a temporary file renamed into place,
-//! `index.html` last.
+//! `<body>` once every image has decoded (`data-status`, `data-images` = images/decoded,
+//! `data-image-sizes`, `data-legend` = run swatches/rendered/distinct styles), so a
+//! headless browser can check the page. Every file is written through a temporary file
+//! renamed into place, `index.html` last.
 
 use crate::error::{AnalysisError, Result};
 use crate::identify::{self, DeadtimeOptions, Identification};
@@ -90,7 +95,25 @@ fn write_atomic(path: &Path, data: &[u8]) -> Result<()> {
     r
 }
 
-fn series_of<'a>(run: &'a LoadedRun, r: &'a runlog::LogRun, sigma: &'a [f64]) -> RunSeries<'a> {
+/// The hold segments of a run as inclusive tick ranges: the segments its scores call
+/// holds (the controller never in charge).
+fn holds_of(run: &LoadedRun, r: &runlog::LogRun) -> Vec<(usize, usize)> {
+    if r.p_d.is_empty() {
+        return Vec::new();
+    }
+    let segs = scores::segments(&r.p_d);
+    run.scores
+        .iter()
+        .filter(|s| s.hold)
+        .filter_map(|s| segs.get(s.segment).copied())
+        .collect()
+}
+
+fn series_of<'a>(
+    run: &'a LoadedRun,
+    r: &'a runlog::LogRun,
+    holds: &'a [(usize, usize)],
+) -> RunSeries<'a> {
     RunSeries {
         label: &run.run_id,
         t: &r.t,
@@ -98,8 +121,9 @@ fn series_of<'a>(run: &'a LoadedRun, r: &'a runlog::LogRun, sigma: &'a [f64]) ->
         p_d: &r.p_d,
         v: &r.v,
         u: &r.u,
-        sigma,
         h: r.h,
+        truth: r.plant_truth,
+        holds,
     }
 }
 
@@ -107,12 +131,75 @@ fn num(x: Option<f64>) -> String {
     table::num(x)
 }
 
+/// The SPEC §7 score table of every run and set-point segment, with every score under
+/// its SPEC name (`t_sliding` included); a hold segment is a row saying so, with no
+/// scores.
+fn score_table(runs: &[LoadedRun]) -> String {
+    let mut html = String::from(
+        "<h2>Sliding-accuracy scores (SPEC §7)</h2><table id=scores><tr><th class=l>run</th><th>segment</th>",
+    );
+    for k in scores::SegmentScores::keys() {
+        let _ = write!(html, "<th>{}</th>", esc(k));
+    }
+    html.push_str("</tr>");
+    let cols = scores::SegmentScores::FIELDS + 1;
+    for r in runs {
+        if r.scores.is_empty() {
+            let _ = write!(
+                html,
+                "<tr><td class=l>{}</td><td class=l colspan={cols}>{}</td></tr>",
+                esc(&r.run_id),
+                esc(r.run_problem.as_deref().unwrap_or("no scores"))
+            );
+        }
+        for s in &r.scores {
+            let row = s.table_row();
+            if s.hold {
+                let _ = write!(
+                    html,
+                    "<tr class=hold><td class=l>{}</td><td>{}</td><td>{}</td><td class=l colspan={}>hold: the controller was not in charge; not scored, left out of means and verdicts</td></tr>",
+                    esc(&r.run_id),
+                    s.segment,
+                    esc(&num(Some(s.p_d))),
+                    scores::SegmentScores::FIELDS - 1
+                );
+                continue;
+            }
+            let _ = write!(html, "<tr><td class=l>{}</td>", esc(&r.run_id));
+            for c in row {
+                let _ = write!(html, "<td>{}</td>", esc(&c));
+            }
+            html.push_str("</tr>");
+        }
+    }
+    html.push_str("</table><p>Units: rad, s; <code>sigma_rms</code> is the primary score (lower is better); <code>t_sliding</code>: from the segment's start to the last entry into the band (|sigma| <= 0.01 rad to the end); <code>-</code>: undefined (the run never reached the band); hold rows (grey in the figures) are segments the controller was not in charge of.</p>");
+    html
+}
+
+/// The legend swatch of run `i` in the page: its colour and dash in the figures.
+fn swatch(i: usize, id: &str) -> String {
+    let s = plot::run_stroke(i);
+    let dash = match s.dash {
+        plot::Dash::Solid => "solid",
+        plot::Dash::Dashed => "dashed",
+        plot::Dash::Dotted => "dotted",
+    };
+    format!(
+        "<span class=sw data-run=\"{}\" style=\"border-top:3px {dash} rgb({},{},{})\"></span>",
+        esc(id),
+        s.color.0,
+        s.color.1,
+        s.color.2
+    )
+}
+
 const STYLE: &str =
     "body{font-family:system-ui,sans-serif;margin:24px;color:#222;max-width:1300px}\
 table{border-collapse:collapse;margin:8px 0 20px}th,td{border:1px solid #ccc;padding:3px 8px;\
 text-align:right;font-variant-numeric:tabular-nums}th{background:#f2f2f2}td.l,th.l{text-align:left}\
 img{max-width:100%;border:1px solid #ddd}code{background:#f4f4f4;padding:0 3px}\
-.warn{color:#a40}details{margin:6px 0 18px}";
+.warn{color:#a40}details{margin:6px 0 18px}\
+.sw{display:inline-block;width:30px;height:0;vertical-align:middle}tr.hold td{color:#777;background:#eee}";
 
 const SCRIPT: &str = "window.__errors=[];window.addEventListener('error',function(e){\
 window.__errors.push(String(e.message||e));var d=document.getElementById('page-errors');\
@@ -120,6 +207,12 @@ if(d){d.textContent=window.__errors.join('\\n');}},true);\
 window.addEventListener('load',function(){var imgs=document.images,ok=0;\
 for(var i=0;i<imgs.length;i++){if(imgs[i].complete&&imgs[i].naturalWidth>0){ok++;}}\
 document.body.setAttribute('data-images',imgs.length+'/'+ok);\
+var sizes=[];for(var i=0;i<imgs.length;i++){sizes.push(imgs[i].naturalWidth+'x'+imgs[i].naturalHeight);}\
+document.body.setAttribute('data-image-sizes',sizes.join(' '));\
+var sw=document.querySelectorAll('.sw'),seen={},vis=0;for(var i=0;i<sw.length;i++){\
+var cs=getComputedStyle(sw[i]);if(sw[i].getBoundingClientRect().width>0&&cs.borderTopWidth!=='0px'){vis++;}\
+seen[cs.borderTopColor+' '+cs.borderTopStyle]=1;}\
+document.body.setAttribute('data-legend',sw.length+'/'+vis+'/'+Object.keys(seen).length);\
 document.body.setAttribute('data-status',window.__errors.length?'errors':'loaded');});";
 
 /// Writes the report of `runs` into `dir`.
@@ -145,12 +238,13 @@ style-src 'unsafe-inline'; script-src 'unsafe-inline'\">\
         esc(&title)
     );
     // Runs.
-    html.push_str("<h2>Runs</h2><table><tr><th class=l>run</th><th class=l>file</th><th class=l>kind</th><th class=l>controller</th><th>T [s]</th><th>H [s]</th><th>Td_hat [s]</th><th>plant T_d [s]</th><th>ticks</th></tr>");
-    for r in runs {
+    html.push_str("<h2>Runs</h2><table><tr><th class=l>style</th><th class=l>run</th><th class=l>file</th><th class=l>kind</th><th class=l>controller</th><th>T [s]</th><th>H [s]</th><th>Td_hat [s]</th><th>plant T_d [s]</th><th>ticks</th></tr>");
+    for (i, r) in runs.iter().enumerate() {
         let s = crate::tables::RunSummary::of(r);
         let _ = write!(
             html,
-            "<tr><td class=l>{}</td><td class=l><code>{}</code></td><td class=l>{}</td><td class=l>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+            "<tr><td class=l>{}</td><td class=l>{}</td><td class=l><code>{}</code></td><td class=l>{}</td><td class=l>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+            swatch(i, &r.run_id),
             esc(&r.run_id),
             esc(&r.file()),
             esc(s.kind.as_deref().unwrap_or("-")),
@@ -167,29 +261,7 @@ style-src 'unsafe-inline'; script-src 'unsafe-inline'\">\
     }
     html.push_str("</table>");
     // Scores.
-    html.push_str("<h2>Sliding-accuracy scores (SPEC §7)</h2><table><tr><th class=l>run</th>");
-    for h in scores::SegmentScores::TABLE_HEADERS {
-        let _ = write!(html, "<th>{}</th>", esc(h));
-    }
-    html.push_str("</tr>");
-    for r in runs {
-        if r.scores.is_empty() {
-            let _ = write!(
-                html,
-                "<tr><td class=l>{}</td><td class=l colspan=12 >{}</td></tr>",
-                esc(&r.run_id),
-                esc(r.run_problem.as_deref().unwrap_or("no scores"))
-            );
-        }
-        for s in &r.scores {
-            let _ = write!(html, "<tr><td class=l>{}</td>", esc(&r.run_id));
-            for c in s.table_row() {
-                let _ = write!(html, "<td>{}</td>", esc(&c));
-            }
-            html.push_str("</tr>");
-        }
-    }
-    html.push_str("</table><p>Units: rad, s; <code>sigma_rms</code> is the primary score (lower is better); <code>-</code>: undefined (the run never reached the band).</p>");
+    html.push_str(&score_table(runs));
     // Identification and predictor.
     let idents: Vec<(String, std::result::Result<Identification, String>)> = runs
         .iter()
@@ -240,10 +312,15 @@ style-src 'unsafe-inline'; script-src 'unsafe-inline'\">\
         }
     }
     html.push_str("</table>");
-    let preds: Vec<(&str, &identify::PredictorError)> = idents
+    let preds: Vec<(usize, &str, &identify::PredictorError)> = idents
         .iter()
-        .filter_map(|(id, r)| r.as_ref().ok().map(|i| (id.as_str(), &i.predictor)))
-        .take(4)
+        .enumerate()
+        .filter_map(|(k, (id, r))| r.as_ref().ok().map(|i| (k, id.as_str(), &i.predictor)))
+        .collect();
+    let left_out: Vec<&str> = idents
+        .iter()
+        .filter(|(_, r)| r.is_err())
+        .map(|(id, _)| id.as_str())
         .collect();
     let mut figure = |html: &mut String, name: &str, png: Vec<u8>, alt: &str| -> Result<()> {
         let path = dir.join(name);
@@ -270,27 +347,29 @@ style-src 'unsafe-inline'; script-src 'unsafe-inline'\">\
             "predictor error distribution",
         )?;
     }
+    if !left_out.is_empty() {
+        let _ = write!(
+            html,
+            "<p class=warn id=predictor-left-out>No predictor histogram (identification failed, see the table): {}</p>",
+            esc(&left_out.join(", "))
+        );
+    }
     // Figures.
-    let sigmas: Vec<Vec<f64>> = runs
+    let holds: Vec<Vec<(usize, usize)>> = runs
         .iter()
-        .map(|r| {
-            r.run
-                .as_ref()
-                .map(|x| x.ticks.iter().map(|m| m.sigma).collect())
-                .unwrap_or_default()
-        })
+        .map(|r| r.run.as_ref().map(|x| holds_of(r, x)).unwrap_or_default())
         .collect();
     let series: Vec<RunSeries> = runs
         .iter()
-        .zip(&sigmas)
-        .filter_map(|(r, s)| r.run.as_ref().map(|x| series_of(r, x, s)))
+        .zip(&holds)
+        .filter_map(|(r, h)| r.run.as_ref().map(|x| series_of(r, x, h)))
         .collect();
     if series.len() > 1 {
         html.push_str("<h2>All runs overlaid</h2>");
         let png = plot::runs_figure(&series, "all runs").map_err(|w| plot_err("overlay.png", w))?;
         figure(&mut html, "overlay.png", png, "all runs overlaid")?;
     }
-    for (r, s) in runs.iter().zip(&sigmas) {
+    for (r, h) in runs.iter().zip(&holds) {
         let _ = write!(html, "<h2>Run {}</h2>", esc(&r.run_id));
         let Some(x) = &r.run else {
             let _ = write!(
@@ -302,7 +381,7 @@ style-src 'unsafe-inline'; script-src 'unsafe-inline'\">\
         };
         let name = format!("run-{}.png", r.run_id);
         let png = plot::runs_figure(
-            &[series_of(r, x, s)],
+            &[series_of(r, x, h)],
             &format!("{} ({})", r.run_id, r.file()),
         )
         .map_err(|w| plot_err(&name, w))?;

@@ -96,3 +96,118 @@ fn bad_inputs_name_the_file_and_say_what_is_wrong() {
     let e = analysis::identify::identify(&run, &Default::default()).expect_err("refused");
     assert!(e.to_string().contains("not a controlled run"), "{e}");
 }
+
+fn golden(name: &str) -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../logs")
+        .join(name)
+}
+
+/// (width, height, RGB rows) of a PNG written by the report.
+fn decode(path: &std::path::Path) -> (u32, u32, Vec<u8>) {
+    let dec = png::Decoder::new(std::io::BufReader::new(
+        std::fs::File::open(path).expect("png"),
+    ));
+    let mut r = dec.read_info().expect("png header");
+    let mut buf = vec![0; r.output_buffer_size().expect("size")];
+    let info = r.next_frame(&mut buf).expect("png frame");
+    assert_eq!(info.color_type, png::ColorType::Rgb);
+    buf.truncate(info.buffer_size());
+    (info.width, info.height, buf)
+}
+
+#[test]
+fn report_score_table_has_t_sliding_and_shows_holds_as_holds() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    // The fault log: a hold before the operator engages and one mid-run.
+    let (runs, errors) = open_all(&[golden("extended-B-fault.mcap")]);
+    assert!(errors.is_empty(), "{errors:?}");
+    let holds = runs[0].scores.iter().filter(|s| s.hold).count();
+    assert!(holds >= 2, "the fault log has holds");
+    let r = report(&runs, &dir.path().join("report")).expect("reports");
+    let html = std::fs::read_to_string(&r.index).expect("html");
+    let table = &html[html.find("<table id=scores>").expect("score table")..];
+    let table = &table[..table.find("</table>").expect("end")];
+    assert!(
+        table.contains("<th>t_sliding</th>"),
+        "t_sliding in the header"
+    );
+    let header = &table[..table.find("</tr>").expect("header row")];
+    assert_eq!(
+        header.matches("<th").count(),
+        2 + scores::SegmentScores::FIELDS,
+        "run, segment and every score: {header}"
+    );
+    let hold_rows: Vec<&str> = table
+        .split("<tr")
+        .filter(|r| r.starts_with(" class=hold"))
+        .collect();
+    assert_eq!(hold_rows.len(), holds, "one hold row per hold segment");
+    for row in &hold_rows {
+        assert!(row.contains("not scored"), "{row}");
+        // run, segment, p_d and the note: no score cells.
+        assert_eq!(row.matches("<td").count(), 4, "{row}");
+    }
+    // Scored rows have every score, t_sliding among them.
+    let s = runs[0]
+        .scores
+        .iter()
+        .find(|s| !s.hold)
+        .expect("a scored segment");
+    let ts = analysis::report::esc(&scores::table::num(s.t_sliding));
+    assert!(
+        table.contains(&format!("<td>{ts}</td>")),
+        "t_sliding {ts} in a row"
+    );
+}
+
+#[test]
+fn report_of_twelve_runs_keeps_every_run_in_every_figure() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let logs: Vec<_> = (0..12)
+        .map(|i| {
+            common::sim_log(
+                dir.path(),
+                &format!("run-{i:02}"),
+                0.3,
+                0.15 + 0.025 * i as f64,
+                4.0,
+            )
+        })
+        .collect();
+    let (runs, errors) = open_all(&logs);
+    assert!(errors.is_empty(), "{errors:?}");
+    let out = dir.path().join("report");
+    let r = report(&runs, &out).expect("reports");
+    let html = std::fs::read_to_string(&r.index).expect("html");
+    assert_eq!(r.figures.len(), 14, "predictor, overlay and 12 runs");
+    // Every run has its style in the page's run table.
+    assert_eq!(html.matches("<span class=sw data-run=").count(), 12);
+    // predictor.png: a panel per run (3 rows of 4), none silently dropped.
+    let (w, h, _) = decode(&out.join("predictor.png"));
+    assert_eq!((w, h), (1200, 3 * analysis::plot::PREDICTOR_ROW));
+    assert!(!html.contains("predictor-left-out"));
+    // overlay.png: the legend below the panels, each run's colour drawn there.
+    let (w, h, rgb) = decode(&out.join("overlay.png"));
+    assert!(h > analysis::plot::PANELS_HEIGHT + 5 * analysis::plot::LEGEND_ROW);
+    let legend = &rgb[(analysis::plot::PANELS_HEIGHT * w * 3) as usize..];
+    for i in 0..12 {
+        let c = analysis::plot::run_stroke(i).color;
+        let hits = legend
+            .chunks(3)
+            .filter(|p| p[0] == c.0 && p[1] == c.1 && p[2] == c.2)
+            .count();
+        assert!(hits >= 20, "run {i}'s swatch in the legend: {hits} pixels");
+    }
+    // ... and every run's colour in the panels too (the angle panel alone would do).
+    let panels = &rgb[..(analysis::plot::PANELS_HEIGHT * w * 3) as usize];
+    for i in 0..12 {
+        let c = analysis::plot::run_stroke(i).color;
+        assert!(
+            panels
+                .chunks(3)
+                .any(|p| p[0] == c.0 && p[1] == c.1 && p[2] == c.2),
+            "run {i} drawn"
+        );
+    }
+}
