@@ -2,61 +2,68 @@
 //!
 //! # Deadtime
 //!
-//! The plant's valve deadtime `T_d` is estimated from the commands that were sent (`u`)
-//! and the measured velocity (`v`) alone, by a least-squares fit of delayed-command models
-//! over candidate delays `tau` (a 1 ms grid over `[tau_min, tau_max]`, refined by a
-//! parabola through the best three points):
+//! The plant's valve deadtime `T_d` is estimated by an output-error fit of the reference
+//! plant `paper-swing` ([`plant_fit`]): the commands the valve got (`u`) are fed open loop
+//! through the plant model, delayed by `T_d` plus the log's sample-to-valve latency, and the
+//! simulated cab velocity is matched to the measured one (`v`), with the gyro bias free.
+//! The plant's other parameters are the log's (`plant` metadata of simulated and virtual
+//! recordings) or the reference's. Ticks with a fault flag are left out of the residual.
 //!
-//! ```text
-//! v[k+1] - v[k] = a1 v[k] + a2 (v[k] - v[k-1]) + b0 ub(k) + b1 (ub(k) - ub(k-1)) + c
-//! ub(k) = (1/T) ∫ over [t_k, t_k+T) of u(t - tau) dt = (1 - f) u[k-m] + f u[k-m-1]
-//! ```
+//! Why not the former ARX fit: a second-order ARX model cannot represent the valve's lag,
+//! the two compliances and the actuator's nonlinear flow; the delay absorbed the missing
+//! lag (+1.8 ms noise-free on `excavlog sim` logs), the recorder's 2 ms from gyro sample to
+//! command was attributed to the plant (+5 ms on the golden recordings), and gyro noise in
+//! the regressors (errors in variables) biased it by up to 75 ms while the likelihood
+//! interval counted correlated residuals as independent samples.
 //!
-//! with `m = floor(tau/T)`, `f = tau/T - m`: the exact average of the zero-order-held,
-//! delayed command over each sample interval, so the fit is continuous in `tau` and
-//! resolves delays far below the sampling period. The second-order ARX part absorbs the
-//! valve's lag and the drive's compliance, so the delay that minimises the residual is
-//! the pure deadtime. Commands before the first tick count as 0 (the valve was closed).
-//! `tau_min` (default 2 periods) keeps the command of the same and previous tick out of
-//! the regressors: in closed loop they depend on the same gyro noise as `v[k]`.
+//! The uncertainty is the sandwich standard error with a Newey-West long-run covariance of
+//! the scores (see [`plant_fit`]); the interval is `estimate ± z sigma` at
+//! [`DeadtimeOptions::level`] (95 % by default). Its coverage is measured on a seeded
+//! benchmark of simulated logs (`tests/identify_benchmark.rs`, figures in the README).
 //!
-//! The uncertainty is the half-width of the profile-likelihood set: the delays whose
-//! residual stays within `N_eff ln(RSS(tau)/RSS_min) <= 1` (one standard deviation under
-//! Gaussian residuals), with `N_eff` the sample count corrected for the residuals'
-//! lag-1 autocorrelation, floored at the 1 ms grid. The set need not be contiguous: a
-//! second dip of the residual nearly as deep as the best widens it. It says how sharply
-//! the log pins the delay down, not how wrong the model structure is.
+//! **Not identifiable** (an answer, not an error: `identifiable = false` and `verdict`)
+//! when either
+//! * the interval's half-width exceeds [`DeadtimeOptions::max_half_width`] (20 ms, two
+//!   controller periods by default): the motion is too small for the noise; or
+//! * the coarse profile over the delay has another local minimum, outside the interval,
+//!   whose excess residual is within the interval's own threshold,
+//!   `(RSS_j - RSS_min) / (s^2 c) < z^2` with `s^2` the residual variance and `c` the
+//!   ratio of the sandwich to the white-noise variance: two delays explain the log alike.
 //!
 //! The suggested `Td_hat` is the estimate rounded to a whole number of controller periods
 //! (the predictor's horizon is `n = floor(Td_hat/T)` ticks).
-//!
-//! Checked on simulated logs of the reference plant with `T_d` = 0.2, 0.3 and 0.4 s
-//! (tests/identify.rs): within 5 ms. Gyro noise biases the fit (errors in the velocity
-//! regressors): with 1e-3 rad/s of white noise and more, the true delay's dip in the
-//! residual broadens and a second dip about 75 ms later (the drive's compliance) can win;
-//! the uncertainty then covers both when they are equally deep.
 //!
 //! # Predictor
 //!
 //! The realised error of the predictor over its own horizon, `p_hat[k] - p[k+n]`, with its
 //! RMS (SPEC §7 `pred_rmse`, over the whole run) and distribution.
 
+pub mod plant_fit;
+
 use crate::error::{AnalysisError, Result};
 use crate::load::LoadedRun;
+use plant::PlantParams;
+use plant_fit::{FitData, FitOptions, FitParam, FitResult, PlantFit};
 use serde::Serialize;
 
-/// Most candidate delays one search fits.
+/// Most candidate delays of the coarse grid.
 pub const MAX_GRID: usize = 100_000;
 
-/// Settings of the deadtime search.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// Settings of the deadtime fit.
+#[derive(Debug, Clone, PartialEq)]
 pub struct DeadtimeOptions {
-    /// Smallest delay tried [s]; `None`: two controller periods.
+    /// Smallest delay tried [s]; `None`: 0.
     pub tau_min: Option<f64>,
     /// Largest delay tried [s].
     pub tau_max: f64,
-    /// Grid step [s].
+    /// Step of the coarse grid [s] (the fit then refines continuously).
     pub step: f64,
+    /// Free parameters (`td` must be one; `bias` by default too).
+    pub free: Vec<FitParam>,
+    /// Confidence level of the interval (0.5 to 0.999).
+    pub level: f64,
+    /// Largest interval half-width still called identified [s].
+    pub max_half_width: f64,
 }
 
 impl Default for DeadtimeOptions {
@@ -65,6 +72,9 @@ impl Default for DeadtimeOptions {
             tau_min: None,
             tau_max: 1.0,
             step: 1e-3,
+            free: vec![FitParam::Td, FitParam::Bias],
+            level: 0.95,
+            max_half_width: 0.02,
         }
     }
 }
@@ -72,23 +82,36 @@ impl Default for DeadtimeOptions {
 /// The deadtime estimate of one log.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct DeadtimeEstimate {
+    /// Whether the log pins the deadtime down (see the module's criterion).
+    pub identifiable: bool,
+    /// Why not, when it does not.
+    pub verdict: Option<String>,
     /// Estimated plant deadtime [s].
     pub td_estimate: f64,
-    /// Its uncertainty (one standard deviation) [s].
+    /// Its standard error (one standard deviation, sandwich) [s].
     pub td_uncertainty: f64,
+    /// Confidence interval at `level` [s].
+    pub td_interval: [f64; 2],
+    /// Confidence level of `td_interval`.
+    pub level: f64,
     /// The look-ahead `Td_hat` this suggests: a whole number of periods [s].
     pub td_hat_suggested: f64,
     /// Controller period found in the log [s].
     pub period: f64,
+    /// Time from the gyro sample to the command at the valve, from the CAN frame times
+    /// (0 without frames) [s]; the fitted total delay is `td_estimate + latency`.
+    pub latency: f64,
     /// Delays searched [s].
     pub search: [f64; 2],
     /// Samples in the fit.
     pub samples: usize,
-    /// Effective independent samples (autocorrelation-corrected).
-    pub effective_samples: f64,
-    /// Fraction of the variance of `v[k+1] - v[k]` the best model explains.
+    /// Ticks left out (fault flags).
+    pub masked: usize,
+    /// Fraction of the variance of the measured velocity the fit explains.
     pub r_squared: f64,
-    /// Residual curve on a 10 ms grid, `(tau, RSS(tau)/RSS_min)`, for plotting.
+    /// The fit: every free parameter with its standard errors, residuals, profile.
+    pub fit: FitResult,
+    /// Coarse profile over the delay, `(tau, RSS(tau)/RSS_min)`, for plotting.
     pub curve: Vec<[f64; 2]>,
 }
 
@@ -127,10 +150,16 @@ pub struct Histogram {
 pub struct Identification {
     /// The log.
     pub file: String,
+    /// Whether the deadtime is identifiable from this log.
+    pub identifiable: bool,
+    /// Why not, when it is not.
+    pub verdict: Option<String>,
     /// Estimated plant deadtime [s].
     pub td_estimate: f64,
-    /// Its uncertainty [s].
+    /// Its standard error [s].
     pub td_uncertainty: f64,
+    /// Confidence interval at `fit.level` [s].
+    pub td_interval: [f64; 2],
     /// Suggested `Td_hat` [s].
     pub td_hat_suggested: f64,
     /// The `Td_hat` the controller ran with [s], from the log's metadata.
@@ -141,109 +170,6 @@ pub struct Identification {
     pub fit: DeadtimeEstimate,
     /// The predictor's realised error.
     pub predictor: PredictorError,
-}
-
-/// Solves the small dense system `a x = b` (row-major `n x n`) by Gaussian elimination
-/// with partial pivoting; `None` when singular.
-fn solve<const N: usize>(mut a: [[f64; N]; N], mut b: [f64; N]) -> Option<[f64; N]> {
-    for col in 0..N {
-        let piv = (col..N).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
-        if a[piv][col].abs() < 1e-300 {
-            return None;
-        }
-        a.swap(col, piv);
-        b.swap(col, piv);
-        for r in col + 1..N {
-            let f = a[r][col] / a[col][col];
-            if f != 0.0 {
-                let pivot_row = a[col];
-                for (x, p) in a[r][col..].iter_mut().zip(&pivot_row[col..]) {
-                    *x -= f * p;
-                }
-                b[r] -= f * b[col];
-            }
-        }
-    }
-    let mut x = [0.0; N];
-    for r in (0..N).rev() {
-        let mut s = b[r];
-        for c in r + 1..N {
-            s -= a[r][c] * x[c];
-        }
-        x[r] = s / a[r][r];
-    }
-    x.iter().all(|v| v.is_finite()).then_some(x)
-}
-
-/// Number of parameters of the model.
-const P: usize = 5;
-
-/// The fit at one delay: residual sum of squares and lag-1 autocorrelation of residuals.
-struct Fit {
-    rss: f64,
-    rho: f64,
-}
-
-/// `ub(k)` for every k: the delayed zero-order-held command averaged over each interval.
-fn delayed(u: &[f64], tau: f64, period: f64, out: &mut Vec<f64>) {
-    let x = tau / period;
-    let m = x.floor();
-    let f = x - m;
-    let m = m as usize;
-    out.clear();
-    out.extend((0..u.len()).map(|k| {
-        let a = k.checked_sub(m).map_or(0.0, |i| u[i]);
-        let b = k.checked_sub(m + 1).map_or(0.0, |i| u[i]);
-        (1.0 - f) * a + f * b
-    }));
-}
-
-fn fit_at(v: &[f64], ub: &[f64], scale: &[f64; P]) -> Option<Fit> {
-    let n = v.len();
-    let row = |k: usize| -> ([f64; P], f64) {
-        let x = [v[k], v[k] - v[k - 1], ub[k], ub[k] - ub[k - 1], 1.0];
-        let mut xs = [0.0; P];
-        for i in 0..P {
-            xs[i] = x[i] / scale[i];
-        }
-        (xs, v[k + 1] - v[k])
-    };
-    let mut ata = [[0.0; P]; P];
-    let mut aty = [0.0; P];
-    for k in 1..n - 1 {
-        let (x, y) = row(k);
-        for i in 0..P {
-            aty[i] += x[i] * y;
-            for j in i..P {
-                ata[i][j] += x[i] * x[j];
-            }
-        }
-    }
-    for i in 1..P {
-        let (upper, lower) = ata.split_at_mut(i);
-        for (j, row) in upper.iter().enumerate() {
-            lower[0][j] = row[i];
-        }
-    }
-    // A touch of ridge keeps a constant command (ub == 0 columns) solvable.
-    for (i, r) in ata.iter_mut().enumerate() {
-        r[i] += 1e-12 * (1.0 + r[i]);
-    }
-    let th = solve(ata, aty)?;
-    let mut rss = 0.0;
-    let mut prev: Option<f64> = None;
-    let mut num = 0.0;
-    for k in 1..n - 1 {
-        let (x, y) = row(k);
-        let r = y - (0..P).map(|i| x[i] * th[i]).sum::<f64>();
-        rss += r * r;
-        if let Some(p) = prev {
-            num += p * r;
-        }
-        prev = Some(r);
-    }
-    let rho = if rss > 0.0 { num / rss } else { 0.0 };
-    Some(Fit { rss, rho })
 }
 
 /// Median sampling period of `t`, checked to be uniform.
@@ -267,16 +193,70 @@ fn period_of(t: &[f64]) -> std::result::Result<f64, String> {
     Ok(med)
 }
 
-/// Estimates the deadtime from tick times `t` [s], commands sent `u` and measured
-/// velocity `v` [rad/s]. The error says why the log cannot tell.
+/// Standard normal quantile (Acklam's rational approximation, |error| < 1.2e-9).
+pub fn normal_quantile(p: f64) -> f64 {
+    const A: [f64; 6] = [
+        -3.969683028665376e1,
+        2.209460984245205e2,
+        -2.759285104469687e2,
+        1.383577518672690e2,
+        -3.066479806614716e1,
+        2.506628277459239,
+    ];
+    const B: [f64; 5] = [
+        -5.447609879822406e1,
+        1.615858368580409e2,
+        -1.556989798598866e2,
+        6.680131188771972e1,
+        -1.328068155288572e1,
+    ];
+    const C: [f64; 6] = [
+        -7.784894002430293e-3,
+        -3.223964580411365e-1,
+        -2.400758277161838,
+        -2.549732539343734,
+        4.374664141464968,
+        2.938163982698783,
+    ];
+    const D: [f64; 4] = [
+        7.784695709041462e-3,
+        3.224671290700398e-1,
+        2.445134137142996,
+        3.754408661907416,
+    ];
+    let tail = |q: f64| {
+        let q = (-2.0 * q.ln()).sqrt();
+        (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5])
+            / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
+    };
+    if p < 0.02425 {
+        tail(p)
+    } else if p > 1.0 - 0.02425 {
+        -tail(1.0 - p)
+    } else {
+        let q = p - 0.5;
+        let r = q * q;
+        (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
+            / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
+    }
+}
+
+/// Estimates the deadtime of plant `base` (its other parameters held, or free as `opts`
+/// says) from tick times `t` [s], commands the valve got `u`, measured velocity `v`
+/// [rad/s] and the ticks to use (`mask`), with the sample-to-valve `latency` [s]. The
+/// error says why the log cannot be fitted at all; a log that can be fitted but does not
+/// pin the delay down is an estimate with `identifiable = false`.
 pub fn estimate_deadtime(
+    base: &PlantParams,
     t: &[f64],
     u: &[f64],
     v: &[f64],
+    mask: &[bool],
+    latency: f64,
     opts: &DeadtimeOptions,
 ) -> std::result::Result<DeadtimeEstimate, String> {
     let n = t.len();
-    if u.len() != n || v.len() != n {
+    if u.len() != n || v.len() != n || mask.len() != n {
         return Err("series of different lengths".into());
     }
     if let Some(i) = (0..n).find(|&i| !(t[i].is_finite() && u[i].is_finite() && v[i].is_finite())) {
@@ -284,11 +264,23 @@ pub fn estimate_deadtime(
             "tick {i} has a non-finite time, command or velocity"
         ));
     }
+    if !(opts.level > 0.5 && opts.level < 0.9995) {
+        return Err(format!("confidence level {} must be in (0.5, 0.9995)", opts.level));
+    }
+    if !(opts.max_half_width.is_finite() && opts.max_half_width > 0.0) {
+        return Err(format!(
+            "largest half-width {} s must be a positive number",
+            opts.max_half_width
+        ));
+    }
+    if !(latency.is_finite() && (0.0..1.0).contains(&latency)) {
+        return Err(format!("sample-to-valve latency {latency} s out of range"));
+    }
     // The period to the microsecond: tick times are k T in floating point.
     let period = (period_of(t)? * 1e6).round() / 1e6;
-    let tau_min = opts.tau_min.unwrap_or(2.0 * period).max(0.0);
+    let tau_min = opts.tau_min.unwrap_or(0.0).max(0.0);
     let tau_max = opts.tau_max;
-    if !(opts.step > 0.0 && tau_max > tau_min) {
+    if !(opts.step > 0.0 && tau_max > tau_min && tau_min.is_finite()) {
         return Err(format!("empty delay range [{tau_min}, {tau_max}] s"));
     }
     // In floating point: a huge `tau_max` must not wrap into a small requirement.
@@ -298,7 +290,6 @@ pub fn estimate_deadtime(
             "{n} ticks are too few to search delays up to {tau_max} s (need at least {need})"
         ));
     }
-    // The grid is bounded by the log's length (checked above); a tiny step is not.
     let grid = ((tau_max - tau_min) / opts.step).round();
     if grid.is_nan() || grid > MAX_GRID as f64 {
         return Err(format!(
@@ -306,119 +297,145 @@ pub fn estimate_deadtime(
             opts.step
         ));
     }
-    let u_span = u.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b))
-        - u.iter().fold(f64::INFINITY, |a, &b| a.min(b));
-    let v_span = v.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b))
-        - v.iter().fold(f64::INFINITY, |a, &b| a.min(b));
-    if u_span.is_nan() || (u_span <= 1e-6 && u.iter().all(|x| x.abs() < 1e-9)) {
+    if u.iter().all(|x| x.abs() < 1e-9) {
         return Err("the command is zero throughout: nothing excites the plant".into());
     }
+    let v_span = v.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b))
+        - v.iter().fold(f64::INFINITY, |a, &b| a.min(b));
     if v_span.is_nan() || v_span <= 1e-9 {
         return Err("the measured velocity never changes: the plant did not move".into());
     }
-    // Column scales (RMS) for conditioning.
-    let rms = |x: &mut dyn Iterator<Item = f64>| {
-        let (s, c) = x.fold((0.0, 0usize), |(s, c), y| (s + y * y, c + 1));
-        (s / c.max(1) as f64).sqrt().max(1e-12)
+    let data = FitData {
+        period,
+        u: u.to_vec(),
+        v: v.to_vec(),
+        mask: mask.to_vec(),
+        latency,
     };
-    let sv = rms(&mut v.iter().copied());
-    let sdv = rms(&mut v.windows(2).map(|w| w[1] - w[0]));
-    let su = rms(&mut u.iter().copied());
-    let sdu = rms(&mut u.windows(2).map(|w| w[1] - w[0]));
-    let scale = [sv, sdv, su, sdu, 1.0];
-
-    let steps = grid as usize;
-    let mut taus = Vec::with_capacity(steps + 1);
-    let mut fits = Vec::with_capacity(steps + 1);
-    let mut ub = Vec::with_capacity(n);
-    for i in 0..=steps {
-        let tau = tau_min + i as f64 * opts.step;
-        delayed(u, tau, period, &mut ub);
-        let f = fit_at(v, &ub, &scale);
-        taus.push(tau);
-        fits.push(f);
-    }
-    let (best, best_fit) = fits
-        .iter()
-        .enumerate()
-        .filter_map(|(i, f)| f.as_ref().map(|f| (i, f)))
-        .min_by(|a, b| a.1.rss.total_cmp(&b.1.rss))
-        .ok_or_else(|| "no delay gives a solvable fit".to_string())?;
-    let rss_min = best_fit.rss;
-    let rss = |i: usize| fits[i].as_ref().map_or(f64::INFINITY, |f| f.rss);
-    // Parabolic refinement through the best three grid points.
-    let mut td = taus[best];
-    if best > 0 && best < steps {
-        let (a, b, c) = (rss(best - 1), rss(best), rss(best + 1));
-        let den = a - 2.0 * b + c;
-        if den > 0.0 && den.is_finite() {
-            let off = 0.5 * (a - c) / den;
-            td += off.clamp(-0.5, 0.5) * opts.step;
-        }
-    }
-    let rows = n - 2;
-    let rho = best_fit.rho.clamp(-0.95, 0.95);
-    let n_eff = (rows as f64 * (1.0 - rho) / (1.0 + rho)).max(P as f64 + 1.0);
-    if rss_min.is_nan() || rss_min <= 0.0 {
-        // A perfect fit: the grid is the only limit.
-        return Ok(finish(
-            td, opts.step, period, tau_min, tau_max, rows, n_eff, 1.0, &taus, &fits, 1.0,
-        ));
-    }
-    // Profile-likelihood set: every delay within Δ = 1 of the best, contiguous or not (a
-    // second dip as deep as the best one widens the uncertainty instead of hiding).
-    let within = |i: usize| n_eff * (rss(i) / rss_min).ln() <= 1.0;
-    let inside: Vec<usize> = (0..=steps).filter(|&i| within(i)).collect();
-    let (lo, hi) = (
-        inside.first().copied().unwrap_or(best),
-        inside.last().copied().unwrap_or(best),
-    );
-    let mut unc = (0.5 * (taus[hi] - taus[lo])).max(opts.step);
-    if lo == 0 || hi == steps {
-        // The set reaches the edge of the search: the delay is not pinned down.
-        unc = unc.max(0.5 * (tau_max - tau_min));
-    }
-    let dv: Vec<f64> = v.windows(2).map(|w| w[1] - w[0]).collect();
-    let mean = dv.iter().sum::<f64>() / dv.len() as f64;
-    let var: f64 = dv.iter().map(|x| (x - mean) * (x - mean)).sum();
-    let r2 = if var > 0.0 { 1.0 - rss_min / var } else { 0.0 };
-    Ok(finish(
-        td, unc, period, tau_min, tau_max, rows, n_eff, r2, &taus, &fits, rss_min,
-    ))
+    let fopts = FitOptions {
+        free: opts.free.clone(),
+        td_range: [tau_min, tau_max],
+        grid_step: opts.step,
+        ..FitOptions::default()
+    };
+    let fit = PlantFit::new(*base, &data, &fopts).fit()?;
+    let td = fit
+        .get(FitParam::Td)
+        .ok_or("the deadtime `td` must be free")?
+        .clone();
+    let z = normal_quantile(0.5 + 0.5 * opts.level);
+    // The model resolves delays to its integration step h (the simulated plant's own
+    // deadtime line is rounded to it): a uniform error of h in quadrature.
+    let se = td.std_error.hypot(base.step / 12f64.sqrt());
+    let half = z * se;
+    let interval = [td.value - half, td.value + half];
+    // The second criterion: another dip of the profile as good as the interval's edge.
+    let inflation = if td.std_error_white > 0.0 && td.std_error.is_finite() {
+        (td.std_error / td.std_error_white).powi(2).max(1.0)
+    } else {
+        1.0
+    };
+    let m = fit.samples as f64;
+    let s2 = fit.rms_after.powi(2) * m / (m - fit.params.len() as f64).max(1.0);
+    let rss_min = fit.rms_after.powi(2) * m;
+    let prof = &fit.profile;
+    let rival = (1..prof.len().saturating_sub(1))
+        .filter(|&i| prof[i][1] <= prof[i - 1][1] && prof[i][1] <= prof[i + 1][1])
+        .filter(|&i| (prof[i][0] - td.value).abs() > (3.0 * half).max(5.0 * opts.step))
+        .map(|i| (prof[i][0], (prof[i][1] - 1.0) * rss_min / (s2 * inflation)))
+        .filter(|(_, d)| *d < z * z)
+        .min_by(|a, b| a.1.total_cmp(&b.1));
+    let verdict = if !half.is_finite() || half > opts.max_half_width {
+        Some(format!(
+            "not identifiable from this log: the {:.0} % interval is ± {:.4} s, wider than ± {} s \
+             (the motion is too small for the gyro noise: residual RMS {:.2e} rad/s)",
+            100.0 * opts.level,
+            half,
+            opts.max_half_width,
+            fit.rms_after
+        ))
+    } else if let Some((tau, d)) = rival {
+        Some(format!(
+            "not identifiable from this log: a delay of {tau:.3} s explains it almost as well \
+             as {:.3} s (excess residual {d:.2} < {:.2})",
+            td.value,
+            z * z
+        ))
+    } else {
+        None
+    };
+    let k = (td.value / period).round().max(0.0);
+    Ok(DeadtimeEstimate {
+        identifiable: verdict.is_none(),
+        verdict,
+        td_estimate: td.value,
+        td_uncertainty: se,
+        td_interval: interval,
+        level: opts.level,
+        td_hat_suggested: (k * period * 1e6).round() / 1e6,
+        period,
+        latency,
+        search: [tau_min, tau_max],
+        samples: fit.samples,
+        masked: mask.iter().filter(|m| !**m).count(),
+        r_squared: fit.r_squared,
+        curve: fit.profile.clone(),
+        fit,
+    })
 }
 
-#[allow(clippy::too_many_arguments)]
-fn finish(
-    td: f64,
-    unc: f64,
-    period: f64,
-    tau_min: f64,
-    tau_max: f64,
-    rows: usize,
-    n_eff: f64,
-    r2: f64,
-    taus: &[f64],
-    fits: &[Option<Fit>],
-    rss_min: f64,
-) -> DeadtimeEstimate {
-    let every = ((0.01 / (taus.get(1).copied().unwrap_or(0.01) - taus[0])).round() as usize).max(1);
-    let curve = taus
-        .iter()
-        .zip(fits)
-        .step_by(every)
-        .filter_map(|(t, f)| f.as_ref().map(|f| [*t, f.rss / rss_min.max(1e-300)]))
-        .collect();
-    let n = (td / period).round().max(0.0);
-    DeadtimeEstimate {
-        td_estimate: td,
-        td_uncertainty: unc,
-        td_hat_suggested: (n * period * 1e6).round() / 1e6,
-        period,
-        search: [tau_min, tau_max],
-        samples: rows,
-        effective_samples: n_eff,
-        r_squared: r2,
-        curve,
+/// The time from the gyro sample a tick uses to its command on the bus, from the log's
+/// CAN frames: the receive time of the last frame before the tick of the 100 Hz received
+/// identifier that is freshest, and the send time of the last per-tick transmitted
+/// identifier sent before the next tick (medians over the run). 0 when the log has no
+/// frames (`excavlog sim`). Bus latency before the receive stamp is not seen.
+pub fn sample_to_valve_latency(run: &LoadedRun) -> f64 {
+    let ticks: Vec<u64> = run.log.ticks().iter().map(|(ns, _)| *ns).collect();
+    if ticks.len() < 10 {
+        return 0.0;
+    }
+    let per_id = |frames: &[(u64, schema::pb::CanFrame)]| {
+        let mut m: std::collections::BTreeMap<u32, Vec<u64>> = Default::default();
+        for (ns, f) in frames {
+            m.entry(f.id).or_default().push(*ns);
+        }
+        m.retain(|_, v| v.len() * 10 >= ticks.len() * 9);
+        m
+    };
+    let median = |mut x: Vec<u64>| -> Option<u64> {
+        x.sort_unstable();
+        x.get(x.len() / 2).copied()
+    };
+    // Sample side: per id, median of tick - last frame at or before the tick.
+    let rx = per_id(run.log.can_rx())
+        .values()
+        .filter_map(|times| {
+            let ages: Vec<u64> = ticks
+                .iter()
+                .filter_map(|&tk| {
+                    let i = times.partition_point(|&t| t <= tk);
+                    (i > 0).then(|| tk - times[i - 1])
+                })
+                .collect();
+            median(ages)
+        })
+        .min();
+    let tx = per_id(run.log.can_tx())
+        .values()
+        .filter_map(|times| {
+            let lags: Vec<u64> = ticks
+                .windows(2)
+                .filter_map(|w| {
+                    let i = times.partition_point(|&t| t < w[0]);
+                    times.get(i).filter(|&&t| t < w[1]).map(|&t| t - w[0])
+                })
+                .collect();
+            median(lags)
+        })
+        .max();
+    match (rx, tx) {
+        (Some(a), Some(b)) => (a + b) as f64 * 1e-9,
+        _ => 0.0,
     }
 }
 
@@ -488,21 +505,37 @@ pub fn predictor_error(p_hat: &[f64], p: &[f64], horizon: usize, period: f64) ->
     out
 }
 
-/// Identifies the deadtime and the predictor's error of a loaded run.
+/// The plant a log's deadtime is fitted with: the log's own (`plant` metadata of
+/// simulations and virtual recordings), else the reference `paper-swing`.
+pub fn plant_of(run: &LoadedRun) -> PlantParams {
+    run.run
+        .as_ref()
+        .and_then(|r| r.plant.as_ref())
+        .map(|p| p.params)
+        .unwrap_or_default()
+}
+
+/// Identifies the deadtime and the predictor's error of a loaded run. A log that does not
+/// pin the deadtime down is `Ok` with `identifiable = false` and the reason in `verdict`.
 pub fn identify(run: &LoadedRun, opts: &DeadtimeOptions) -> Result<Identification> {
     let r = run.require_run()?;
     let file = run.file();
     let v_meas: Vec<f64> = r.ticks.iter().map(|m| m.v).collect();
-    let fit =
-        estimate_deadtime(&r.t, &r.u, &v_meas, opts).map_err(|why| AnalysisError::Identify {
+    let mask: Vec<bool> = r.ticks.iter().map(|m| m.fault == 0).collect();
+    let latency = sample_to_valve_latency(run);
+    let fit = estimate_deadtime(&plant_of(run), &r.t, &r.u, &v_meas, &mask, latency, opts)
+        .map_err(|why| AnalysisError::Identify {
             file: file.clone(),
             why,
         })?;
     let predictor = predictor_error(&r.p_hat, &r.p, r.horizon, fit.period);
     Ok(Identification {
         file,
+        identifiable: fit.identifiable,
+        verdict: fit.verdict.clone(),
         td_estimate: fit.td_estimate,
         td_uncertainty: fit.td_uncertainty,
+        td_interval: fit.td_interval,
         td_hat_suggested: fit.td_hat_suggested,
         td_hat_configured: r
             .identity
@@ -519,45 +552,53 @@ pub fn identify(run: &LoadedRun, opts: &DeadtimeOptions) -> Result<Identificatio
 mod tests {
     use super::*;
 
-    /// A first-order velocity plant driven through a pure delay of `td` (substeps of
-    /// 1e-4 s), sampled every 10 ms.
-    fn synthetic(td: f64) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
-        let period = 0.01;
-        let h = 1e-4;
-        let n = 1500;
-        let sub = 100;
-        let nd = (td / h).round() as usize;
-        let mut hist = vec![0.0; n * sub + nd + 1];
-        let (mut t, mut u, mut v) = (Vec::new(), Vec::new(), Vec::new());
-        let mut w = 0.0f64;
-        for k in 0..n {
-            let cmd = if (k / 150) % 2 == 0 { 1.0 } else { -0.5 }
-                * (1.0 + 0.3 * ((k as f64) * 0.07).sin());
-            t.push(k as f64 * period);
-            v.push(w);
-            u.push(cmd);
-            for s in 0..sub {
-                let i = k * sub + s;
-                hist[i] = cmd;
-                let ud = if i >= nd { hist[i - nd] } else { 0.0 };
-                w += h * (2.0 * ud - 4.0 * w);
-            }
-        }
+    /// Open-loop commands through the reference plant with deadtime `td`: the true
+    /// velocity plus seeded white noise of `noise` rad/s.
+    fn synthetic(td: f64, noise: f64) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+        let params = PlantParams {
+            td,
+            ..PlantParams::default()
+        };
+        let u: Vec<f64> = (0..800)
+            .map(|k| match k / 100 {
+                0 => 0.0,
+                1 | 4 => 0.5,
+                2 | 5 => -0.3,
+                _ => 0.1 * ((k as f64) * 0.05).sin(),
+            })
+            .collect();
+        let mut plant = plant::PaperSwing::new(params, 0).expect("plant");
+        let mut rng = plant::rng::Rng::new(3);
+        let v = plant::run_open_loop(&mut plant, &u, 0.01)
+            .iter()
+            .take(u.len())
+            .map(|(s, _)| s.w_c + noise * rng.normal())
+            .collect();
+        let t = (0..u.len()).map(|k| k as f64 * 0.01).collect();
         (t, u, v)
     }
 
+    fn run(td: f64, noise: f64) -> std::result::Result<DeadtimeEstimate, String> {
+        let (t, u, v) = synthetic(td, noise);
+        let mask = vec![true; t.len()];
+        let opts = DeadtimeOptions {
+            tau_max: 0.8,
+            ..DeadtimeOptions::default()
+        };
+        estimate_deadtime(&PlantParams::default(), &t, &u, &v, &mask, 0.0, &opts)
+    }
+
     #[test]
-    fn finds_a_pure_delay() {
-        for td in [0.05, 0.2, 0.333] {
-            let (t, u, v) = synthetic(td);
-            let e = estimate_deadtime(&t, &u, &v, &DeadtimeOptions::default()).expect("fits");
+    fn finds_the_delay_exactly_without_noise() {
+        for td in [0.05, 0.2, 0.3337] {
+            let e = run(td, 0.0).expect("fits");
+            assert!(e.identifiable, "{:?}", e.verdict);
             assert!(
-                (e.td_estimate - td).abs() < 0.005,
+                (e.td_estimate - td).abs() < 2e-4,
                 "td {td}: estimate {} ± {}",
                 e.td_estimate,
                 e.td_uncertainty
             );
-            assert!(e.td_uncertainty > 0.0 && e.td_uncertainty < 0.05);
         }
     }
 
@@ -565,24 +606,34 @@ mod tests {
     fn refuses_what_it_cannot_tell() {
         let t: Vec<f64> = (0..500).map(|k| k as f64 * 0.01).collect();
         let z = vec![0.0; 500];
-        assert!(estimate_deadtime(&t, &z, &z, &DeadtimeOptions::default()).is_err());
-        assert!(
-            estimate_deadtime(&t[..10], &z[..10], &z[..10], &DeadtimeOptions::default()).is_err()
-        );
+        let m = vec![true; 500];
+        let p = PlantParams::default();
+        let o = DeadtimeOptions::default();
+        assert!(estimate_deadtime(&p, &t, &z, &z, &m, 0.0, &o).is_err());
+        assert!(estimate_deadtime(&p, &t[..10], &z[..10], &z[..10], &m[..10], 0.0, &o).is_err());
     }
 
     #[test]
     fn huge_or_fine_searches_are_refused_not_hung() {
-        let (t, u, v) = synthetic(0.2);
+        let (t, u, v) = synthetic(0.2, 0.0);
+        let m = vec![true; t.len()];
         for (tau_max, step) in [(1e300, 1e-3), (f64::MAX, 1e-3), (0.5, 1e-12)] {
             let opts = DeadtimeOptions {
                 tau_max,
                 step,
                 ..DeadtimeOptions::default()
             };
-            let e = estimate_deadtime(&t, &u, &v, &opts).expect_err("refused");
+            let e = estimate_deadtime(&PlantParams::default(), &t, &u, &v, &m, 0.0, &opts)
+                .expect_err("refused");
             assert!(e.contains("too few") || e.contains("fits"), "{e}");
         }
+    }
+
+    #[test]
+    fn normal_quantiles() {
+        assert!((normal_quantile(0.975) - 1.959964).abs() < 1e-6);
+        assert!((normal_quantile(0.5)).abs() < 1e-12);
+        assert!((normal_quantile(0.001) + 3.090232).abs() < 1e-5);
     }
 
     #[test]
