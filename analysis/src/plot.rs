@@ -833,6 +833,30 @@ fn shape(s: Stroke) -> ShapeStyle {
     s.color.stroke_width(s.width)
 }
 
+/// Splits a pixel path where it turns back sharply (more than 120°): plotters joins
+/// thick segments with an unbounded miter on the inner side, a spike at such a turn.
+fn split_sharp(px: Vec<(i32, i32)>) -> Vec<Vec<(i32, i32)>> {
+    let mut out = Vec::new();
+    let mut cur = Vec::with_capacity(px.len());
+    for (k, &p) in px.iter().enumerate() {
+        cur.push(p);
+        if k > 0 && k + 1 < px.len() {
+            let (a, b) = (px[k - 1], px[k + 1]);
+            let u = (f64::from(p.0 - a.0), f64::from(p.1 - a.1));
+            let v = (f64::from(b.0 - p.0), f64::from(b.1 - p.1));
+            let dot = u.0 * v.0 + u.1 * v.1;
+            let norm = (u.0.hypot(u.1)) * (v.0.hypot(v.1));
+            if norm > 0.0 && dot < -0.5 * norm {
+                out.push(std::mem::replace(&mut cur, vec![p]));
+            }
+        }
+    }
+    if cur.len() > 1 || out.is_empty() {
+        out.push(cur);
+    }
+    out
+}
+
 fn draw_panel(root: &Area, p: &Panel) -> Result<(), String> {
     let area = sub(root, p.rect);
     let (x0, x1) = p.x_range;
@@ -876,12 +900,19 @@ fn draw_panel(root: &Area, p: &Panel) -> Result<(), String> {
                 px.push(px[0]);
             }
             let st = shape(l.stroke);
-            match l.stroke.dash {
-                Dash::Solid => root.draw(&PathElement::new(px, st)),
-                Dash::Dashed => root.draw(&DashedPathElement::new(px.into_iter(), 7, 4, st)),
-                Dash::Dotted => root.draw(&DashedPathElement::new(px.into_iter(), 2, 3, st)),
+            let paths = if l.stroke.width > 1 && l.stroke.dash == Dash::Solid {
+                split_sharp(px)
+            } else {
+                vec![px]
+            };
+            for px in paths {
+                match l.stroke.dash {
+                    Dash::Solid => root.draw(&PathElement::new(px, st)),
+                    Dash::Dashed => root.draw(&DashedPathElement::new(px.into_iter(), 7, 4, st)),
+                    Dash::Dotted => root.draw(&DashedPathElement::new(px.into_iter(), 2, 3, st)),
+                }
+                .map_err(err)?;
             }
-            .map_err(err)?;
         }
     }
     Ok(())
@@ -994,23 +1025,21 @@ pub fn predictor_figure(runs: &[(usize, &str, &PredictorError)]) -> Result<Vec<u
             let ymax = hist.counts.iter().copied().max().unwrap_or(1).max(1) as f64;
             let mut chart = ChartBuilder::on(&area)
                 .margin(8)
-                .caption(
-                    format!(
-                        "{label}: p_hat[k] - p[k+{}], rmse {:.3e} rad",
-                        e.horizon,
-                        e.pred_rmse.unwrap_or(f64::NAN)
-                    ),
-                    (FONT, 12),
-                )
-                .x_label_area_size(26)
+                .caption(fit_label(label, cell.w - 16), (FONT, 12))
+                .x_label_area_size(30)
                 .y_label_area_size(48)
                 .build_cartesian_2d(x0..x1, 0.0..ymax * 1.05)
                 .map_err(err)?;
             chart
                 .configure_mesh()
-                .x_desc("error [rad]")
+                .x_desc(format!(
+                    "p_hat[k] - p[k+{}] [rad], rmse {:.3e}",
+                    e.horizon,
+                    e.pred_rmse.unwrap_or(f64::NAN)
+                ))
                 .y_desc("ticks")
                 .label_style((FONT, 10))
+                .axis_desc_style((FONT, 11))
                 .x_labels(5)
                 .light_line_style(RGBColor(235, 235, 235))
                 .draw()

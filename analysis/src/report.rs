@@ -136,7 +136,7 @@ fn num(x: Option<f64>) -> String {
 /// scores.
 fn score_table(runs: &[LoadedRun]) -> String {
     let mut html = String::from(
-        "<h2>Sliding-accuracy scores (SPEC §7)</h2><table id=scores><tr><th class=l>run</th><th>segment</th>",
+        "<h2>Sliding-accuracy scores (SPEC §7)</h2><div class=wide><table id=scores><tr><th class=l>run</th><th>segment</th>",
     );
     for k in scores::SegmentScores::keys() {
         let _ = write!(html, "<th>{}</th>", esc(k));
@@ -157,7 +157,7 @@ fn score_table(runs: &[LoadedRun]) -> String {
             if s.hold {
                 let _ = write!(
                     html,
-                    "<tr class=hold><td class=l>{}</td><td>{}</td><td>{}</td><td class=l colspan={}>hold: the controller was not in charge; not scored, left out of means and verdicts</td></tr>",
+                    "<tr class=hold><td class=\"l id\">{}</td><td>{}</td><td>{}</td><td class=l colspan={}>hold: controller not in charge, not scored</td></tr>",
                     esc(&r.run_id),
                     s.segment,
                     esc(&num(Some(s.p_d))),
@@ -165,14 +165,14 @@ fn score_table(runs: &[LoadedRun]) -> String {
                 );
                 continue;
             }
-            let _ = write!(html, "<tr><td class=l>{}</td>", esc(&r.run_id));
+            let _ = write!(html, "<tr><td class=\"l id\">{}</td>", esc(&r.run_id));
             for c in row {
                 let _ = write!(html, "<td>{}</td>", esc(&c));
             }
             html.push_str("</tr>");
         }
     }
-    html.push_str("</table><p>Units: rad, s; <code>sigma_rms</code> is the primary score (lower is better); <code>t_sliding</code>: from the segment's start to the last entry into the band (|sigma| <= 0.01 rad to the end); <code>-</code>: undefined (the run never reached the band); hold rows (grey in the figures) are segments the controller was not in charge of.</p>");
+    html.push_str("</table></div><p>Units: rad, s; <code>sigma_rms</code> is the primary score (lower is better); <code>t_sliding</code>: from the segment's start to the last entry into the band (|sigma| <= 0.01 rad to the end); <code>-</code>: undefined (the run never reached the band); hold rows (shaded grey in the figures) are segments the controller was not in charge of, left out of means and verdicts.</p>");
     html
 }
 
@@ -195,8 +195,8 @@ fn swatch(i: usize, id: &str) -> String {
 
 const STYLE: &str =
     "body{font-family:system-ui,sans-serif;margin:24px;color:#222;max-width:1300px}\
-table{border-collapse:collapse;margin:8px 0 20px}th,td{border:1px solid #ccc;padding:3px 8px;\
-text-align:right;font-variant-numeric:tabular-nums}th{background:#f2f2f2}td.l,th.l{text-align:left}\
+.wide{overflow-x:auto;max-width:100%}table{border-collapse:collapse;margin:8px 0 20px;font-size:13px}th,td{border:1px solid #ccc;padding:3px 8px;\
+text-align:right;font-variant-numeric:tabular-nums}th{background:#f2f2f2}td.l,th.l{text-align:left}td.id{white-space:nowrap}\
 img{max-width:100%;border:1px solid #ddd}code{background:#f4f4f4;padding:0 3px}\
 .warn{color:#a40}details{margin:6px 0 18px}\
 .sw{display:inline-block;width:30px;height:0;vertical-align:middle}tr.hold td{color:#777;background:#eee}";
@@ -238,7 +238,7 @@ style-src 'unsafe-inline'; script-src 'unsafe-inline'\">\
         esc(&title)
     );
     // Runs.
-    html.push_str("<h2>Runs</h2><table><tr><th class=l>style</th><th class=l>run</th><th class=l>file</th><th class=l>kind</th><th class=l>controller</th><th>T [s]</th><th>H [s]</th><th>Td_hat [s]</th><th>plant T_d [s]</th><th>ticks</th></tr>");
+    html.push_str("<h2>Runs</h2><div class=wide><table><tr><th class=l>style</th><th class=l>run</th><th class=l>file</th><th class=l>kind</th><th class=l>controller</th><th>T [s]</th><th>H [s]</th><th>Td_hat [s]</th><th>plant T_d [s]</th><th>ticks</th></tr>");
     for (i, r) in runs.iter().enumerate() {
         let s = crate::tables::RunSummary::of(r);
         let _ = write!(
@@ -259,7 +259,7 @@ style-src 'unsafe-inline'; script-src 'unsafe-inline'\">\
             s.n_ticks
         );
     }
-    html.push_str("</table>");
+    html.push_str("</table></div>");
     // Scores.
     html.push_str(&score_table(runs));
     // Identification and predictor.
@@ -272,7 +272,7 @@ style-src 'unsafe-inline'; script-src 'unsafe-inline'\">\
             )
         })
         .collect();
-    html.push_str("<h2>Deadtime and predictor</h2><table><tr><th class=l>run</th><th>T_d estimate [s]</th><th>± [s]</th><th>suggested Td_hat [s]</th><th>configured Td_hat [s]</th><th>plant T_d [s]</th><th>R²</th><th>horizon n</th><th>pred_rmse [rad]</th><th>median [rad]</th><th>5% [rad]</th><th>95% [rad]</th><th>max |e| [rad]</th></tr>");
+    html.push_str("<h2>Deadtime and predictor</h2><div class=wide><table><tr><th class=l>run</th><th>T_d estimate [s]</th><th>± [s]</th><th>suggested Td_hat [s]</th><th>configured Td_hat [s]</th><th>plant T_d [s]</th><th>R²</th><th>horizon n</th><th>pred_rmse [rad]</th><th>median [rad]</th><th>5% [rad]</th><th>95% [rad]</th><th>max |e| [rad]</th></tr>");
     for (id, res) in &idents {
         match res {
             Ok(i) => {
@@ -311,7 +311,7 @@ style-src 'unsafe-inline'; script-src 'unsafe-inline'\">\
             }
         }
     }
-    html.push_str("</table>");
+    html.push_str("</table></div>");
     let preds: Vec<(usize, &str, &identify::PredictorError)> = idents
         .iter()
         .enumerate()
