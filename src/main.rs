@@ -27,7 +27,7 @@ enum Cmd {
     /// Run the controller live on a CAN bus (the simulated machine, socketcand or
     /// SocketCAN) and record every frame, tick and fault to MCAP.
     Record(recorder::cli::RecordArgs),
-    /// Serve the simulated machine (the reference plant behind CAN frames) over socketcand.
+    /// Serve the simulated machine (the reference plant behind CAN frames) over socketcand, or stand it on a CAN bus (`--bus socketcan://IFACE`).
     Machine(recorder::cli::MachineArgs),
     /// Rebuild a valid, indexed log from a truncated one and say what was lost.
     Recover(recorder::cli::RecoverArgs),

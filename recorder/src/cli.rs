@@ -1,7 +1,7 @@
 //! The recorder's commands: `excavlog record`, `excavlog machine`, `excavlog recover`,
 //! `excavlog import-candump` and `excavlog export-candump`.
 
-use crate::bus::{guard, Bus, BusUrl};
+use crate::bus::{guard, Bus, BusError, BusUrl};
 use crate::daemon::{self, RealLink, RecordOptions, RecordSummary};
 use crate::frame::Frame;
 use crate::hub::{Hub, HubConfig};
@@ -78,6 +78,13 @@ pub struct MachineArgs {
     /// `--allow-remote`.
     #[arg(long, default_value = "127.0.0.1:29536")]
     listen: String,
+    /// Stand on this bus instead of serving socketcand: `socketcan://IFACE` (a CAN
+    /// interface: a bench adapter cross-wired to the recorder's, or `vcan` in a test) or
+    /// `socketcand://HOST:PORT/CHANNEL` (a socketcand server in front of a bus). The
+    /// machine outlives the interface going down and up: failed sends are dropped and
+    /// counted, and the valve's watchdog closes the spool when commands stop coming.
+    #[arg(long, value_name = "URL", conflicts_with_all = ["listen", "allow_remote"])]
+    bus: Option<String>,
     /// Allow a `--listen` address other than loopback (e.g. 0.0.0.0): anyone on that
     /// network can then drive the simulated machine.
     #[arg(long)]
@@ -365,11 +372,49 @@ fn record_on(
     })
 }
 
+/// The simulated machine on the bus at `url` (`excavlog machine --bus`), until `stop` or
+/// `duration`. Bus errors (the interface down, a full queue) are counted and reported on
+/// stderr, at most once a second, and the machine goes on; a bus that is gone for good
+/// (closed by its peer) ends it with an error. Returns the machine and the error count.
+fn machine_on_bus(
+    m: SimMachine,
+    url: &str,
+    stop: &AtomicBool,
+    duration: Option<Duration>,
+) -> Result<(SimMachine, u64)> {
+    let parsed = BusUrl::parse(url).map_err(|e| anyhow!(e))?;
+    if matches!(parsed, BusUrl::Sim { .. }) {
+        bail!("--bus {url}: the simulated machine stands on a real bus (socketcan:// or socketcand://), not on sim://");
+    }
+    // The bus error names the interface and the OS error: no second context.
+    let mut bus = parsed.open().map_err(|e| anyhow!("{e}"))?;
+    println!("simulated machine on {url}");
+    let _ = std::io::stdout().flush();
+    let mut errors = 0u64;
+    let mut last_report: Option<std::time::Instant> = None;
+    let mut on_error = |e: BusError| -> Result<(), BusError> {
+        if matches!(e, BusError::Closed(_)) {
+            return Err(e);
+        }
+        errors += 1;
+        if last_report.is_none_or(|t| t.elapsed() >= Duration::from_secs(1)) {
+            eprintln!("warning: bus error on {url} ({errors} so far), going on: {e}");
+            last_report = Some(std::time::Instant::now());
+        }
+        Ok(())
+    };
+    let m = machine::run_realtime_with(m, bus.as_mut(), stop, duration, &mut on_error)
+        .map_err(|e| anyhow!("{e}"))?;
+    Ok((m, errors))
+}
+
 /// `excavlog machine`.
 pub fn run_machine(a: MachineArgs) -> Result<ExitCode> {
     // Before anything else: a machine on a non-loopback address takes commands from anyone.
-    if let Some(w) = machine::check_listen(&a.listen, a.allow_remote).map_err(|e| anyhow!(e))? {
-        eprintln!("warning: {w}");
+    if a.bus.is_none() {
+        if let Some(w) = machine::check_listen(&a.listen, a.allow_remote).map_err(|e| anyhow!(e))? {
+            eprintln!("warning: {w}");
+        }
     }
     if let Some(d) = a.duration {
         crate::trial::check_cli_duration("--duration", d).map_err(|e| anyhow!(e))?;
@@ -425,14 +470,21 @@ pub fn run_machine(a: MachineArgs) -> Result<ExitCode> {
         })
         .context("starting the signal thread")?;
     let duration = a.duration.map(Duration::from_secs_f64);
-    let m = machine::serve(m, &a.listen, stop, duration, |addr| {
-        println!("simulated machine listening on {addr} (socketcand, channel can0)");
-        let _ = std::io::stdout().flush();
-    })
-    .with_context(|| format!("serving on {}", a.listen))?;
+    let (m, bus_errors) = match &a.bus {
+        None => {
+            let m = machine::serve(m, &a.listen, stop, duration, |addr| {
+                println!("simulated machine listening on {addr} (socketcand, channel can0)");
+                let _ = std::io::stdout().flush();
+            })
+            .with_context(|| format!("serving on {}", a.listen))?;
+            (m, 0)
+        }
+        Some(url) => machine_on_bus(m, url, &stop, duration)?,
+    };
     let (ok, bad) = m.command_counts();
     println!(
-        "machine stopped at t = {:.2} s: swing at {:.4} rad, {ok} commands taken, {bad} rejected",
+        "machine stopped at t = {:.2} s: swing at {:.4} rad, {ok} commands taken, {bad} rejected, \
+         {bus_errors} bus errors",
         m.time_ns() as f64 * 1e-9,
         m.state().x_c
     );

@@ -423,12 +423,30 @@ impl SimMachine {
 
 /// Runs `machine` in real time on `bus` until `stop` is set (or `duration` passes):
 /// every 1 ms it integrates to the wall-clock time and forwards its frames, and every
-/// frame from the bus reaches it as soon as it is read.
+/// frame from the bus reaches it as soon as it is read. The first bus error ends it.
 pub fn run_realtime(
+    machine: SimMachine,
+    bus: &mut dyn Bus,
+    stop: &AtomicBool,
+    duration: Option<Duration>,
+) -> Result<SimMachine, BusError> {
+    run_realtime_with(machine, bus, stop, duration, &mut |e| Err(e))
+}
+
+/// What the machine does when its bus fails: `Ok(())` to drop that frame (or that read)
+/// and go on, `Err` to stop with the error.
+pub type OnBusError<'a> = dyn FnMut(BusError) -> Result<(), BusError> + 'a;
+
+/// [`run_realtime`] with a policy for bus errors, for a machine on a real interface
+/// that must outlive the interface going down and up (`ip link set vcan0 down`): the
+/// swing keeps moving under its last valid command until the valve's watchdog closes it,
+/// as a machine's would.
+pub fn run_realtime_with(
     mut machine: SimMachine,
     bus: &mut dyn Bus,
     stop: &AtomicBool,
     duration: Option<Duration>,
+    on_error: &mut OnBusError<'_>,
 ) -> Result<SimMachine, BusError> {
     let start = std::time::Instant::now();
     let epoch = crate::hub::now_ns();
@@ -441,18 +459,37 @@ pub fn run_realtime(
             break;
         }
         // Frames that came in are applied at the time they are read.
-        while let Some(f) = bus.try_recv()? {
-            machine.advance_to(start.elapsed().as_nanos() as u64);
-            machine.receive(&f);
+        loop {
+            match bus.try_recv() {
+                Ok(Some(f)) => {
+                    machine.advance_to(start.elapsed().as_nanos() as u64);
+                    machine.receive(&f);
+                }
+                Ok(None) => break,
+                Err(e) => {
+                    on_error(e)?;
+                    break;
+                }
+            }
         }
         machine.advance_to(start.elapsed().as_nanos() as u64);
         while let Some(f) = machine.pop_frame() {
             let stamped = f.with_timestamp_ns(f.timestamp_ns().map(|t| epoch + t));
-            bus.send(&stamped)?;
+            if let Err(e) = bus.send(&stamped) {
+                on_error(e)?;
+            }
         }
-        if let Some(f) = bus.recv(Duration::from_micros(500))? {
-            machine.advance_to(start.elapsed().as_nanos() as u64);
-            machine.receive(&f);
+        match bus.recv(Duration::from_micros(500)) {
+            Ok(Some(f)) => {
+                machine.advance_to(start.elapsed().as_nanos() as u64);
+                machine.receive(&f);
+            }
+            Ok(None) => {}
+            Err(e) => {
+                on_error(e)?;
+                // Do not spin on a bus that fails at once.
+                std::thread::sleep(Duration::from_micros(500));
+            }
         }
     }
     Ok(machine)
