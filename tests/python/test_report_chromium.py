@@ -102,7 +102,10 @@ def report_dir(tmp_path_factory):
 
 def test_figures_are_not_blank(report_dir):
     pngs = sorted(report_dir.glob("*.png"))
-    assert {p.name for p in pngs} == {"overlay.png", "predictor.png", "run-ext-td300.png", "run-ext-td150.png"}
+    names = {p.name for p in pngs}
+    # Run ids are the trial id and a content hash (issue 13, item 8).
+    assert {"overlay.png", "predictor.png"} <= names and len(names) == 4, names
+    assert len([n for n in names if n.startswith("run-extended-B-td")]) == 2, names
     html = (report_dir / "index.html").read_text()
     inlined = [base64.b64decode(m) for m in re.findall(r'src="data:image/png;base64,([^"]+)"', html)]
     assert sorted(inlined) == sorted(p.read_bytes() for p in pngs), "the page inlines the same figures"
@@ -141,3 +144,72 @@ def test_the_checks_do_catch_a_broken_page(tmp_path, report_dir):
     body = re.search(r"<body[^>]*>", r.stdout)
     assert body and 'data-status="errors"' in body.group(0), body
     assert console_errors(r.stderr), "chromium reports the console error"
+
+
+# Reports of 1, 5 and 12 runs (issue 13, item 10): every figure decodes at its size, the
+# page's legend shows every run in a style of its own, the predictor figure has a panel
+# per run, and the overlay's legend (below its panels) draws every run's colour.
+
+TD_HATS = [0.15 + 0.025 * i for i in range(12)]
+
+
+@pytest.fixture(scope="module")
+def many_logs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("many")
+    return [sim(d / f"run-{i:02d}.mcap", td_hat=td) for i, td in enumerate(TD_HATS)]
+
+
+def run_colors():
+    """The 12 run colours of analysis/src/plot.rs (COLORS)."""
+    src = (Path(__file__).resolve().parents[2] / "analysis" / "src" / "plot.rs").read_text()
+    block = src[src.index("pub const COLORS"):]
+    block = block[:block.index("];")]
+    return [tuple(map(int, m)) for m in re.findall(r"RGBColor\((\d+), (\d+), (\d+)\)", block)]
+
+
+def png_size(data: bytes):
+    return struct.unpack(">II", data[16:24])
+
+
+@pytest.mark.parametrize("n", [1, 5, 12])
+def test_figures_keep_every_run(tmp_path, many_logs, n):
+    out = tmp_path / "report"
+    r = run("report", *many_logs[:n], "--out", out)
+    assert (out / "index.html").exists(), r.stderr
+    pred = (out / "predictor.png").read_bytes()
+    assert png_size(pred) == (1200, 300 * ((n + 3) // 4)), "a predictor panel per run"
+    html = (out / "index.html").read_text()
+    assert "predictor-left-out" not in html
+    assert "<th>t_sliding</th>" in html
+    fig = out / ("overlay.png" if n > 1 else next(p.name for p in out.glob("run-*.png")))
+    w, h, rows = decode_png(fig.read_bytes())
+    assert h > 900, "the legend is below the 900 px of panels"
+    legend = {tuple(r[i:i + 3]) for r in rows[900:] for i in range(0, len(r), 3)}
+    for i, c in enumerate(run_colors()[:n]):
+        assert c in legend, f"run {i}'s colour {c} in the legend"
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (apt-get install chromium)")
+@pytest.mark.parametrize("n", [1, 5, 12])
+def test_page_of_n_runs_renders_in_chromium(tmp_path, many_logs, n):
+    out = tmp_path / "report"
+    run("report", *many_logs[:n], "--out", out)
+    index = out / "index.html"
+    r = chromium(index.as_uri(), "--dump-dom")
+    body = re.search(r"<body[^>]*>", r.stdout)
+    assert body, r.stdout[:500] + r.stderr[-2000:]
+    tag = body.group(0)
+    assert 'data-status="loaded"' in tag, tag
+    imgs = 1 + n + (1 if n > 1 else 0)  # predictor, each run, the overlay
+    assert f'data-images="{imgs}/{imgs}"' in tag, tag
+    sizes = re.search(r'data-image-sizes="([^"]*)"', tag).group(1).split()
+    assert len(sizes) == imgs and all(int(s.split("x")[0]) > 0 and int(s.split("x")[1]) > 0 for s in sizes), sizes
+    assert f"1200x{300 * ((n + 3) // 4)}" in sizes, ("predictor.png with a panel per run", sizes)
+    # n swatches, all rendered, n distinct colour/dash styles.
+    assert f'data-legend="{n}/{n}/{n}"' in tag, tag
+    assert console_errors(r.stderr) == []
+    shot = tmp_path / f"screenshot-{n}.png"
+    r = chromium(index.as_uri(), f"--screenshot={shot}", "--window-size=1300,2400", "--hide-scrollbars")
+    assert shot.exists(), r.stderr[-2000:]
+    var, ink = blankness(shot.read_bytes())
+    assert var > 100 and ink > 0.02, (var, ink)
