@@ -8,6 +8,7 @@
 
 use crate::error::{describe, AnalysisError};
 use crate::export::export_run;
+use crate::identify::plant_fit::FitParam;
 use crate::identify::{identify, DeadtimeOptions};
 use crate::load::{open_logs, LoadedRun};
 use crate::report::report;
@@ -53,18 +54,30 @@ pub struct ReportArgs {
     pub out: PathBuf,
 }
 
-/// Arguments of `excavlog identify`.
+/// Arguments of `excavlog identify`. Exit codes: 0 identified; 3 the log does not pin
+/// the deadtime down ("not identifiable from this log", the reason printed, and in
+/// `--json` `identifiable: false` with `verdict`); 2 an error.
 #[derive(Debug, Args)]
 pub struct IdentifyArgs {
     /// The log.
     pub file: PathBuf,
-    /// Print JSON (keys `td_estimate`, `td_uncertainty`, `td_hat_suggested`, `fit`,
-    /// `predictor`, …).
+    /// Print JSON (keys `identifiable`, `verdict`, `td_estimate`, `td_uncertainty`,
+    /// `td_interval`, `td_hat_suggested`, `fit`, `predictor`, …).
     #[arg(long)]
     pub json: bool,
     /// Largest deadtime searched [s].
     #[arg(long, default_value_t = 1.0, value_name = "S")]
     pub max_delay: f64,
+    /// Confidence level of the interval (between 0.5 and 0.999).
+    #[arg(long, default_value_t = 0.95, value_name = "P")]
+    pub level: f64,
+    /// Widest interval half-width still called identified [s].
+    #[arg(long, default_value_t = 0.02, value_name = "S")]
+    pub max_half_width: f64,
+    /// Free parameters of the plant fit, comma-separated (`td` required; also `bias`,
+    /// `j_up`, `j_cab`, `k_s`, `d_s`, `k_l`, `d_l`, `w0`).
+    #[arg(long, default_value = "td,bias", value_name = "LIST")]
+    pub fit: String,
 }
 
 /// An analysis error for the binary's one `{:#}` print: its message already names the
@@ -180,11 +193,34 @@ pub fn run_identify(a: IdentifyArgs) -> Result<ExitCode> {
             a.max_delay
         );
     }
+    if !(a.level.is_finite() && a.level >= 0.5 && a.level <= 0.999) {
+        bail!("--level must be between 0.5 and 0.999, got {}", a.level);
+    }
+    if !(a.max_half_width.is_finite() && a.max_half_width > 0.0) {
+        bail!(
+            "--max-half-width must be a positive number of seconds, got {}",
+            a.max_half_width
+        );
+    }
+    let mut free = Vec::new();
+    for name in a.fit.split(',') {
+        let p = FitParam::parse(name).map_err(|e| anyhow::anyhow!("--fit: {e}"))?;
+        if free.contains(&p) {
+            bail!("--fit: `{}` given twice", p.name());
+        }
+        free.push(p);
+    }
+    if !free.contains(&FitParam::Td) {
+        bail!("--fit must include `td` (the deadtime), got {:?}", a.fit);
+    }
     let run = load_strict(std::slice::from_ref(&a.file))?
         .pop()
         .context("no log loaded")?;
     let opts = DeadtimeOptions {
         tau_max: a.max_delay,
+        level: a.level,
+        max_half_width: a.max_half_width,
+        free,
         ..DeadtimeOptions::default()
     };
     let id = identify(&run, &opts).map_err(flat)?;
@@ -193,11 +229,32 @@ pub fn run_identify(a: IdentifyArgs) -> Result<ExitCode> {
     } else {
         let opt = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.4} s"));
         println!("{}", id.file);
+        if let Some(v) = &id.verdict {
+            println!("  {v}");
+        }
         println!(
-            "  deadtime estimate   {:.4} s ± {:.4} s  (searched {:.3}..{:.3} s, R² {:.4})",
-            id.td_estimate, id.td_uncertainty, id.fit.search[0], id.fit.search[1], id.fit.r_squared
+            "  deadtime estimate   {:.4} s ± {:.4} s (1σ); {:.0} % interval {:.4}..{:.4} s  \
+             (latency {:.1} ms, searched {:.3}..{:.3} s, residual RMS {:.2e} rad/s, R² {:.4})",
+            id.td_estimate,
+            id.td_uncertainty,
+            100.0 * id.fit.level,
+            id.td_interval[0],
+            id.td_interval[1],
+            1e3 * id.fit.latency,
+            id.fit.search[0],
+            id.fit.search[1],
+            id.fit.fit.rms_after,
+            id.fit.r_squared
         );
-        println!("  suggested Td_hat    {:.2} s", id.td_hat_suggested);
+        for p in id.fit.fit.params.iter().filter(|p| p.name != "td") {
+            println!(
+                "  {:<19} {:.6e} ± {:.2e}",
+                p.name, p.value, p.std_error
+            );
+        }
+        if id.identifiable {
+            println!("  suggested Td_hat    {:.2} s", id.td_hat_suggested);
+        }
         println!("  configured Td_hat   {}", opt(id.td_hat_configured));
         println!("  plant T_d (sim)     {}", opt(id.plant_td));
         let p = &id.predictor;
@@ -213,6 +270,14 @@ pub fn run_identify(a: IdentifyArgs) -> Result<ExitCode> {
             e(q(0.95)),
             e(p.max_abs)
         );
+    }
+    if !id.identifiable {
+        eprintln!(
+            "excavlog identify: {}: {}",
+            id.file,
+            id.verdict.as_deref().unwrap_or("not identifiable from this log")
+        );
+        return Ok(ExitCode::from(3));
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -45,3 +45,76 @@ fn deadtime_within_20_ms_of_the_plants() {
         }
     }
 }
+
+/// A simulated log of a set-point step of `step_deg` with gyro noise `noise` rad/s.
+fn noisy_log(dir: &std::path::Path, name: &str, step_deg: f64, noise: f64) -> std::path::PathBuf {
+    use plant::{Scenario, SetpointStep};
+    let mut s = Scenario {
+        name: name.into(),
+        duration: 6.0,
+        seed: 11,
+        setpoints: vec![SetpointStep {
+            t: 0.0,
+            p_d: step_deg.to_radians(),
+        }],
+        ..Scenario::default()
+    };
+    s.plant.realism.gyro_noise_std = noise;
+    let ctl = s.build_controller().expect("controller");
+    let id = controller::Controller::identity(&ctl).clone();
+    let trace = plant::simulate(&s).expect("simulates");
+    let path = dir.join(format!("{name}.mcap"));
+    runlog::write_trace(&path, &s, &id, &trace, schema::RunKind::Sim).expect("writes")
+}
+
+#[test]
+fn a_motion_too_small_for_the_noise_is_not_identifiable() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    for (step, noise) in [(0.0, 2e-3), (0.05, 2e-3)] {
+        let path = noisy_log(dir.path(), "small", step, noise);
+        let run = LoadedRun::open(&path, "small".into()).expect("loads");
+        let id = identify(&run, &DeadtimeOptions::default()).expect("fits");
+        assert!(!id.identifiable, "{step}° with {noise}: {} ± {}", id.td_estimate, id.td_uncertainty);
+        let v = id.verdict.expect("verdict");
+        assert!(v.starts_with("not identifiable from this log"), "{v}");
+        // The same log, clean, is identified.
+        let clean = noisy_log(dir.path(), "clean", 5.0, 0.0);
+        let run = LoadedRun::open(&clean, "clean".into()).expect("loads");
+        let id = identify(&run, &DeadtimeOptions::default()).expect("fits");
+        assert!(id.identifiable, "{:?}", id.verdict);
+        assert!((id.td_estimate - 0.3).abs() < 1e-4, "{}", id.td_estimate);
+    }
+}
+
+#[test]
+fn cli_exit_3_when_not_identifiable_and_numbers_validated() {
+    use analysis::cli::{run_identify, IdentifyArgs};
+    use std::process::ExitCode;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let args = |file: std::path::PathBuf| IdentifyArgs {
+        file,
+        json: true,
+        max_delay: 1.0,
+        level: 0.95,
+        max_half_width: 0.02,
+        fit: "td,bias".into(),
+    };
+    let small = noisy_log(dir.path(), "small", 0.0, 2e-3);
+    let clean = noisy_log(dir.path(), "clean", 5.0, 0.0);
+    assert_eq!(run_identify(args(small.clone())).expect("runs"), ExitCode::from(3));
+    assert_eq!(run_identify(args(clean.clone())).expect("runs"), ExitCode::SUCCESS);
+    for bad in [
+        IdentifyArgs { max_delay: 1e300, ..args(clean.clone()) },
+        IdentifyArgs { max_delay: f64::NAN, ..args(clean.clone()) },
+        IdentifyArgs { max_delay: -1.0, ..args(clean.clone()) },
+        IdentifyArgs { level: 1.0, ..args(clean.clone()) },
+        IdentifyArgs { level: f64::NAN, ..args(clean.clone()) },
+        IdentifyArgs { max_half_width: 0.0, ..args(clean.clone()) },
+        IdentifyArgs { fit: "bias".into(), ..args(clean.clone()) },
+        IdentifyArgs { fit: "td,td".into(), ..args(clean.clone()) },
+        IdentifyArgs { fit: "td,nope".into(), ..args(clean.clone()) },
+    ] {
+        let what = format!("{bad:?}");
+        assert!(run_identify(bad).is_err(), "accepted {what}");
+    }
+}

@@ -573,15 +573,15 @@ impl<'a> PlantFit<'a> {
                 / (m as f64 * var_r)
         };
         let rho1 = acf(1);
-        // Bandwidth: twice the lag where the residuals' autocorrelation falls inside the
-        // white-noise band, at least 4, at most a fifth of the samples.
+        // Bandwidth: four times the lag where the residuals' autocorrelation falls inside the
+        // white-noise band, at least 10, at most a fifth of the samples.
         let band = 2.0 / (m as f64).sqrt();
         let cap = (m / 5).max(4);
         let mut l0 = 1;
         while l0 < cap && acf(l0).abs() > band {
             l0 += 1;
         }
-        let bandwidth = (2 * l0).clamp(4, cap);
+        let bandwidth = (4 * l0).clamp(10, cap);
         let scores: Vec<Vec<f64>> = (0..m)
             .map(|k| (0..p).map(|i| jac[i][k] * cur[k]).collect())
             .collect();
@@ -608,7 +608,9 @@ impl<'a> PlantFit<'a> {
                 name: free[i].name(),
                 start: start[i],
                 value: theta[i],
-                std_error: cov[i][i].max(0.0).sqrt(),
+                // Never below the white-noise figure: a short log's Newey-West estimate
+                // of the long-run variance is itself noisy and errs low.
+                std_error: cov[i][i].max(sigma2 * ainv[i][i]).max(0.0).sqrt(),
                 std_error_white: (sigma2 * ainv[i][i]).max(0.0).sqrt(),
             });
         }
