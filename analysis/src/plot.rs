@@ -908,8 +908,8 @@ fn draw_panel(root: &Area, p: &Panel) -> Result<(), String> {
             for px in paths {
                 match l.stroke.dash {
                     Dash::Solid => root.draw(&PathElement::new(px, st)),
-                    Dash::Dashed => root.draw(&DashedPathElement::new(px.into_iter(), 7, 4, st)),
-                    Dash::Dotted => root.draw(&DashedPathElement::new(px.into_iter(), 2, 3, st)),
+                    Dash::Dashed => root.draw(&DashedPathElement::new(px, 7, 4, st)),
+                    Dash::Dotted => root.draw(&DashedPathElement::new(px, 2, 3, st)),
                 }
                 .map_err(err)?;
             }
@@ -937,12 +937,8 @@ fn draw_legend(root: &Area, plan: &Plan) -> Result<(), String> {
                 let style = shape(st);
                 match st.dash {
                     Dash::Solid => root.draw(&PathElement::new(pts, style)),
-                    Dash::Dashed => {
-                        root.draw(&DashedPathElement::new(pts.into_iter(), 7, 4, style))
-                    }
-                    Dash::Dotted => {
-                        root.draw(&DashedPathElement::new(pts.into_iter(), 2, 3, style))
-                    }
+                    Dash::Dashed => root.draw(&DashedPathElement::new(pts, 7, 4, style)),
+                    Dash::Dotted => root.draw(&DashedPathElement::new(pts, 2, 3, style)),
                 }
                 .map_err(err)?;
             }
