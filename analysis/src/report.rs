@@ -115,7 +115,7 @@ fn series_of<'a>(
     holds: &'a [(usize, usize)],
 ) -> RunSeries<'a> {
     RunSeries {
-        label: &run.run_id,
+        label: &run.label,
         t: &r.t,
         p: &r.p,
         p_d: &r.p_d,
@@ -148,7 +148,7 @@ fn score_table(runs: &[LoadedRun]) -> String {
             let _ = write!(
                 html,
                 "<tr><td class=l>{}</td><td class=l colspan={cols}>{}</td></tr>",
-                esc(&r.run_id),
+                esc(&r.label),
                 esc(r.run_problem.as_deref().unwrap_or("no scores"))
             );
         }
@@ -158,14 +158,14 @@ fn score_table(runs: &[LoadedRun]) -> String {
                 let _ = write!(
                     html,
                     "<tr class=hold><td class=\"l id\">{}</td><td>{}</td><td>{}</td><td class=l colspan={}>hold: controller not in charge, not scored</td></tr>",
-                    esc(&r.run_id),
+                    esc(&r.label),
                     s.segment,
                     esc(&num(Some(s.p_d))),
                     scores::SegmentScores::FIELDS - 1
                 );
                 continue;
             }
-            let _ = write!(html, "<tr><td class=\"l id\">{}</td>", esc(&r.run_id));
+            let _ = write!(html, "<tr><td class=\"l id\">{}</td>", esc(&r.label));
             for c in row {
                 let _ = write!(html, "<td>{}</td>", esc(&c));
             }
@@ -222,7 +222,7 @@ pub fn report(runs: &[LoadedRun], dir: &Path) -> Result<ReportOutput> {
     let mut figures = Vec::new();
     let mut html = String::with_capacity(1 << 20);
     let title = if runs.len() == 1 {
-        format!("excavlog report: {}", runs[0].run_id)
+        format!("excavlog report: {}", runs[0].label)
     } else {
         format!("excavlog report: {} runs", runs.len())
     };
@@ -238,15 +238,16 @@ style-src 'unsafe-inline'; script-src 'unsafe-inline'\">\
         esc(&title)
     );
     // Runs.
-    html.push_str("<h2>Runs</h2><div class=wide><table><tr><th class=l>style</th><th class=l>run</th><th class=l>file</th><th class=l>kind</th><th class=l>controller</th><th>T [s]</th><th>H [s]</th><th>Td_hat [s]</th><th>plant T_d [s]</th><th>ticks</th></tr>");
+    html.push_str("<h2>Runs</h2><div class=wide><table><tr><th class=l>style</th><th class=l>run</th><th class=l>file</th><th class=l>run id (dataset)</th><th class=l>kind</th><th class=l>controller</th><th>T [s]</th><th>H [s]</th><th>Td_hat [s]</th><th>plant T_d [s]</th><th>ticks</th></tr>");
     for (i, r) in runs.iter().enumerate() {
         let s = crate::tables::RunSummary::of(r);
         let _ = write!(
             html,
-            "<tr><td class=l>{}</td><td class=l>{}</td><td class=l><code>{}</code></td><td class=l>{}</td><td class=l>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
-            swatch(i, &r.run_id),
-            esc(&r.run_id),
+            "<tr><td class=l>{}</td><td class=l>{}</td><td class=l><code>{}</code></td><td class=l><code>{}</code></td><td class=l>{}</td><td class=l>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+            swatch(i, &r.label),
+            esc(&r.label),
             esc(&r.file()),
+            esc(&r.label),
             esc(s.kind.as_deref().unwrap_or("-")),
             esc(&match (&s.controller_name, s.controller_version) {
                 (Some(n), Some(v)) => format!("{n}@{v}"),
@@ -267,7 +268,7 @@ style-src 'unsafe-inline'; script-src 'unsafe-inline'\">\
         .iter()
         .map(|r| {
             (
-                r.run_id.clone(),
+                r.label.clone(),
                 identify::identify(r, &DeadtimeOptions::default()).map_err(|e| e.to_string()),
             )
         })
@@ -370,7 +371,7 @@ style-src 'unsafe-inline'; script-src 'unsafe-inline'\">\
         figure(&mut html, "overlay.png", png, "all runs overlaid")?;
     }
     for (r, h) in runs.iter().zip(&holds) {
-        let _ = write!(html, "<h2>Run {}</h2>", esc(&r.run_id));
+        let _ = write!(html, "<h2>Run {}</h2>", esc(&r.label));
         let Some(x) = &r.run else {
             let _ = write!(
                 html,
@@ -379,18 +380,13 @@ style-src 'unsafe-inline'; script-src 'unsafe-inline'\">\
             );
             continue;
         };
-        let name = format!("run-{}.png", r.run_id);
+        let name = format!("run-{}.png", r.label);
         let png = plot::runs_figure(
             &[series_of(r, x, h)],
-            &format!("{} ({})", r.run_id, r.file()),
+            &format!("{} ({})", r.label, r.file()),
         )
         .map_err(|w| plot_err(&name, w))?;
-        figure(
-            &mut html,
-            &name,
-            png,
-            &format!("figure of run {}", r.run_id),
-        )?;
+        figure(&mut html, &name, png, &format!("figure of run {}", r.label))?;
         html.push_str("<details><summary>metadata</summary><table>");
         for (k, v) in r.log.metadata() {
             let _ = write!(

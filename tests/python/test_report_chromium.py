@@ -103,9 +103,8 @@ def report_dir(tmp_path_factory):
 def test_figures_are_not_blank(report_dir):
     pngs = sorted(report_dir.glob("*.png"))
     names = {p.name for p in pngs}
-    # Run ids are the trial id and a content hash (issue 13, item 8).
-    assert {"overlay.png", "predictor.png"} <= names and len(names) == 4, names
-    assert len([n for n in names if n.startswith("run-extended-B-td")]) == 2, names
+    # Runs are named for people by their file (the dataset's content run id is a column).
+    assert names == {"overlay.png", "predictor.png", "run-ext-td300.png", "run-ext-td150.png"}, names
     html = (report_dir / "index.html").read_text()
     inlined = [base64.b64decode(m) for m in re.findall(r'src="data:image/png;base64,([^"]+)"', html)]
     assert sorted(inlined) == sorted(p.read_bytes() for p in pngs), "the page inlines the same figures"
