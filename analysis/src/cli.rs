@@ -247,10 +247,7 @@ pub fn run_identify(a: IdentifyArgs) -> Result<ExitCode> {
             id.fit.r_squared
         );
         for p in id.fit.fit.params.iter().filter(|p| p.name != "td") {
-            println!(
-                "  {:<19} {:.6e} ± {:.2e}",
-                p.name, p.value, p.std_error
-            );
+            println!("  {:<19} {:.6e} ± {:.2e}", p.name, p.value, p.std_error);
         }
         if id.identifiable {
             println!("  suggested Td_hat    {:.2} s", id.td_hat_suggested);
@@ -275,7 +272,9 @@ pub fn run_identify(a: IdentifyArgs) -> Result<ExitCode> {
         eprintln!(
             "excavlog identify: {}: {}",
             id.file,
-            id.verdict.as_deref().unwrap_or("not identifiable from this log")
+            id.verdict
+                .as_deref()
+                .unwrap_or("not identifiable from this log")
         );
         return Ok(ExitCode::from(3));
     }

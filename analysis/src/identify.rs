@@ -199,7 +199,7 @@ pub fn normal_quantile(p: f64) -> f64 {
         -3.969683028665376e1,
         2.209460984245205e2,
         -2.759285104469687e2,
-        1.383577518672690e2,
+        1.383_577_518_672_69e2,
         -3.066479806614716e1,
         2.506628277459239,
     ];
@@ -265,7 +265,10 @@ pub fn estimate_deadtime(
         ));
     }
     if !(opts.level > 0.5 && opts.level < 0.9995) {
-        return Err(format!("confidence level {} must be in (0.5, 0.9995)", opts.level));
+        return Err(format!(
+            "confidence level {} must be in (0.5, 0.9995)",
+            opts.level
+        ));
     }
     if !(opts.max_half_width.is_finite() && opts.max_half_width > 0.0) {
         return Err(format!(
@@ -287,13 +290,13 @@ pub fn estimate_deadtime(
     let need = (tau_max / period).ceil() * 3.0 + 50.0;
     if need.is_nan() || need > n as f64 {
         return Err(format!(
-            "{n} ticks are too few to search delays up to {tau_max} s (need at least {need})"
+            "{n} ticks are too few to search delays up to {tau_max:e} s (need at least {need:e})"
         ));
     }
     let grid = ((tau_max - tau_min) / opts.step).round();
     if grid.is_nan() || grid > MAX_GRID as f64 {
         return Err(format!(
-            "searching [{tau_min}, {tau_max}] s in steps of {} s takes {grid} fits (at most {MAX_GRID})",
+            "searching [{tau_min}, {tau_max:e}] s in steps of {:e} s takes {grid:e} fits (at most {MAX_GRID})",
             opts.step
         ));
     }

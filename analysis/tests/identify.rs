@@ -74,7 +74,11 @@ fn a_motion_too_small_for_the_noise_is_not_identifiable() {
         let path = noisy_log(dir.path(), "small", step, noise);
         let run = LoadedRun::open(&path, "small".into()).expect("loads");
         let id = identify(&run, &DeadtimeOptions::default()).expect("fits");
-        assert!(!id.identifiable, "{step}° with {noise}: {} ± {}", id.td_estimate, id.td_uncertainty);
+        assert!(
+            !id.identifiable,
+            "{step}° with {noise}: {} ± {}",
+            id.td_estimate, id.td_uncertainty
+        );
         let v = id.verdict.expect("verdict");
         assert!(v.starts_with("not identifiable from this log"), "{v}");
         // The same log, clean, is identified.
@@ -101,18 +105,51 @@ fn cli_exit_3_when_not_identifiable_and_numbers_validated() {
     };
     let small = noisy_log(dir.path(), "small", 0.0, 2e-3);
     let clean = noisy_log(dir.path(), "clean", 5.0, 0.0);
-    assert_eq!(run_identify(args(small.clone())).expect("runs"), ExitCode::from(3));
-    assert_eq!(run_identify(args(clean.clone())).expect("runs"), ExitCode::SUCCESS);
+    assert_eq!(
+        run_identify(args(small.clone())).expect("runs"),
+        ExitCode::from(3)
+    );
+    assert_eq!(
+        run_identify(args(clean.clone())).expect("runs"),
+        ExitCode::SUCCESS
+    );
     for bad in [
-        IdentifyArgs { max_delay: 1e300, ..args(clean.clone()) },
-        IdentifyArgs { max_delay: f64::NAN, ..args(clean.clone()) },
-        IdentifyArgs { max_delay: -1.0, ..args(clean.clone()) },
-        IdentifyArgs { level: 1.0, ..args(clean.clone()) },
-        IdentifyArgs { level: f64::NAN, ..args(clean.clone()) },
-        IdentifyArgs { max_half_width: 0.0, ..args(clean.clone()) },
-        IdentifyArgs { fit: "bias".into(), ..args(clean.clone()) },
-        IdentifyArgs { fit: "td,td".into(), ..args(clean.clone()) },
-        IdentifyArgs { fit: "td,nope".into(), ..args(clean.clone()) },
+        IdentifyArgs {
+            max_delay: 1e300,
+            ..args(clean.clone())
+        },
+        IdentifyArgs {
+            max_delay: f64::NAN,
+            ..args(clean.clone())
+        },
+        IdentifyArgs {
+            max_delay: -1.0,
+            ..args(clean.clone())
+        },
+        IdentifyArgs {
+            level: 1.0,
+            ..args(clean.clone())
+        },
+        IdentifyArgs {
+            level: f64::NAN,
+            ..args(clean.clone())
+        },
+        IdentifyArgs {
+            max_half_width: 0.0,
+            ..args(clean.clone())
+        },
+        IdentifyArgs {
+            fit: "bias".into(),
+            ..args(clean.clone())
+        },
+        IdentifyArgs {
+            fit: "td,td".into(),
+            ..args(clean.clone())
+        },
+        IdentifyArgs {
+            fit: "td,nope".into(),
+            ..args(clean.clone())
+        },
     ] {
         let what = format!("{bad:?}");
         assert!(run_identify(bad).is_err(), "accepted {what}");

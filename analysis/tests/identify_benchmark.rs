@@ -42,7 +42,11 @@ fn cases(n: usize) -> Vec<Case> {
             let td = 0.15 + 0.35 * r.uniform();
             // A fifth noise-free, the rest uniform to 2e-3 rad/s.
             let noise = if i % 5 == 0 { 0.0 } else { 2e-3 * r.uniform() };
-            let bias = if noise > 0.0 { 1e-3 * (r.uniform() - 0.5) } else { 0.0 };
+            let bias = if noise > 0.0 {
+                1e-3 * (r.uniform() - 0.5)
+            } else {
+                0.0
+            };
             // Log-uniform 0.5 to 90 degrees, alternating sign.
             let step_deg = 0.5 * (180f64).powf(r.uniform()) * if i % 2 == 0 { 1.0 } else { -1.0 };
             let td_hat = [0.15, 0.3, 0.45][r.below(3) as usize];
@@ -63,7 +67,11 @@ fn cases(n: usize) -> Vec<Case> {
 fn scenario(c: &Case) -> Scenario {
     let mut s = Scenario {
         name: format!("bench-{}", c.i),
-        pose: if c.i % 3 == 2 { Pose::Flexed } else { Pose::Extended },
+        pose: if c.i % 3 == 2 {
+            Pose::Flexed
+        } else {
+            Pose::Extended
+        },
         setting: Setting::B,
         td_hat: c.td_hat,
         duration: 10.0,
@@ -142,7 +150,9 @@ fn deadtime_interval_covers_the_truth_at_its_level() {
     let dir = tempfile::tempdir().unwrap();
     let all = cases(n);
     let start = std::time::Instant::now();
-    let threads = std::thread::available_parallelism().map_or(1, |p| p.get()).min(2);
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |p| p.get())
+        .min(2);
     let mut outcomes: Vec<Outcome> = std::thread::scope(|s| {
         let handles: Vec<_> = (0..threads)
             .map(|t| {
@@ -157,7 +167,10 @@ fn deadtime_interval_covers_the_truth_at_its_level() {
                 })
             })
             .collect();
-        handles.into_iter().flat_map(|h| h.join().unwrap()).collect()
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap())
+            .collect()
     });
     outcomes.sort_by_key(|o| o.case.i);
     let elapsed = start.elapsed().as_secs_f64();
@@ -199,7 +212,10 @@ fn deadtime_interval_covers_the_truth_at_its_level() {
     let errors: Vec<f64> = ident.iter().map(|o| o.estimate - o.case.td).collect();
     let mean = errors.iter().sum::<f64>() / m.max(1) as f64;
     let max = errors.iter().fold(0.0f64, |a, e| a.max(e.abs()));
-    let z: Vec<f64> = ident.iter().map(|o| (o.estimate - o.case.td) / o.se).collect();
+    let z: Vec<f64> = ident
+        .iter()
+        .map(|o| (o.estimate - o.case.td) / o.se)
+        .collect();
     let z_rms = (z.iter().map(|x| x * x).sum::<f64>() / m.max(1) as f64).sqrt();
     let coverage = covered as f64 / m.max(1) as f64;
     // One-sided binomial margin at 1 %: z_0.99 sqrt(p (1 - p) / m).
@@ -224,7 +240,10 @@ fn deadtime_interval_covers_the_truth_at_its_level() {
     assert!(m * 10 >= n * 7, "only {m} of {n} identified");
     for o in &outcomes {
         if !o.identifiable {
-            assert!(o.verdict.as_deref().is_some_and(|v| v.starts_with("not identifiable")));
+            assert!(o
+                .verdict
+                .as_deref()
+                .is_some_and(|v| v.starts_with("not identifiable")));
             assert!(
                 o.case.step_deg.abs() < 10.0 || o.case.noise > 1e-3,
                 "refused a {}° step with noise {}: {:?}",

@@ -30,6 +30,8 @@
 //! the scores `J_k r_k` with a bandwidth from the residuals' autocorrelation: with white
 //! gyro noise and the right model it is `sigma^2 (J'J)^-1`; residuals correlated by a
 //! model that is not the machine widen it instead of being counted as independent samples.
+//! The standard error is never taken below the white-noise figure (a short log's long-run
+//! variance estimate is itself noisy and errs low).
 
 use plant::{PaperSwing, PlantParams, Realism};
 use serde::Serialize;
@@ -94,7 +96,10 @@ impl FitParam {
             .find(|p| p.name() == s.trim())
             .ok_or_else(|| {
                 let names: Vec<&str> = Self::ALL.iter().map(|p| p.name()).collect();
-                format!("unknown parameter `{s}` (expected one of {})", names.join(", "))
+                format!(
+                    "unknown parameter `{s}` (expected one of {})",
+                    names.join(", ")
+                )
             })
     }
 
@@ -234,7 +239,7 @@ pub fn simulate_velocity(
     };
     let mut plant = PaperSwing::new(p, 0).map_err(|e| e.to_string())?;
     let sub = (period / p.step).round();
-    if !(sub >= 1.0 && sub <= 1e6 && tau.is_finite() && tau >= 0.0) {
+    if !((1.0..=1e6).contains(&sub) && tau.is_finite() && tau >= 0.0) {
         return Err(format!(
             "period {period} s / step {} s or delay {tau} s out of range",
             p.step
@@ -244,7 +249,11 @@ pub fn simulate_velocity(
     // A delay within 1e-9 substeps of a whole number is that number (0.3 / 1e-4 is
     // 2999.9999999999995 in floating point; the plant's line rounds it too).
     let x = tau / p.step;
-    let x = if (x - x.round()).abs() < 1e-9 { x.round() } else { x };
+    let x = if (x - x.round()).abs() < 1e-9 {
+        x.round()
+    } else {
+        x
+    };
     let m = x.floor();
     let f = x - m;
     let m = m as usize;
@@ -301,7 +310,11 @@ pub fn shifted(traj: &[f64], h: f64, period: f64, n: usize, tau: f64, out: &mut 
     out.clear();
     let sub = (period / h).round();
     let d = tau / h;
-    let d = if (d - d.round()).abs() < 1e-9 { d.round() } else { d };
+    let d = if (d - d.round()).abs() < 1e-9 {
+        d.round()
+    } else {
+        d
+    };
     out.extend((0..n).map(|k| {
         let x = k as f64 * sub - d;
         if x <= 0.0 {
@@ -324,7 +337,7 @@ pub fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Option<Vec<f64>> {
     let n = b.len();
     for col in 0..n {
         let piv = (col..n).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
-        if !(a[piv][col].abs() > 1e-300) {
+        if a[piv][col].is_nan() || a[piv][col].abs() <= 1e-300 {
             return None;
         }
         a.swap(col, piv);
@@ -332,8 +345,9 @@ pub fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Option<Vec<f64>> {
         for r in col + 1..n {
             let f = a[r][col] / a[col][col];
             if f != 0.0 {
-                for c in col..n {
-                    a[r][c] -= f * a[col][c];
+                let (top, bottom) = a.split_at_mut(r);
+                for (x, p) in bottom[0][col..].iter_mut().zip(&top[col][col..]) {
+                    *x -= f * p;
                 }
                 b[r] -= f * b[col];
             }
@@ -358,7 +372,11 @@ fn inverse(a: &[Vec<f64>]) -> Option<Vec<Vec<f64>>> {
         e[j] = 1.0;
         cols.push(solve(a.to_vec(), e)?);
     }
-    Some((0..n).map(|i| (0..n).map(|j| cols[j][i]).collect()).collect())
+    Some(
+        (0..n)
+            .map(|i| (0..n).map(|j| cols[j][i]).collect())
+            .collect(),
+    )
 }
 
 /// The fit of one plant to one log.
@@ -596,7 +614,11 @@ impl<'a> PlantFit<'a> {
                 for i in 0..p {
                     for j in 0..p {
                         let x = scores[k][i] * scores[k - l][j];
-                        s[i][j] += if l == 0 { x } else { w * (x + scores[k - l][i] * scores[k][j]) };
+                        s[i][j] += if l == 0 {
+                            x
+                        } else {
+                            w * (x + scores[k - l][i] * scores[k][j])
+                        };
                     }
                 }
             }
@@ -624,7 +646,11 @@ impl<'a> PlantFit<'a> {
         let vm: Vec<f64> = (0..n).filter(|&k| d.mask[k]).map(|k| d.v[k]).collect();
         let vmean = vm.iter().sum::<f64>() / vm.len() as f64;
         let vvar = vm.iter().map(|x| (x - vmean).powi(2)).sum::<f64>();
-        let rss_min = grid.iter().map(|g| g.1).fold(f64::INFINITY, f64::min).min(rss);
+        let rss_min = grid
+            .iter()
+            .map(|g| g.1)
+            .fold(f64::INFINITY, f64::min)
+            .min(rss);
         Ok(FitResult {
             params,
             correlation,
@@ -701,7 +727,11 @@ fn mat_mul(a: &[Vec<f64>], b: &[Vec<f64>]) -> Vec<Vec<f64>> {
     let n = a.len();
     let m = b[0].len();
     (0..n)
-        .map(|i| (0..m).map(|j| (0..b.len()).map(|k| a[i][k] * b[k][j]).sum()).collect())
+        .map(|i| {
+            (0..m)
+                .map(|j| (0..b.len()).map(|k| a[i][k] * b[k][j]).sum())
+                .collect()
+        })
         .collect()
 }
 
