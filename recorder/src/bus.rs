@@ -112,6 +112,15 @@ pub trait Bus: Send {
     fn tx_queued(&self) -> usize {
         0
     }
+
+    /// Whether received frames carry receive timestamps of this host's own wall clock
+    /// (`CLOCK_REALTIME`), taken when the frame arrived and not when it was read:
+    /// SocketCAN's kernel timestamps. The control loop then dates a frame by them, so a
+    /// frame that waited in a queue is as old as it really is. `false` for timestamps of
+    /// another host's clock (socketcand) or none.
+    fn local_timestamps(&self) -> bool {
+        false
+    }
 }
 
 impl<B: Bus + ?Sized> Bus for Box<B> {
@@ -126,6 +135,9 @@ impl<B: Bus + ?Sized> Bus for Box<B> {
     }
     fn tx_queued(&self) -> usize {
         (**self).tx_queued()
+    }
+    fn local_timestamps(&self) -> bool {
+        (**self).local_timestamps()
     }
 }
 
@@ -352,6 +364,9 @@ impl<B: Bus> Bus for AllowedIds<B> {
     }
     fn tx_queued(&self) -> usize {
         self.inner.tx_queued()
+    }
+    fn local_timestamps(&self) -> bool {
+        self.inner.local_timestamps()
     }
 }
 

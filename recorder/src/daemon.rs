@@ -105,6 +105,20 @@ impl<B: Bus> RealLink<B> {
     }
 }
 
+/// When a frame read at loop time `read_ns` arrived, on the loop clock: `read_ns` less
+/// its age by its kernel timestamp `kernel_wall_ns` against the wall clock read now
+/// (`wall_now_ns`). Ages are measured against the wall clock of the moment, so slewing
+/// and steps of that clock since the start do not accumulate. A timestamp in the future
+/// (a clock step) counts as age 0, so a frame is never dated later than it was read;
+/// a backward step makes frames look older, which only ever makes a freshness check
+/// stricter.
+pub fn arrival(read_ns: u64, kernel_wall_ns: Option<u64>, wall_now_ns: u64) -> u64 {
+    match kernel_wall_ns {
+        Some(k) => read_ns.saturating_sub(wall_now_ns.saturating_sub(k)),
+        None => read_ns,
+    }
+}
+
 impl<B: Bus + 'static> Link for RealLink<B> {
     fn now_ns(&self) -> u64 {
         crate::rt::monotonic_ns() - self.start_mono
@@ -124,6 +138,18 @@ impl<B: Bus + 'static> Link for RealLink<B> {
         // Read frames until shortly before the deadline, then sleep to it exactly.
         const MARGIN_NS: u64 = 300_000;
         let now = |s: u64| crate::rt::monotonic_ns() - s;
+        let local = bus.local_timestamps();
+        let start_mono = self.start_mono;
+        // A frame's receive time on the loop clock: when it was read, less how long it
+        // waited in the kernel's queue by its own kernel timestamp (see `arrival`).
+        let stamp = |f: &Frame| {
+            let read = now(start_mono);
+            if local {
+                arrival(read, f.timestamp_ns(), crate::rt::realtime_ns())
+            } else {
+                read
+            }
+        };
         loop {
             let t = now(self.start_mono);
             if t + MARGIN_NS >= deadline_ns {
@@ -131,7 +157,8 @@ impl<B: Bus + 'static> Link for RealLink<B> {
             }
             let wait = Duration::from_nanos(deadline_ns - t - MARGIN_NS);
             if let Some(f) = bus.recv(wait)? {
-                on_frame(f, now(self.start_mono));
+                let t = stamp(&f);
+                on_frame(f, t);
             }
         }
         crate::rt::sleep_until(self.start_mono + deadline_ns);
@@ -139,7 +166,8 @@ impl<B: Bus + 'static> Link for RealLink<B> {
         // left waits for the next period).
         for _ in 0..MAX_DRAIN {
             let Some(f) = bus.try_recv()? else { break };
-            on_frame(f, now(self.start_mono));
+            let t = stamp(&f);
+            on_frame(f, t);
         }
         Ok(())
     }

@@ -159,6 +159,10 @@ fn system_time_ns(t: SystemTime) -> Option<u64> {
 }
 
 impl Bus for SocketCanBus {
+    /// Kernel software timestamps are this host's wall clock; hardware ones are not.
+    fn local_timestamps(&self) -> bool {
+        self.config.timestamps == TimestampMode::Kernel
+    }
     fn send(&mut self, f: &Frame) -> Result<(), BusError> {
         if f.is_error() {
             return Err(BusError::Unsupported(format!(

@@ -1,6 +1,8 @@
-//! SocketCAN against a real `vcan0` interface. Runs only where one exists
-//! (`ip link add dev vcan0 type vcan && ip link set up vcan0`); elsewhere it
-//! prints why it skipped and passes.
+//! SocketCAN against a real `vcan` interface (`EXCAVLOG_VCAN`, default `vcan0`; it
+//! must carry CAN FD: `ip link add dev vcan0 type vcan && ip link set vcan0 mtu 72 up`).
+//! Runs only where one exists; elsewhere it prints why it skipped and passes, unless
+//! `EXCAVLOG_VCAN_REQUIRED=1` (the kernel test, `tests/kernel/`, runs it in a guest
+//! that has one), where not running is a failure.
 
 #![allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
 #![cfg(target_os = "linux")]
@@ -11,29 +13,38 @@ use std::time::Duration;
 use recorder::socketcan_bus::SocketCanBus;
 use recorder::{Bus, BusError, Frame};
 
-const IFACE: &str = "vcan0";
+/// The interface under test.
+fn iface() -> String {
+    std::env::var("EXCAVLOG_VCAN").unwrap_or_else(|_| "vcan0".into())
+}
 
 /// Prints past the test harness's output capture, so the skip is visible in
-/// a plain `cargo test` run.
+/// a plain `cargo test` run; fails instead under `EXCAVLOG_VCAN_REQUIRED=1`.
 fn skip(why: &str) {
-    let _ = writeln!(std::io::stderr(), "SKIPPED vcan0 test: {why}");
+    assert!(
+        std::env::var("EXCAVLOG_VCAN_REQUIRED").as_deref() != Ok("1"),
+        "EXCAVLOG_VCAN_REQUIRED=1 but the vcan test cannot run: {why}"
+    );
+    let _ = writeln!(std::io::stderr(), "SKIPPED vcan test: {why}");
 }
 
 /// Opens two sockets on vcan0, or explains why the test cannot run.
 fn open_pair() -> Option<(SocketCanBus, SocketCanBus)> {
-    if !std::path::Path::new("/sys/class/net").join(IFACE).exists() {
+    let iface = iface();
+    let iface = iface.as_str();
+    if !std::path::Path::new("/sys/class/net").join(iface).exists() {
         skip(&format!(
-            "no {IFACE} interface (create one with `ip link add dev {IFACE} type vcan && ip link set up {IFACE}`)"
+            "no {iface} interface (create one with `ip link add dev {iface} type vcan && ip link set {iface} mtu 72 up`)"
         ));
         return None;
     }
-    match (SocketCanBus::open(IFACE), SocketCanBus::open(IFACE)) {
+    match (SocketCanBus::open(iface), SocketCanBus::open(iface)) {
         (Ok(a), Ok(b)) => Some((a, b)),
         (Err(BusError::Unsupported(m)), _) | (_, Err(BusError::Unsupported(m))) => {
             skip(&m);
             None
         }
-        (Err(e), _) | (_, Err(e)) => panic!("{IFACE} exists but cannot be opened: {e}"),
+        (Err(e), _) | (_, Err(e)) => panic!("{iface} exists but cannot be opened: {e}"),
     }
 }
 
@@ -57,7 +68,7 @@ fn vcan0_classic_fd_and_timestamps() {
         let got = b
             .recv(Duration::from_secs(2))
             .unwrap()
-            .expect("frame on vcan0");
+            .expect("frame on the vcan interface");
         assert_eq!(&got, f);
         let ts = got.timestamp_ns().expect("kernel timestamp");
         let now = recorder::hub::now_ns();
