@@ -447,8 +447,9 @@ impl Io<'_> {
                     .spool
                     .encode(0.0, false, self.spool_counter.next_value())
                 {
+                    let at = link.now_ns();
                     if link.send(&closed).is_ok() {
-                        self.logged_tx(link, &closed);
+                        self.logged_tx(link, &closed, at);
                         // And the heartbeat: disarmed with the fault, on this tick.
                         let st = RecorderStatus {
                             state: 3,
@@ -457,8 +458,9 @@ impl Io<'_> {
                             drops: self.counters.dropped(),
                         };
                         if let Ok(hb) = self.status.encode(&st) {
+                            let at = link.now_ns();
                             if link.send(&hb).is_ok() {
-                                self.logged_tx(link, &hb);
+                                self.logged_tx(link, &hb, at);
                             }
                         }
                     }
@@ -473,10 +475,12 @@ impl Io<'_> {
         }
     }
 
-    fn logged_tx(&self, link: &dyn Link, f: &Frame) {
+    /// Logs `f` as sent at loop time `sent_ns` (read just before the send: a frame
+    /// cannot be on the bus before it was handed to the kernel).
+    fn logged_tx(&self, link: &dyn Link, f: &Frame, sent_ns: u64) {
         self.counters.frames_tx.fetch_add(1, Ordering::Relaxed);
         self.queue.push(
-            link.log_time_ns(link.now_ns()),
+            link.log_time_ns(sent_ns),
             Record::Frame {
                 dir: Dir::Tx,
                 frame: *f,
@@ -491,9 +495,10 @@ impl Io<'_> {
         if self.listen_only || !link.is_open() {
             return false;
         }
+        let at = link.now_ns();
         match link.send(f) {
             Ok(()) => {
-                self.logged_tx(link, f);
+                self.logged_tx(link, f, at);
                 true
             }
             Err(e) => {

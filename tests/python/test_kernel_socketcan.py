@@ -1,0 +1,255 @@
+"""SocketCAN on a real Linux kernel (issue 9): `tests/kernel/run.sh` boots Debian's kernel
+under qemu with vcan and can-utils, and `tests/kernel/guest-trial.sh` runs the simulated
+machine (`excavlog machine --bus socketcan://vcan0`) and two 13 s recorder trials
+(`excavlog record --bus socketcan://vcan0`) there, with `candump -L -x vcan0` as an
+independent witness of the bus: a clean trial, and one with a bad CRC and a gyro dropout
+from the machine and vcan0 taken down and up mid-trial. The recorder's own SocketCAN test
+(classic, extended, remote and FD frames, kernel timestamps) runs on the FD interface
+vcan1. Here, on the host, we check what came back.
+
+Real-time figures are not judged: under software emulation (TCG) the guest's loop misses
+many deadlines (hundreds per trial, lateness up to ~170 ms). So the recorder's staleness
+limits are widened in the guest's trial (10 gyro periods, 50 operator periods) and the
+scores of the clean trial are held to a tolerance that covers late ticks (see
+`SCORE_TOLERANCE`); the open-loop replay of the recorded log must still be bit-exact,
+which no amount of lateness can excuse.
+
+Needs: qemu-system-x86, linux-image-amd64, busybox-static, can-utils, iproute2 (Debian),
+and python-can, mcap, mcap-protobuf-support (PyPI).
+"""
+
+import json
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from analysis_helpers import REPO, excavlog_bin, run
+
+can = pytest.importorskip("can")
+mcap_reader = pytest.importorskip("mcap.reader")
+decoder = pytest.importorskip("mcap_protobuf.decoder")
+
+RECORDER_TX = {0x200, 0x7A0}  # spool command and recorder heartbeat
+SPOOL = 0x200
+# The clean trial's 90° segment against `excavlog sim --td-hat 0.3` on the host. Late
+# ticks (TCG) hold the previous command longer, which roughly doubles sigma_rms and u_tv
+# in measured runs (sigma_rms 0.022 vs 0.012, u_tv 3.1 vs 1.2); the bounds leave room for
+# that and still fail a trial that does not reach, slide or settle (a broken frame
+# conversion gives garbage velocities and a latched fault within one tick).
+SCORE_TOLERANCE = {"sigma_rms": 3.0, "u_tv": 4.0, "t_reach_s": 0.3, "final_error_rad": 0.5 * 3.14159 / 180}
+
+
+def vcan_test_binary():
+    """The recorder's vcan test executable, as cargo built it."""
+    out = subprocess.run(
+        ["cargo", "test", "--release", "-p", "recorder", "--test", "vcan", "--no-run",
+         "--message-format=json"],
+        cwd=REPO, check=True, capture_output=True, text=True,
+    ).stdout
+    for line in out.splitlines():
+        m = json.loads(line)
+        if m.get("reason") == "compiler-artifact" and m.get("executable") and m["target"]["name"] == "vcan":
+            return Path(m["executable"])
+    raise AssertionError("cargo did not name the vcan test executable")
+
+
+@pytest.fixture(scope="module")
+def guest(tmp_path_factory):
+    d = tmp_path_factory.mktemp("kernel")
+    shipped = (REPO / "recorder" / "trials" / "sim-paper-b.toml").read_text()
+    trial = shipped.replace("stale_periods = 2", "stale_periods = 10\noperator_timeout_periods = 50")
+    assert trial != shipped
+    (d / "trial.toml").write_text(trial)
+    shutil.copy(vcan_test_binary(), d / "vcan-test")
+    out = d / "out"
+    env = dict(os.environ, EXCAVLOG_BIN=str(excavlog_bin()))
+    r = subprocess.run(
+        ["bash", str(REPO / "tests" / "kernel" / "run.sh"), str(REPO / "tests" / "kernel" / "guest-trial.sh"),
+         str(out), str(d / "trial.toml"), str(d / "vcan-test")],
+        env=env, capture_output=True, text=True, timeout=900,
+    )
+    if r.returncode == 3:
+        pytest.skip(r.stderr.strip())
+    assert r.returncode == 0, r.stderr + (out / "console.log").read_text(errors="replace") if (out / "console.log").exists() else r.stderr
+    assert (out / "status").read_text().strip() == "0", (out / "guest.log").read_text()
+    return out
+
+
+def topics(path):
+    got = {}
+    with open(path, "rb") as f:
+        r = mcap_reader.make_reader(f, decoder_factories=[decoder.DecoderFactory()])
+        # File order: the order the recorder read (and sent) them.
+        for _, channel, message, proto in r.iter_decoded_messages(log_time_order=False):
+            got.setdefault(channel.topic, []).append((message.log_time, proto))
+    return got
+
+
+def the_log(guest, name):
+    logs = sorted((guest / name).glob("*.mcap"))
+    assert len(logs) == 1, logs
+    assert not list((guest / name).glob("*.partial")), "a log left unfinished"
+    return logs[0]
+
+
+def rc(guest, what):
+    return int((guest / f"{what}.rc").read_text())
+
+
+def key_msg(m):
+    return (m.arbitration_id, m.is_extended_id, bytes(m.data), m.is_fd, m.is_remote_frame, m.is_error_frame,
+            m.bitrate_switch, m.error_state_indicator)
+
+
+def key_rec(f):
+    return (f.id, f.extended, bytes(f.data), f.fd, f.rtr, f.error, f.brs, f.esi)
+
+
+def witness(guest, name):
+    msgs = list(can.CanutilsLogReader(guest / f"{name}.candump"))
+    assert msgs, f"candump saw nothing in {name}"
+    return msgs
+
+
+def outages(t):
+    """(start, end) log times of the recorder's bus outages: from each bus failure fault to
+    the note that the bus was re-opened."""
+    spans, start = [], None
+    for lt, f in t.get("/fault", []):
+        if f.code in (1 << 7, 1 << 9) and f.latched and start is None:
+            start = lt
+        elif "re-opened" in f.cause and start is not None:
+            spans.append((start, lt))
+            start = None
+    if start is not None:
+        spans.append((start, float("inf")))
+    return spans
+
+
+@pytest.mark.parametrize("name", ["clean", "faults"])
+def test_recorded_frames_equal_the_witness(guest, name):
+    assert rc(guest, f"{name}.record") == 0, (guest / f"{name}.record.err").read_text()
+    t = topics(the_log(guest, name))
+    w = witness(guest, name)
+    # Sent: every frame the recorder logged as sent is on the bus, in order, the same
+    # (IDs, data, flags); nothing it sent is missing from its log.
+    w_tx = [m for m in w if m.arbitration_id in RECORDER_TX]
+    rec_tx = t["/can/tx"]
+    assert [key_rec(f) for _, f in rec_tx] == [key_msg(m) for m in w_tx]
+    # The log's time of a sent frame is read just before the send; the witness's kernel
+    # stamp comes when the loopback reaches it, which TCG can defer by tens of ms. So a
+    # sent frame is never logged more than 1 ms after the witness saw it (log times are
+    # the monotonic clock mapped to the wall clock at the start, which drifts by tens of
+    # µs in a 13 s guest run), and usually within 1 ms before.
+    lag = sorted(m.timestamp - lt * 1e-9 for (lt, _), m in zip(rec_tx, w_tx))
+    assert lag[0] >= -1e-3, lag[:5]
+    assert lag[len(lag) // 2] <= 1e-3, lag[len(lag) // 2]
+    # Received: the recorder's frames are the witness's frames from the machine, in
+    # order and the same, each with the kernel receive timestamp within 1 ms of the
+    # witness's (the same skb, stamped once); frames missing are only those that came
+    # while the recorder's bus was down and being re-opened.
+    rec_rx = t["/can/rx"]
+    k0 = rec_rx[0][1].kernel_timestamp_ns * 1e-9
+    k1 = rec_rx[-1][1].kernel_timestamp_ns * 1e-9
+    w_rx = [m for m in w if m.arbitration_id not in RECORDER_TX and k0 - 1e-3 <= m.timestamp <= k1 + 1e-3]
+    spans = outages(t)
+    i = 0
+    missed = []
+    for m in w_rx:
+        if i < len(rec_rx) and key_rec(rec_rx[i][1]) == key_msg(m) and abs(rec_rx[i][1].kernel_timestamp_ns * 1e-9 - m.timestamp) <= 1e-3:
+            i += 1
+        else:
+            missed.append(m)
+    assert i == len(rec_rx), f"recorded frame {i} of {len(rec_rx)} is not on the bus: {rec_rx[i][1]}"
+    for m in missed:
+        ns = m.timestamp * 1e9
+        assert any(a - 20e6 <= ns <= b + 20e6 for a, b in spans), f"missed outside a bus outage: {m}"
+    if name == "clean":
+        assert not missed and not spans
+    assert all(f.hw_timestamp_ns == 0 for _, f in rec_rx), "vcan has no hardware timestamps"
+
+
+def scores(path):
+    return json.loads(run("score", "--json", path).stdout)
+
+
+def test_clean_trial_scores_agree_with_the_simulation(guest, tmp_path):
+    log = the_log(guest, "clean")
+    seg = next(s for s in scores(log) if abs(s["p_d"] - 1.5708) < 1e-3)
+    ref_log = tmp_path / "sim.mcap"
+    run("sim", "--td-hat", "0.3", "--out", ref_log)
+    ref = scores(ref_log)[0]
+    tol = SCORE_TOLERANCE
+    assert seg["sigma_rms"] <= tol["sigma_rms"] * ref["sigma_rms"], (seg, ref)
+    assert seg["u_tv"] <= tol["u_tv"] * ref["u_tv"], (seg, ref)
+    assert abs(seg["t_reach"] - ref["t_reach"]) <= tol["t_reach_s"], (seg, ref)
+    assert seg["final_error"] <= tol["final_error_rad"], (seg, ref)
+    assert seg["t_sliding"] is not None
+    # The controller in the guest computed what this host computes from the same inputs.
+    r = run("replay", "check", log, check=False)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def spool_commands(t):
+    """(log time, u, enable) of every spool command sent (SpoolCommand: u int16 LE at
+    1/32767, enable bit 0 of byte 2)."""
+    out = []
+    for lt, f in t["/can/tx"]:
+        if f.id == SPOOL:
+            raw = int.from_bytes(bytes(f.data[0:2]), "little", signed=True)
+            out.append((lt, raw / 32767.0, bool(f.data[2] & 1)))
+    return out
+
+
+def test_each_fault_closes_the_valve_on_its_tick_and_latches(guest):
+    t = topics(the_log(guest, "faults"))
+    faults = [(lt, f) for lt, f in t["/fault"] if f.latched]
+    crc = [x for x in faults if "CRC" in x[1].cause]
+    stale = [x for x in faults if "stale gyro" in x[1].cause]
+    bus = [x for x in faults if x[1].code in (1 << 7, 1 << 9)]
+    assert crc and stale and bus, [f.cause for _, f in faults]
+    ticks = {p.tick: (lt, p) for lt, p in t["/controller/tick"]}
+    engages = [lt for lt, e in t["/operator/event"] if e.what == "engage"]
+    cmds = spool_commands(t)
+    for lt, f in [crc[0], stale[0], bus[0]]:
+        tlt, tick = ticks[f.tick]
+        assert tick.u == 0.0 and tick.overridden, (f.cause, tick)
+        # The command of that tick (the first sent at or after it), and every one until
+        # the operator's next engage: u = 0 with the enable bit clear.
+        until = min((e for e in engages if e > tlt), default=float("inf"))
+        held = [c for c in cmds if tlt <= c[0] < until]
+        assert held, f.cause
+        assert all(u == 0.0 and not en for _, u, en in held), (f.cause, held[:5])
+        assert all(p.u == 0.0 for lt2, p in t["/controller/tick"] if tlt <= lt2 < until), f.cause
+    # Engaged again after each fault, by the operator's edge, and commanding again.
+    assert any(e > crc[0][0] for e in engages) and any(c[2] and c[0] > engages[-1] for c in cmds)
+
+
+def test_the_interface_loss_was_survived_and_the_file_is_valid(guest):
+    t = topics(the_log(guest, "faults"))
+    notes = [f.cause for _, f in t["/fault"] if not f.latched]
+    assert any("re-opened" in n and "disarmed" in n for n in notes), notes
+    out = (guest / "faults.record.out").read_text()
+    assert "the bus failed" in out, out
+    # It went on ticking through the outage and after it.
+    # (busybox's date: whole seconds)
+    down = float((guest / "faults.down_at").read_text()) * 1e9
+    up = (float((guest / "faults.up_at").read_text()) + 1) * 1e9
+    lts = [lt for lt, _ in t["/controller/tick"]]
+    assert any(down <= lt <= up for lt in lts) and lts[-1] > up + 1e9
+    # The file reads strictly (every chunk CRC, index) and replays.
+    assert run("replay", "check", the_log(guest, "faults"), check=False).returncode == 0
+    # The machine outlived the interface loss too.
+    assert rc(guest, "faults.machine") in (0, 143), (guest / "faults.machine.err").read_text()
+    assert "bus error" in (guest / "faults.machine.err").read_text()
+
+
+def test_the_recorders_socketcan_test_passes_on_an_fd_interface(guest):
+    links = (guest / "links.txt").read_text()
+    assert "vcan0: <NOARP,UP,LOWER_UP> mtu 16 " in links, links
+    assert "vcan1: <NOARP,UP,LOWER_UP> mtu 72 " in links, links
+    assert rc(guest, "vcan-test") == 0, (guest / "vcan-test.out").read_text()
+    assert "1 passed" in (guest / "vcan-test.out").read_text()
