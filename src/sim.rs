@@ -7,6 +7,7 @@ use controller::Controller;
 use indicatif::{ProgressBar, ProgressStyle};
 use plant::{study, Pose, Scenario, SetpointStep, Setting};
 use rayon::prelude::*;
+use replay::cli::emit;
 use runlog::{score_trace, write_trace, LogRun};
 use schema::RunKind;
 use scores::{table, SegmentScores};
@@ -191,7 +192,7 @@ pub fn run_sim(a: SimArgs) -> Result<ExitCode> {
                     .with_context(|| format!("creating output directory {}", dir.display()))?;
             }
             let sc = simulate_to(&s, &a.out)?;
-            print_table(&[(a.out.display().to_string(), sc)]);
+            print_table(&[(a.out.display().to_string(), sc)])?;
             Ok(ExitCode::SUCCESS)
         }
         Some(kind) => {
@@ -232,16 +233,16 @@ pub fn run_sim(a: SimArgs) -> Result<ExitCode> {
             for r in results {
                 rows.push(r?);
             }
-            print_table(&rows);
+            print_table(&rows)?;
             let json = scores_json(&rows);
             let summary = a.out.join("scores.json");
             std::fs::write(&summary, serde_json::to_string_pretty(&json)?)
                 .with_context(|| format!("writing {}", summary.display()))?;
-            println!(
-                "{} logs and scores.json written to {}",
+            emit(&format!(
+                "{} logs and scores.json written to {}\n",
                 rows.len(),
                 a.out.display()
-            );
+            ))?;
             Ok(ExitCode::SUCCESS)
         }
     }
@@ -269,7 +270,7 @@ fn scores_json(rows: &[(String, Vec<SegmentScores>)]) -> serde_json::Value {
     serde_json::Value::Array(arr)
 }
 
-fn print_table(rows: &[(String, Vec<SegmentScores>)]) {
+fn print_table(rows: &[(String, Vec<SegmentScores>)]) -> Result<()> {
     let mut headers = vec!["file"];
     headers.extend(SegmentScores::TABLE_HEADERS);
     let mut out = Vec::new();
@@ -280,7 +281,7 @@ fn print_table(rows: &[(String, Vec<SegmentScores>)]) {
             out.push(r);
         }
     }
-    print!("{}", table::render(&headers, &out));
+    emit(&table::render(&headers, &out))
 }
 
 /// `excavlog score`: every file is tried; a bad one is reported and makes the exit code 2.
@@ -297,9 +298,12 @@ pub fn run_score(a: ScoreArgs) -> Result<ExitCode> {
         }
     }
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&scores_json(&rows))?);
+        emit(&format!(
+            "{}\n",
+            serde_json::to_string_pretty(&scores_json(&rows))?
+        ))?;
     } else if !rows.is_empty() {
-        print_table(&rows);
+        print_table(&rows)?;
     }
     Ok(if failed {
         ExitCode::from(2)

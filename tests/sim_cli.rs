@@ -195,3 +195,55 @@ fn settings_study_writes_the_whole_grid() {
             .unwrap();
     assert_eq!(summary.as_array().unwrap().len(), 48);
 }
+
+/// `score` and `identify` print through the one stdout helper: a reader that went away
+/// (`| head -1`) ends the command quietly with its own exit code, a full disk
+/// (`>/dev/full`) is an error with a message and exit 2; never a panic (exit 101).
+#[test]
+fn a_closed_or_full_stdout_is_never_a_panic() {
+    let log = Path::new(env!("CARGO_MANIFEST_DIR")).join("logs/flexed-B-multi.mcap");
+    let log = log.to_str().unwrap();
+    let cases: [&[&str]; 5] = [
+        &["score", log, "--json"],
+        &["score", log],
+        &["identify", log, "--json"],
+        &["identify", log],
+        &["replay", "check", log, "--json"],
+    ];
+    for args in cases {
+        // The pipe is closed before the command writes anything.
+        let mut child = excavlog()
+            .args(args)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        drop(child.stdout.take());
+        let o = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!err.contains("panicked"), "{args:?} | closed: {err}");
+        assert_ne!(o.status.code(), Some(101), "{args:?} | closed: {err}");
+        {
+            assert!(
+                matches!(o.status.code(), Some(0 | 3)),
+                "{args:?} | closed: {:?} {err}",
+                o.status
+            );
+        }
+
+        if !Path::new("/dev/full").exists() {
+            continue;
+        }
+        let full = std::fs::OpenOptions::new()
+            .write(true)
+            .open("/dev/full")
+            .unwrap();
+        let o = excavlog().args(args).stdout(full).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!err.contains("panicked"), "{args:?} >/dev/full: {err}");
+        {
+            assert_eq!(o.status.code(), Some(2), "{args:?} >/dev/full: {err}");
+            assert!(err.contains("writing to stdout"), "{args:?}: {err}");
+        }
+    }
+}

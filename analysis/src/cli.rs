@@ -185,6 +185,21 @@ pub fn run_report(a: ReportArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// Prints `text` on stdout: a closed pipe (`| head`) ends the output quietly, any other
+/// write error (a full disk) is an error (exit 2). The same rule as `replay::cli::emit`,
+/// which the binary's `score` and `replay` commands use; analysis does not depend on
+/// replay, so this is its mirror (keep the two alike).
+pub fn emit(text: &str) -> Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
+            Err(anyhow::Error::new(e).context("writing to stdout"))
+        }
+        _ => Ok(()),
+    }
+}
+
 /// `excavlog identify`.
 pub fn run_identify(a: IdentifyArgs) -> Result<ExitCode> {
     if !(a.max_delay.is_finite() && a.max_delay > 0.0) {
@@ -225,14 +240,17 @@ pub fn run_identify(a: IdentifyArgs) -> Result<ExitCode> {
     };
     let id = identify(&run, &opts).map_err(flat)?;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&id)?);
+        emit(&format!("{}\n", serde_json::to_string_pretty(&id)?))?;
     } else {
+        use std::fmt::Write as _;
+        let mut t = String::new();
         let opt = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.4} s"));
-        println!("{}", id.file);
+        writeln!(t, "{}", id.file)?;
         if let Some(v) = &id.verdict {
-            println!("  {v}");
+            writeln!(t, "  {v}")?;
         }
-        println!(
+        writeln!(
+            t,
             "  deadtime estimate   {:.4} s ± {:.4} s (1σ); {:.0} % interval {:.4}..{:.4} s  \
              (latency {:.1} ms, searched {:.3}..{:.3} s, residual RMS {:.2e} rad/s, R² {:.4})",
             id.td_estimate,
@@ -245,19 +263,20 @@ pub fn run_identify(a: IdentifyArgs) -> Result<ExitCode> {
             id.fit.search[1],
             id.fit.fit.rms_after,
             id.fit.r_squared
-        );
+        )?;
         for p in id.fit.fit.params.iter().filter(|p| p.name != "td") {
-            println!("  {:<19} {:.6e} ± {:.2e}", p.name, p.value, p.std_error);
+            writeln!(t, "  {:<19} {:.6e} ± {:.2e}", p.name, p.value, p.std_error)?;
         }
         if id.identifiable {
-            println!("  suggested Td_hat    {:.2} s", id.td_hat_suggested);
+            writeln!(t, "  suggested Td_hat    {:.2} s", id.td_hat_suggested)?;
         }
-        println!("  configured Td_hat   {}", opt(id.td_hat_configured));
-        println!("  plant T_d (sim)     {}", opt(id.plant_td));
+        writeln!(t, "  configured Td_hat   {}", opt(id.td_hat_configured))?;
+        writeln!(t, "  plant T_d (sim)     {}", opt(id.plant_td))?;
         let p = &id.predictor;
         let q = |x: f64| p.quantiles.iter().find(|v| v[0] == x).map(|v| v[1]);
         let e = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.3e}"));
-        println!(
+        writeln!(
+            t,
             "  predictor error over n = {} ticks ({:.2} s): rmse {} rad, median {}, 5% {}, 95% {}, max |e| {}",
             p.horizon,
             p.horizon_s,
@@ -266,7 +285,8 @@ pub fn run_identify(a: IdentifyArgs) -> Result<ExitCode> {
             e(q(0.05)),
             e(q(0.95)),
             e(p.max_abs)
-        );
+        )?;
+        emit(&t)?;
     }
     if !id.identifiable {
         eprintln!(
