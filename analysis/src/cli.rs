@@ -208,9 +208,7 @@ pub fn run_identify(a: IdentifyArgs) -> Result<ExitCode> {
             a.max_delay
         );
     }
-    if !(a.level.is_finite() && a.level >= 0.5 && a.level <= 0.999) {
-        bail!("--level must be between 0.5 and 0.999, got {}", a.level);
-    }
+    crate::identify::check_level(a.level).map_err(|e| anyhow::anyhow!("--level: {e}"))?;
     if !(a.max_half_width.is_finite() && a.max_half_width > 0.0) {
         bail!(
             "--max-half-width must be a positive number of seconds, got {}",
@@ -251,11 +249,11 @@ pub fn run_identify(a: IdentifyArgs) -> Result<ExitCode> {
         }
         writeln!(
             t,
-            "  deadtime estimate   {:.4} s ± {:.4} s (1σ); {:.0} % interval {:.4}..{:.4} s  \
+            "  deadtime estimate   {:.4} s ± {:.4} s (1σ); {} % interval {:.4}..{:.4} s  \
              (latency {:.1} ms, searched {:.3}..{:.3} s, residual RMS {:.2e} rad/s, R² {:.4})",
             id.td_estimate,
             id.td_uncertainty,
-            100.0 * id.fit.level,
+            crate::identify::percent(id.fit.level),
             id.td_interval[0],
             id.td_interval[1],
             1e3 * id.fit.latency,

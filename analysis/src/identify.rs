@@ -22,7 +22,10 @@
 //! benchmark of simulated logs (`tests/identify_benchmark.rs`, figures in the README).
 //!
 //! **Not identifiable** (an answer, not an error: `identifiable = false` and `verdict`)
-//! when either
+//! when the plant model does not fit the log (residual RMS above [`MODEL_RATIO_MAX`] times
+//! the gyro noise estimated from the log, see [`gyro_noise`]: the interval would cover the
+//! noise only), a free plant parameter stopped at its bound, the estimate is at the edge
+//! of the searched range, or either
 //! * the interval's half-width exceeds [`DeadtimeOptions::max_half_width`] (20 ms, two
 //!   controller periods by default): the motion is too small for the noise; or
 //! * the coarse profile over the delay has another local minimum, outside the interval,
@@ -46,6 +49,74 @@ use plant::PlantParams;
 use plant_fit::{FitData, FitOptions, FitParam, FitResult, PlantFit};
 use serde::Serialize;
 
+/// Confidence levels accepted (`--level` and [`DeadtimeOptions::level`]), inclusive.
+pub const LEVEL_RANGE: [f64; 2] = [0.5, 0.999];
+
+/// The model-adequacy threshold: a fit whose residual RMS is more than this many times the
+/// gyro noise (estimated from the log alone, [`gyro_noise`]) does not describe the log,
+/// and its interval (which covers the noise only) is not reported as identified. On the
+/// benchmark (`tests/identify_benchmark.rs`, 200 logs) the largest ratio is given in the
+/// README; a plant 5 % off in one inertia is well above it.
+pub const MODEL_RATIO_MAX: f64 = 2.0;
+
+/// The CAN quantisation of the gyro velocity (1e-6 rad/s a bit): the noise floor
+/// `1e-6/sqrt(12)` of [`gyro_noise`].
+pub const GYRO_QUANTUM: f64 = 1e-6;
+
+/// What the recording path leaves in the residual of an exact model without gyro noise
+/// (CAN quantisation of command and velocity, the recorder's sample-to-valve timing):
+/// up to 2.6e-5 rad/s on the benchmark's noise-free virtual recordings, at any step size;
+/// twice that is the floor of the adequacy test's expected residual.
+pub const RECORDING_FLOOR: f64 = 5e-5;
+
+/// Checks a confidence level: the one check of `--level` and the library.
+pub fn check_level(level: f64) -> std::result::Result<(), String> {
+    if level.is_finite() && level >= LEVEL_RANGE[0] && level <= LEVEL_RANGE[1] {
+        Ok(())
+    } else {
+        Err(format!(
+            "confidence level {level} must be between {} and {}",
+            LEVEL_RANGE[0], LEVEL_RANGE[1]
+        ))
+    }
+}
+
+/// A level as a percentage in its shortest form: 95, 99.9 (never "100").
+pub fn percent(level: f64) -> String {
+    format!("{}", (level * 100.0 * 1e6).round() / 1e6)
+}
+
+/// The gyro's white-noise level [rad/s] estimated from the measured velocity alone: the
+/// second differences of consecutive usable ticks, `v[k+1] - 2 v[k] + v[k-1]`, have
+/// variance `6 sigma^2` for white noise and almost nothing from the smooth motion at
+/// 100 Hz; a robust scale (median absolute value / 0.6745) keeps the few ticks of a
+/// step's onset out. Floored at the CAN quantisation `1e-6/sqrt(12)`.
+pub fn gyro_noise(v: &[f64], mask: &[bool]) -> f64 {
+    let mut d: Vec<f64> = (1..v.len().saturating_sub(1))
+        .filter(|&k| mask[k - 1] && mask[k] && mask[k + 1])
+        .map(|k| (v[k + 1] - 2.0 * v[k] + v[k - 1]).abs())
+        .collect();
+    let floor = GYRO_QUANTUM / 12f64.sqrt();
+    if d.is_empty() {
+        return floor;
+    }
+    let mid = d.len() / 2;
+    let (_, med, _) = d.select_nth_unstable_by(mid, f64::total_cmp);
+    (*med / 0.6745 / 6f64.sqrt()).max(floor)
+}
+
+/// RMS of the measured acceleration `(v[k+1] - v[k]) / T` over usable ticks [rad/s^2].
+pub fn accel_rms(v: &[f64], mask: &[bool], period: f64) -> f64 {
+    let d: Vec<f64> = (1..v.len())
+        .filter(|&k| mask[k - 1] && mask[k])
+        .map(|k| (v[k] - v[k - 1]) / period)
+        .collect();
+    if d.is_empty() {
+        return 0.0;
+    }
+    (d.iter().map(|x| x * x).sum::<f64>() / d.len() as f64).sqrt()
+}
+
 /// Most candidate delays of the coarse grid.
 pub const MAX_GRID: usize = 100_000;
 
@@ -60,7 +131,7 @@ pub struct DeadtimeOptions {
     pub step: f64,
     /// Free parameters (`td` must be one; `bias` by default too).
     pub free: Vec<FitParam>,
-    /// Confidence level of the interval (0.5 to 0.999).
+    /// Confidence level of the interval ([`LEVEL_RANGE`], 0.5 to 0.999).
     pub level: f64,
     /// Largest interval half-width still called identified [s].
     pub max_half_width: f64,
@@ -94,7 +165,8 @@ pub struct DeadtimeEstimate {
     pub td_interval: [f64; 2],
     /// Confidence level of `td_interval`.
     pub level: f64,
-    /// The look-ahead `Td_hat` this suggests: a whole number of periods [s].
+    /// The look-ahead `Td_hat` this suggests: a whole number of periods [s]; NaN (null
+    /// in JSON) when not identifiable.
     pub td_hat_suggested: f64,
     /// Controller period found in the log [s].
     pub period: f64,
@@ -109,6 +181,14 @@ pub struct DeadtimeEstimate {
     pub masked: usize,
     /// Fraction of the variance of the measured velocity the fit explains.
     pub r_squared: f64,
+    /// Gyro noise estimated from the measured velocity alone ([`gyro_noise`]) [rad/s].
+    pub gyro_noise: f64,
+    /// What the model's delay resolution alone leaves in the residual: the RMS measured
+    /// acceleration times half the plant's integration step [rad/s].
+    pub resolution: f64,
+    /// Residual RMS over `hypot(gyro_noise, resolution, RECORDING_FLOOR)`: about 1 (at most) when the model
+    /// fits the log; above [`MODEL_RATIO_MAX`] it does not.
+    pub model_ratio: f64,
     /// The fit: every free parameter with its standard errors, residuals, profile.
     pub fit: FitResult,
     /// Coarse profile over the delay, `(tau, RSS(tau)/RSS_min)`, for plotting.
@@ -160,7 +240,7 @@ pub struct Identification {
     pub td_uncertainty: f64,
     /// Confidence interval at `fit.level` [s].
     pub td_interval: [f64; 2],
-    /// Suggested `Td_hat` [s].
+    /// Suggested `Td_hat` [s]; NaN (null in JSON) when not identifiable.
     pub td_hat_suggested: f64,
     /// The `Td_hat` the controller ran with [s], from the log's metadata.
     pub td_hat_configured: Option<f64>,
@@ -264,12 +344,7 @@ pub fn estimate_deadtime(
             "tick {i} has a non-finite time, command or velocity"
         ));
     }
-    if !(opts.level > 0.5 && opts.level < 0.9995) {
-        return Err(format!(
-            "confidence level {} must be in (0.5, 0.9995)",
-            opts.level
-        ));
-    }
+    check_level(opts.level)?;
     if !(opts.max_half_width.is_finite() && opts.max_half_width > 0.0) {
         return Err(format!(
             "largest half-width {} s must be a positive number",
@@ -331,7 +406,8 @@ pub fn estimate_deadtime(
     // deadtime line is rounded to it): a uniform error of h in quadrature.
     let se = td.std_error.hypot(base.step / 12f64.sqrt());
     let half = z * se;
-    let interval = [td.value - half, td.value + half];
+    // A delay is never negative: the interval stops at 0.
+    let interval = [(td.value - half).max(0.0), td.value + half];
     // The second criterion: another dip of the profile as good as the interval's edge.
     let inflation = if td.std_error_white > 0.0 && td.std_error.is_finite() {
         (td.std_error / td.std_error_white).powi(2).max(1.0)
@@ -348,11 +424,45 @@ pub fn estimate_deadtime(
         .map(|i| (prof[i][0], (prof[i][1] - 1.0) * rss_min / (s2 * inflation)))
         .filter(|(_, d)| *d < z * z)
         .min_by(|a, b| a.1.total_cmp(&b.1));
-    let verdict = if !half.is_finite() || half > opts.max_half_width {
+    let noise = gyro_noise(v, mask);
+    // What an adequate model leaves: the gyro noise, and the model's delay resolution
+    // (its integration step h: a delay off by up to h/2 leaves |dv/dt| h/2).
+    let resolution = accel_rms(v, mask, period) * base.step / 2.0;
+    let ratio = fit.rms_after / noise.hypot(resolution).hypot(RECORDING_FLOOR);
+    let at_bound: Vec<&str> = fit
+        .params
+        .iter()
+        .filter(|p| p.at_bound)
+        .map(|p| p.name)
+        .collect();
+    // At the edge: within two grid steps of the searched range's end (or its start when
+    // it is not 0): the best delay may lie outside.
+    let edge = 2.0 * opts.step;
+    let at_edge = td.value >= tau_max - edge || (tau_min > 0.0 && td.value <= tau_min + edge);
+    let verdict = if !(ratio <= MODEL_RATIO_MAX) {
         Some(format!(
-            "not identifiable from this log: the {:.0} % interval is ± {:.4} s, wider than ± {} s \
+            "not identifiable from this log: the plant model does not fit it (residual RMS \
+             {:.2e} rad/s is {ratio:.1}x the gyro noise {noise:.2e} rad/s, above {MODEL_RATIO_MAX}x); \
+             the interval would only cover the noise, not the model's error",
+            fit.rms_after
+        ))
+    } else if !at_bound.is_empty() {
+        Some(format!(
+            "not identifiable from this log: the fit stopped at the bound of {} (a factor 1000 \
+             from the log's value): the model does not explain the log with plausible values",
+            at_bound.join(", ")
+        ))
+    } else if at_edge {
+        Some(format!(
+            "not identifiable from this log: the estimate {:.4} s is at the edge of the searched \
+             range {tau_min}..{tau_max} s; the true delay may lie outside (raise --max-delay)",
+            td.value
+        ))
+    } else if !half.is_finite() || half > opts.max_half_width {
+        Some(format!(
+            "not identifiable from this log: the {} % interval is ± {:.4} s, wider than ± {} s \
              (the motion is too small for the gyro noise: residual RMS {:.2e} rad/s)",
-            100.0 * opts.level,
+            percent(opts.level),
             half,
             opts.max_half_width,
             fit.rms_after
@@ -370,18 +480,25 @@ pub fn estimate_deadtime(
     let k = (td.value / period).round().max(0.0);
     Ok(DeadtimeEstimate {
         identifiable: verdict.is_none(),
+        td_hat_suggested: if verdict.is_none() {
+            (k * period * 1e6).round() / 1e6
+        } else {
+            f64::NAN
+        },
         verdict,
         td_estimate: td.value,
         td_uncertainty: se,
         td_interval: interval,
         level: opts.level,
-        td_hat_suggested: (k * period * 1e6).round() / 1e6,
         period,
         latency,
         search: [tau_min, tau_max],
         samples: fit.samples,
         masked: mask.iter().filter(|m| !**m).count(),
         r_squared: fit.r_squared,
+        gyro_noise: noise,
+        resolution,
+        model_ratio: ratio,
         curve: fit.profile.clone(),
         fit,
     })
@@ -629,6 +746,30 @@ mod tests {
             let e = estimate_deadtime(&PlantParams::default(), &t, &u, &v, &m, 0.0, &opts)
                 .expect_err("refused");
             assert!(e.contains("too few") || e.contains("fits"), "{e}");
+        }
+    }
+
+    /// A free plant parameter far from the log's truth is held positive: the fit ends
+    /// with an answer (identified or a verdict saying why not), never an error from a
+    /// plant with `k_s = 0`.
+    #[test]
+    fn a_free_parameter_is_never_driven_to_zero() {
+        let (t, u, v) = synthetic(0.2, 1e-4);
+        let m = vec![true; t.len()];
+        for factor in [1e-2, 1e2] {
+            let base = PlantParams {
+                k_s: PlantParams::default().k_s * factor,
+                ..PlantParams::default()
+            };
+            let opts = DeadtimeOptions {
+                tau_max: 0.8,
+                free: vec![FitParam::Td, FitParam::Bias, FitParam::Ks],
+                ..DeadtimeOptions::default()
+            };
+            let e = estimate_deadtime(&base, &t, &u, &v, &m, 0.0, &opts).expect("an answer");
+            let ks = e.fit.get(FitParam::Ks).expect("k_s");
+            assert!(ks.value > 0.0, "{ks:?}");
+            assert!(e.identifiable || e.verdict.is_some());
         }
     }
 

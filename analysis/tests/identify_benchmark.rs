@@ -124,6 +124,8 @@ struct Outcome {
     se: f64,
     interval: [f64; 2],
     verdict: Option<String>,
+    model_ratio: f64,
+    rms: f64,
 }
 
 fn run_case(dir: &Path, c: &Case) -> Outcome {
@@ -138,6 +140,8 @@ fn run_case(dir: &Path, c: &Case) -> Outcome {
         se: id.td_uncertainty,
         interval: id.td_interval,
         verdict: id.verdict,
+        model_ratio: id.fit.model_ratio,
+        rms: id.fit.fit.rms_after,
     }
 }
 
@@ -221,6 +225,22 @@ fn deadtime_interval_covers_the_truth_at_its_level() {
     // One-sided binomial margin at 1 %: z_0.99 sqrt(p (1 - p) / m).
     let nominal = 0.95;
     let margin = 2.326 * (nominal * (1.0 - nominal) / m.max(1) as f64).sqrt();
+    let ratio_max = outcomes.iter().map(|o| o.model_ratio).fold(0.0, f64::max);
+    let mut by_ratio: Vec<&Outcome> = outcomes.iter().collect();
+    by_ratio.sort_by(|a, b| b.model_ratio.total_cmp(&a.model_ratio));
+    for o in by_ratio.iter().take(8) {
+        println!(
+            "ratio {:.2} (residual RMS {:.2e} rad/s): {:?}",
+            o.model_ratio, o.rms, o.case
+        );
+    }
+    println!(
+        "model adequacy: residual / noise at most {ratio_max:.2} (threshold {})",
+        analysis::identify::MODEL_RATIO_MAX
+    );
+    // Every benchmark log is simulated with the plant it is fitted with: none may be
+    // called a model mismatch.
+    assert!(ratio_max <= analysis::identify::MODEL_RATIO_MAX);
     println!(
         "benchmark: {n} logs in {elapsed:.1} s ({threads} threads); {m} identified, {} not \
          identifiable; 95 % coverage {covered}/{m} = {coverage:.3} (pass >= {:.3}); 1σ \

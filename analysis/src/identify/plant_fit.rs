@@ -185,6 +185,9 @@ pub struct ParamEstimate {
     pub std_error: f64,
     /// Standard error assuming white residuals, `sigma sqrt((J'J)^-1)`, for comparison.
     pub std_error_white: f64,
+    /// A plant parameter the optimiser stopped at its bound (a factor 1000 from its start):
+    /// the model cannot explain the log with a plausible value.
+    pub at_bound: bool,
 }
 
 /// The result of a fit.
@@ -523,13 +526,17 @@ impl<'a> PlantFit<'a> {
                 _ => 1e-3 * s.abs().max(1e-9),
             })
             .collect();
-        let bounds = |p: FitParam, s: f64, x: f64| -> f64 {
-            match p {
-                FitParam::Td => x.clamp(lo, hi),
-                FitParam::Bias => x,
-                _ => x.clamp(1e-3 * s.abs(), 1e3 * s.abs()),
+        // Physical parameters stay positive: within a factor 1000 of their start (a start
+        // that is not positive is refused, so no step can reach 0 and fail the plant).
+        for (p, s) in free.iter().zip(&start) {
+            if !matches!(p, FitParam::Td | FitParam::Bias) && !(s.is_finite() && *s > 0.0) {
+                return Err(format!(
+                    "parameter `{}` starts at {s}: a free plant parameter must be positive",
+                    p.name()
+                ));
             }
-        };
+        }
+        let bounds = |p: FitParam, s: f64, x: f64| -> f64 { clamp_param(p, s, x, lo, hi) };
         let mut cur = {
             self.model(&theta, &mut buf)?;
             self.residuals(&buf)
@@ -634,6 +641,9 @@ impl<'a> PlantFit<'a> {
                 // of the long-run variance is itself noisy and errs low.
                 std_error: cov[i][i].max(sigma2 * ainv[i][i]).max(0.0).sqrt(),
                 std_error_white: (sigma2 * ainv[i][i]).max(0.0).sqrt(),
+                at_bound: !matches!(free[i], FitParam::Td | FitParam::Bias)
+                    && (theta[i] <= 1e-3 * start[i].abs() * (1.0 + 1e-9)
+                        || theta[i] >= 1e3 * start[i].abs() * (1.0 - 1e-9)),
             });
         }
         let correlation = (0..p)
@@ -688,8 +698,14 @@ impl<'a> PlantFit<'a> {
             let mut tm = theta.to_vec();
             tp[i] += h;
             tm[i] -= h;
-            // A delay at the lower bound (0) differences one-sided.
-            let one_sided = self.opts.free[i] == FitParam::Td && tm[i] < lo.max(0.0);
+            // A delay at the lower bound (0), or a plant parameter at its positive bound,
+            // differences one-sided: the model is never run outside the bounds.
+            let fp = self.opts.free[i];
+            let one_sided = match fp {
+                FitParam::Td => tm[i] < lo.max(0.0),
+                FitParam::Bias => false,
+                _ => tm[i] < 1e-3 * fp.get(&self.base).abs(),
+            };
             if one_sided {
                 tm[i] = theta[i];
             }
@@ -704,6 +720,16 @@ impl<'a> PlantFit<'a> {
             );
         }
         Ok(cols)
+    }
+}
+
+/// Parameter `p` (start value `s`) held in its bounds: the delay in `[lo, hi]`, the bias
+/// free, a plant parameter within a factor 1000 of its (positive) start.
+fn clamp_param(p: FitParam, s: f64, x: f64, lo: f64, hi: f64) -> f64 {
+    match p {
+        FitParam::Td => x.clamp(lo, hi),
+        FitParam::Bias => x,
+        _ => x.clamp(1e-3 * s.abs(), 1e3 * s.abs()),
     }
 }
 
