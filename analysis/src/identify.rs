@@ -71,7 +71,7 @@ pub const RECORDING_FLOOR: f64 = 5e-5;
 
 /// Checks a confidence level: the one check of `--level` and the library.
 pub fn check_level(level: f64) -> std::result::Result<(), String> {
-    if level.is_finite() && level >= LEVEL_RANGE[0] && level <= LEVEL_RANGE[1] {
+    if (LEVEL_RANGE[0]..=LEVEL_RANGE[1]).contains(&level) {
         Ok(())
     } else {
         Err(format!(
@@ -439,7 +439,8 @@ pub fn estimate_deadtime(
     // it is not 0): the best delay may lie outside.
     let edge = 2.0 * opts.step;
     let at_edge = td.value >= tau_max - edge || (tau_min > 0.0 && td.value <= tau_min + edge);
-    let verdict = if !(ratio <= MODEL_RATIO_MAX) {
+    // The floors keep the ratio finite; a NaN (non-finite residual) counts as a mismatch.
+    let verdict = if ratio.is_nan() || ratio > MODEL_RATIO_MAX {
         Some(format!(
             "not identifiable from this log: the plant model does not fit it (residual RMS \
              {:.2e} rad/s is {ratio:.1}x the gyro noise {noise:.2e} rad/s, above {MODEL_RATIO_MAX}x); \

@@ -529,7 +529,7 @@ impl<'a> PlantFit<'a> {
         // Physical parameters stay positive: within a factor 1000 of their start (a start
         // that is not positive is refused, so no step can reach 0 and fail the plant).
         for (p, s) in free.iter().zip(&start) {
-            if !matches!(p, FitParam::Td | FitParam::Bias) && !(s.is_finite() && *s > 0.0) {
+            if !matches!(p, FitParam::Td | FitParam::Bias) && (!s.is_finite() || *s <= 0.0) {
                 return Err(format!(
                     "parameter `{}` starts at {s}: a free plant parameter must be positive",
                     p.name()
