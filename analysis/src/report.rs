@@ -273,7 +273,7 @@ style-src 'unsafe-inline'; script-src 'unsafe-inline'\">\
             )
         })
         .collect();
-    html.push_str("<h2>Deadtime and predictor</h2><div class=wide><table><tr><th class=l>run</th><th>T_d estimate [s]</th><th>± [s]</th><th>suggested Td_hat [s]</th><th>configured Td_hat [s]</th><th>plant T_d [s]</th><th>R²</th><th>horizon n</th><th>pred_rmse [rad]</th><th>median [rad]</th><th>5% [rad]</th><th>95% [rad]</th><th>max |e| [rad]</th></tr>");
+    html.push_str("<h2>Deadtime and predictor</h2><div class=wide><table><tr><th class=l>run</th><th>T_d estimate [s]</th><th>± [s]</th><th>suggested Td_hat [s]</th><th>configured Td_hat [s]</th><th>plant T_d [s]</th><th>R²</th><th>horizon n</th><th>pred_rmse [rad]</th><th>median [rad]</th><th>5% [rad]</th><th>95% [rad]</th><th>max |e| [rad]</th><th class=l>identifiable</th></tr>");
     for (id, res) in &idents {
         match res {
             Ok(i) => {
@@ -286,11 +286,12 @@ style-src 'unsafe-inline'; script-src 'unsafe-inline'\">\
                 };
                 let _ = write!(
                     html,
-                    "<tr><td class=l>{}</td><td>{:.4}</td><td>{:.4}</td><td>{:.2}</td><td>{}</td><td>{}</td><td>{:.4}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+                    "<tr><td class=l>{}</td><td>{:.4}</td><td>{:.4}</td><td>{}</td><td>{}</td><td>{}</td><td>{:.4}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td class=l>{}</td></tr>",
                     esc(id),
                     i.td_estimate,
                     i.td_uncertainty,
-                    i.td_hat_suggested,
+                    // No suggestion from a log the deadtime cannot be told from.
+                    num(Some(i.td_hat_suggested).filter(|x| x.is_finite())),
                     num(i.td_hat_configured),
                     num(i.plant_td),
                     i.fit.r_squared,
@@ -300,12 +301,20 @@ style-src 'unsafe-inline'; script-src 'unsafe-inline'\">\
                     num(q(0.05)),
                     num(q(0.95)),
                     num(i.predictor.max_abs),
+                    if i.identifiable {
+                        "yes".to_string()
+                    } else {
+                        esc(&format!(
+                            "no: {}",
+                            i.verdict.as_deref().unwrap_or("not identifiable from this log")
+                        ))
+                    },
                 );
             }
             Err(e) => {
                 let _ = write!(
                     html,
-                    "<tr><td class=l>{}</td><td class=l colspan=12>{}</td></tr>",
+                    "<tr><td class=l>{}</td><td class=l colspan=13>{}</td></tr>",
                     esc(id),
                     esc(e)
                 );

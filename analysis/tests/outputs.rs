@@ -211,3 +211,35 @@ fn report_of_twelve_runs_keeps_every_run_in_every_figure() {
         );
     }
 }
+
+/// A run whose deadtime cannot be told from its log (a 0.05° step under 2e-3 rad/s of
+/// gyro noise) says so in the report, with no suggested `Td_hat` (not "NaN").
+#[test]
+fn report_says_not_identifiable_and_suggests_nothing() {
+    use plant::{Scenario, SetpointStep};
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut s = Scenario {
+        name: "small".into(),
+        duration: 6.0,
+        seed: 11,
+        setpoints: vec![SetpointStep {
+            t: 0.0,
+            p_d: 0.05f64.to_radians(),
+        }],
+        ..Scenario::default()
+    };
+    s.plant.realism.gyro_noise_std = 2e-3;
+    let ctl = s.build_controller().expect("controller");
+    let id = controller::Controller::identity(&ctl).clone();
+    let trace = plant::simulate(&s).expect("simulates");
+    let path = dir.path().join("small.mcap");
+    runlog::write_trace(&path, &s, &id, &trace, schema::RunKind::Sim).expect("writes");
+    let (runs, errors) = open_all(&[path]);
+    assert!(errors.is_empty(), "{errors:?}");
+    let r = report(&runs, &dir.path().join("report")).expect("reports");
+    let html = std::fs::read_to_string(&r.index).expect("html");
+    let section = &html[html.find("Deadtime and predictor").expect("section")..];
+    let section = &section[..section.find("</table>").expect("end")];
+    assert!(section.contains("no: not identifiable"), "{section}");
+    assert!(!section.contains("NaN"), "{section}");
+}
