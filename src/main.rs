@@ -35,6 +35,10 @@ enum Cmd {
     ImportCandump(recorder::cli::ImportCandumpArgs),
     /// Export the CAN frames of a log as a `candump -L` file.
     ExportCandump(recorder::cli::ExportCandumpArgs),
+    /// The DBC codec on files: decode a candump file, encode messages (scripts, and the
+    /// differential tests against cantools).
+    #[command(subcommand)]
+    Dbc(recorder::cli::DbcCmd),
     /// Replay logs through controller versions: open-loop check, closed-loop
     /// counterfactuals on the built-in plant, sweeps, and the golden-log CI gate.
     #[command(subcommand)]
@@ -61,6 +65,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Cmd::Recover(a) => recorder::cli::run_recover(a),
         Cmd::ImportCandump(a) => recorder::cli::run_import_candump(a),
         Cmd::ExportCandump(a) => recorder::cli::run_export_candump(a),
+        Cmd::Dbc(c) => recorder::cli::run_dbc(c),
         Cmd::Replay(c) => replay::cli::run(c),
         Cmd::Export(a) => analysis::cli::run_export(a),
         Cmd::View(a) => analysis::cli::run_view(a),

@@ -23,14 +23,15 @@ pub enum AnalysisError {
         why: String,
     },
     /// The DBC attached to a log does not parse.
-    #[error("{file}: the attached DBC `{attachment}` cannot be used: {why}")]
+    #[error("{file}: the attached DBC `{attachment}` cannot be used")]
     Dbc {
         /// The log.
         file: String,
         /// The attachment's name.
         attachment: String,
-        /// The parser's message.
-        why: String,
+        /// Why, from the DBC codec.
+        #[source]
+        why: can::DbcError,
     },
     /// An I/O call on an output (or input) path failed.
     #[error("{}: {what}: {source}", path.display())]

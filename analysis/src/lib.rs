@@ -14,14 +14,13 @@
 //!   `Td_hat` it suggests, and the predictor's realised error over its horizon.
 //!
 //! Data enters through [`load`] (strict log reading, one error naming the file), is turned
-//! into columns by [`tables`] (with [`dbc`] for CAN signals), and leaves through the four
+//! into columns by [`tables`] (CAN signals through the `can` crate's DBC codec), and leaves through the four
 //! modules above. [`cli`] holds the clap arguments and the `run_*` entry points that the
 //! `excavlog` binary dispatches to.
 
 #![warn(missing_docs)]
 
 pub mod cli;
-pub mod dbc;
 pub mod error;
 pub mod export;
 pub mod identify;

@@ -19,7 +19,6 @@
 //! | `runs` | run: metadata and SPEC §7 scores of its longest set-point segment | metadata + ticks |
 //! | `scores` | set-point segment: SPEC §7 scores | ticks |
 
-use crate::dbc::{dbc_attachment, DbcDecoder};
 use crate::error::{AnalysisError, Result};
 use crate::load::LoadedRun;
 use arrow::array::{
@@ -28,6 +27,7 @@ use arrow::array::{
 };
 use arrow::datatypes::{DataType, Field, Schema};
 use arrow::record_batch::RecordBatch;
+use can::dbc::{Dbc, LoadMode};
 use schema::pb;
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -630,7 +630,12 @@ const FRAME_COLS: [Col; 16] = [
     col("esi", Boolean, None, "CAN FD error state indicator"),
     col("rtr", Boolean, None, "remote transmission request"),
     col("error", Boolean, None, "error frame"),
-    col("dlc", Int64, Some("bytes"), "payload length"),
+    col(
+        "dlc",
+        Int64,
+        Some("bytes"),
+        "payload length; for a remote frame the length it requests",
+    ),
     col("data", Binary, None, "payload bytes"),
     col(
         "hw_timestamp_ns",
@@ -652,22 +657,49 @@ const FRAME_COLS: [Col; 16] = [
     ),
 ];
 
-/// The DBC attached to `run`'s log, compiled; `Ok(None)` when the log has none.
-pub fn log_dbc(run: &LoadedRun) -> Result<Option<DbcDecoder>> {
+/// The first attachment of `log` whose name ends in `.dbc` (case-insensitive).
+pub fn dbc_attachment(log: &schema::Log) -> Option<&schema::LogAttachment> {
+    log.attachments()
+        .iter()
+        .find(|a| a.name.to_ascii_lowercase().ends_with(".dbc"))
+}
+
+/// The DBC attached to `run`'s log, loaded leniently (UTF-8 or Windows-1252; what the
+/// codec cannot use is dropped, each with a warning on stderr); `Ok(None)` when the log
+/// has none.
+pub fn log_dbc(run: &LoadedRun) -> Result<Option<Dbc>> {
     match dbc_attachment(&run.log) {
         None => Ok(None),
-        Some(a) => DbcDecoder::parse(&a.data)
-            .map(Some)
-            .map_err(|why| AnalysisError::Dbc {
-                file: run.file(),
-                attachment: a.name.clone(),
-                why,
-            }),
+        Some(a) => {
+            let origin = format!("{} (attachment {})", run.file(), a.name);
+            match Dbc::load_bytes(&a.data, &origin, LoadMode::Lenient) {
+                Ok((dbc, warnings)) => {
+                    for w in warnings {
+                        eprintln!("warning: {origin}: {w}");
+                    }
+                    Ok(Some(dbc))
+                }
+                Err(why) => Err(AnalysisError::Dbc {
+                    file: run.file(),
+                    attachment: a.name.clone(),
+                    why,
+                }),
+            }
+        }
+    }
+}
+
+/// A frame's length: its data's, or for a remote frame the length it requests (0 in
+/// schema version 1 logs, which did not keep it).
+fn frame_len(f: &pb::CanFrame) -> usize {
+    match can::record::from_record(f) {
+        Ok(fr) => fr.len(),
+        Err(_) => f.data.len(),
     }
 }
 
 /// The `can_frames` table: every raw frame, received and sent.
-pub fn can_frames(log: &schema::Log, dbc: Option<&DbcDecoder>) -> Result<RecordBatch> {
+pub fn can_frames(log: &schema::Log, dbc: Option<&Dbc>) -> Result<RecordBatch> {
     let frames = all_frames(log);
     let clock = RunClock::of(log);
     let mut data = BinaryBuilder::with_capacity(frames.len(), frames.len() * 8);
@@ -695,7 +727,7 @@ pub fn can_frames(log: &schema::Log, dbc: Option<&DbcDecoder>) -> Result<RecordB
             b(|f| f.esi),
             b(|f| f.rtr),
             b(|f| f.error),
-            i64s(frames.iter().map(|(_, _, f)| f.data.len() as i64).collect()),
+            i64s(frames.iter().map(|(_, _, f)| frame_len(f) as i64).collect()),
             Arc::new(data.finish()),
             i64s(
                 frames
@@ -713,8 +745,8 @@ pub fn can_frames(log: &schema::Log, dbc: Option<&DbcDecoder>) -> Result<RecordB
                 frames
                     .iter()
                     .map(|(_, _, f)| {
-                        dbc.and_then(|d| d.message(f.id, f.extended))
-                            .map(|m| m.name.clone())
+                        dbc.and_then(|d| d.message_by_id(f.id, f.extended))
+                            .map(|m| m.name().to_string())
                     })
                     .collect(),
             ),
@@ -763,7 +795,7 @@ const SIGNAL_COLS: [Col; 11] = [
 
 /// The `can_signals` table (long format): one row per signal of each frame the DBC
 /// describes. Empty without a DBC.
-pub fn can_signals(log: &schema::Log, dbc: Option<&DbcDecoder>) -> Result<RecordBatch> {
+pub fn can_signals(log: &schema::Log, dbc: Option<&Dbc>) -> Result<RecordBatch> {
     let clock = RunClock::of(log);
     let mut lt = Vec::new();
     let mut t = Vec::new();
@@ -781,22 +813,23 @@ pub fn can_signals(log: &schema::Log, dbc: Option<&DbcDecoder>) -> Result<Record
             if f.error || f.rtr {
                 continue;
             }
-            let Some(m) = d.message(f.id, f.extended) else {
+            let Some(m) = d.message_by_id(f.id, f.extended) else {
                 continue;
             };
-            d.decode(m, &f.data, |x| {
+            // Signals that do not lie wholly in the payload are skipped, never guessed.
+            for x in m.decode_truncated(&f.data).values() {
                 lt.push(ns(log_time));
                 t.push(clock.t(log_time));
                 dir.push(direction);
                 bus.push(f.bus.as_str());
                 id.push(f.id);
-                msg.push(m.name.as_str());
-                sig.push(x.signal.name.as_str());
+                msg.push(m.name());
+                sig.push(x.signal.name());
                 value.push(x.value);
-                raw.push(x.raw);
-                unit.push(x.signal.unit.as_str());
-                label.push(x.signal.describe(x.raw).map(str::to_string));
-            });
+                raw.push(x.raw());
+                unit.push(x.signal.unit());
+                label.push(x.label().map(str::to_string));
+            }
         }
     }
     batch(

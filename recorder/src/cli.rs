@@ -2,8 +2,9 @@
 //! `excavlog import-candump` and `excavlog export-candump`.
 
 use crate::bus::{guard, Bus, BusUrl};
+use crate::candump::Direction;
 use crate::daemon::{self, RealLink, RecordOptions, RecordSummary};
-use crate::frame::Frame;
+use crate::dbc::{Dbc, LoadMode};
 use crate::hub::{Hub, HubConfig};
 use crate::logging::Counters;
 use crate::machine::{self, Injection, SimMachine};
@@ -147,9 +148,14 @@ pub struct ExportCandumpArgs {
     input: PathBuf,
     /// The `candump -L` file to write.
     output: PathBuf,
-    /// Interface name written on each line.
+    /// Interface name written for a frame whose record has none (each frame is
+    /// written with its own interface).
     #[arg(long, default_value = "can0")]
     iface: String,
+    /// End each line with its direction, ` R` (received) or ` T` (sent), as
+    /// `candump -L -x` and python-can write it.
+    #[arg(long)]
+    direction: bool,
 }
 
 fn load_trial(config: &Option<PathBuf>) -> Result<LoadedTrial> {
@@ -474,37 +480,31 @@ pub fn run_recover(a: RecoverArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn can_message(f: &Frame, bus: &str) -> pb::CanFrame {
-    pb::CanFrame {
-        bus: bus.to_string(),
-        id: f.id(),
-        extended: f.is_extended(),
-        fd: f.is_fd(),
-        brs: f.brs(),
-        esi: f.esi(),
-        rtr: f.is_remote(),
-        error: f.is_error(),
-        data: f.data().to_vec(),
-        hw_timestamp_ns: 0,
-        kernel_timestamp_ns: f.timestamp_ns().unwrap_or(0),
-    }
-}
-
-/// `excavlog import-candump`.
+/// `excavlog import-candump`: frames with a ` T` suffix go to `/can/tx`, the others
+/// to `/can/rx`, each with its own interface. The DBC (any encoding cantools reads) is
+/// checked to load and attached as it is.
 pub fn run_import_candump(a: ImportCandumpArgs) -> Result<ExitCode> {
     let text = std::fs::read_to_string(&a.input)
         .with_context(|| format!("reading {}", a.input.display()))?;
     let records =
         crate::candump::parse_log(&text).with_context(|| format!("in {}", a.input.display()))?;
-    let (dbc_name, dbc_text) = match &a.dbc {
-        Some(p) => (
-            p.file_name()
-                .map_or("machine.dbc".into(), |n| n.to_string_lossy().into_owned()),
-            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
-        ),
+    let (dbc_name, dbc_bytes) = match &a.dbc {
+        Some(p) => {
+            let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
+            let (_, warnings) =
+                Dbc::load_bytes(&bytes, &p.display().to_string(), LoadMode::Lenient)?;
+            for w in warnings {
+                eprintln!("warning: {}: {w}", p.display());
+            }
+            (
+                p.file_name()
+                    .map_or("machine.dbc".into(), |n| n.to_string_lossy().into_owned()),
+                bytes,
+            )
+        }
         None => (
             "excavator.dbc".to_string(),
-            crate::EXCAVATOR_DBC.to_string(),
+            crate::EXCAVATOR_DBC.as_bytes().to_vec(),
         ),
     };
     let mut meta = RunMetadata::with_kind(RunKind::Record);
@@ -514,9 +514,13 @@ pub fn run_import_candump(a: ImportCandumpArgs) -> Result<ExitCode> {
         .with_context(|| format!("creating {}", a.output.display()))?;
     for r in &records {
         let ns = r.frame.timestamp_ns().unwrap_or(0);
-        w.write_can_rx(ns, &can_message(&r.frame, &r.iface))?;
+        let rec = can::record::to_record(&r.frame, "can0");
+        match r.direction {
+            Some(Direction::Tx) => w.write_can_tx(ns, &rec)?,
+            Some(Direction::Rx) | None => w.write_can_rx(ns, &rec)?,
+        }
     }
-    w.attach(&dbc_name, "text/x-dbc", dbc_text.as_bytes())?;
+    w.attach(&dbc_name, "text/x-dbc", &dbc_bytes)?;
     let path = w.finish()?;
     println!("imported {} frames into {}", records.len(), path.display());
     Ok(ExitCode::SUCCESS)
@@ -526,11 +530,11 @@ pub fn run_import_candump(a: ImportCandumpArgs) -> Result<ExitCode> {
 /// order) as a `candump -L` file.
 pub fn run_export_candump(a: ExportCandumpArgs) -> Result<ExitCode> {
     let log = schema::Log::open(&a.input)?;
-    let mut frames: Vec<(u64, &pb::CanFrame)> = log
+    let mut frames: Vec<(u64, Direction, &pb::CanFrame)> = log
         .can_rx()
         .iter()
-        .chain(log.can_tx())
-        .map(|(t, f)| (*t, f))
+        .map(|(t, f)| (*t, Direction::Rx, f))
+        .chain(log.can_tx().iter().map(|(t, f)| (*t, Direction::Tx, f)))
         .collect();
     if frames.is_empty() {
         bail!(
@@ -538,19 +542,10 @@ pub fn run_export_candump(a: ExportCandumpArgs) -> Result<ExitCode> {
             a.input.display()
         );
     }
-    frames.sort_by_key(|(t, _)| *t);
+    frames.sort_by_key(|(t, _, _)| *t);
     let mut out = String::with_capacity(frames.len() * 40);
-    for (i, (t, m)) in frames.iter().enumerate() {
-        let f = if m.error {
-            Frame::new_error(m.id, &m.data)
-        } else if m.rtr {
-            Frame::new_remote(m.id, m.extended, m.data.len())
-        } else if m.fd {
-            Frame::new_fd(m.id, m.extended, &m.data, m.brs, m.esi)
-        } else {
-            Frame::new(m.id, m.extended, &m.data)
-        }
-        .map_err(|e| {
+    for (i, (t, dir, m)) in frames.iter().enumerate() {
+        let f = can::record::from_record(m).map_err(|e| {
             anyhow!(
                 "{}: CAN frame {i} (id 0x{:X}): {e}",
                 a.input.display(),
@@ -560,6 +555,7 @@ pub fn run_export_candump(a: ExportCandumpArgs) -> Result<ExitCode> {
         out.push_str(&crate::candump::format_line(
             &a.iface,
             &f.with_timestamp_ns(Some(*t)),
+            a.direction.then_some(*dir),
         ));
         out.push('\n');
     }
@@ -567,5 +563,149 @@ pub fn run_export_candump(a: ExportCandumpArgs) -> Result<ExitCode> {
     std::fs::write(&tmp, out).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, &a.output).with_context(|| format!("writing {}", a.output.display()))?;
     println!("exported {} frames to {}", frames.len(), a.output.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `excavlog dbc …`: the DBC codec on files, for scripts and the differential tests
+/// against cantools (`tests/python/test_dbc_cantools.py`).
+#[derive(Debug, clap::Subcommand)]
+pub enum DbcCmd {
+    /// Decode the frames of a `candump -L` file: one JSON object per line on stdout,
+    /// `{"line", "id", "extended", "message", "signals": {name: value}, "raw": {name:
+    /// raw}, "labels": {name: label}}` (non-finite values as the strings "nan", "inf",
+    /// "-inf"; `message` null and no signals for an identifier the DBC lacks, `error`
+    /// for a frame it cannot decode).
+    Decode(DbcDecodeArgs),
+    /// Encode messages given as JSON lines `{"message": NAME, "signals": {name: value}}`
+    /// into a `candump -L` file on stdout (one line each, at time 0 on `can0`).
+    Encode(DbcEncodeArgs),
+}
+
+/// Arguments of `excavlog dbc decode`.
+#[derive(Debug, Args)]
+pub struct DbcDecodeArgs {
+    /// The DBC file (UTF-8 or Windows-1252).
+    #[arg(long)]
+    dbc: PathBuf,
+    /// A `candump -L` file.
+    frames: PathBuf,
+    /// Load the DBC leniently (drop what cannot be used, with warnings on stderr)
+    /// instead of strictly.
+    #[arg(long)]
+    lenient: bool,
+}
+
+/// Arguments of `excavlog dbc encode`.
+#[derive(Debug, Args)]
+pub struct DbcEncodeArgs {
+    /// The DBC file (UTF-8 or Windows-1252).
+    #[arg(long)]
+    dbc: PathBuf,
+    /// JSON lines, one message each.
+    input: PathBuf,
+}
+
+fn load_dbc_arg(path: &Path, lenient: bool) -> Result<Dbc> {
+    let mode = if lenient {
+        LoadMode::Lenient
+    } else {
+        LoadMode::Strict
+    };
+    let (dbc, warnings) = Dbc::load_file(path, mode)?;
+    for w in warnings {
+        eprintln!("warning: {}: {w}", path.display());
+    }
+    Ok(dbc)
+}
+
+fn json_f64(v: f64) -> serde_json::Value {
+    if v.is_nan() {
+        "nan".into()
+    } else if v.is_infinite() {
+        if v > 0.0 { "inf" } else { "-inf" }.into()
+    } else {
+        v.into()
+    }
+}
+
+/// Runs `excavlog dbc …`.
+pub fn run_dbc(cmd: DbcCmd) -> Result<ExitCode> {
+    use serde_json::{json, Map, Value};
+    let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+    match cmd {
+        DbcCmd::Decode(a) => {
+            let dbc = load_dbc_arg(&a.dbc, a.lenient)?;
+            let text = std::fs::read_to_string(&a.frames)
+                .with_context(|| format!("reading {}", a.frames.display()))?;
+            for (i, line) in text.lines().enumerate() {
+                if line.trim().is_empty() {
+                    continue;
+                }
+                let rec = crate::candump::parse_line(line).map_err(|reason| {
+                    anyhow!("{}: line {}: {reason}", a.frames.display(), i + 1)
+                })?;
+                let f = rec.frame;
+                let mut o = Map::new();
+                o.insert("line".into(), json!(i + 1));
+                o.insert("id".into(), json!(f.id()));
+                o.insert("extended".into(), json!(f.is_extended()));
+                match dbc.decode_frame(&f) {
+                    Ok(Some(d)) => {
+                        let (mut sig, mut raw, mut labels) = (Map::new(), Map::new(), Map::new());
+                        for v in d.values() {
+                            sig.insert(v.signal.name().into(), json_f64(v.value));
+                            raw.insert(
+                                v.signal.name().into(),
+                                json!(v.signal.raw_value(f.data()).to_string()),
+                            );
+                            if let Some(l) = v.label() {
+                                labels.insert(v.signal.name().into(), json!(l));
+                            }
+                        }
+                        o.insert("message".into(), json!(d.message().name()));
+                        o.insert("signals".into(), Value::Object(sig));
+                        o.insert("raw".into(), Value::Object(raw));
+                        o.insert("labels".into(), Value::Object(labels));
+                    }
+                    Ok(None) => {
+                        o.insert("message".into(), Value::Null);
+                    }
+                    Err(e) => {
+                        o.insert("error".into(), json!(e.to_string()));
+                    }
+                }
+                writeln!(out, "{}", Value::Object(o))?;
+            }
+        }
+        DbcCmd::Encode(a) => {
+            let dbc = load_dbc_arg(&a.dbc, false)?;
+            let text = std::fs::read_to_string(&a.input)
+                .with_context(|| format!("reading {}", a.input.display()))?;
+            for (i, line) in text.lines().enumerate() {
+                if line.trim().is_empty() {
+                    continue;
+                }
+                let at = || format!("{}: line {}", a.input.display(), i + 1);
+                let v: Value = serde_json::from_str(line).with_context(at)?;
+                let name = v["message"]
+                    .as_str()
+                    .ok_or_else(|| anyhow!("{}: no \"message\"", at()))?;
+                let mut values = Vec::new();
+                if let Some(m) = v["signals"].as_object() {
+                    for (k, x) in m {
+                        let x = x
+                            .as_f64()
+                            .ok_or_else(|| anyhow!("{}: signal {k} is not a number", at()))?;
+                        values.push((k.as_str(), x));
+                    }
+                }
+                let f = dbc
+                    .encode(name, &values)
+                    .with_context(|| format!("{}: encoding {name}", at()))?;
+                writeln!(out, "{}", crate::candump::format_line("can0", &f, None))?;
+            }
+        }
+    }
+    out.flush()?;
     Ok(ExitCode::SUCCESS)
 }

@@ -1,18 +1,17 @@
 //! The recorder daemon's CAN layer: everything between the excavator's bus
 //! and the control loop.
 //!
-//! - [`frame`]: the [`Frame`] value (classic/FD/remote/error, inline payload).
+//! - [`frame`], [`dbc`], [`integrity`], [`candump`]: re-exported from the `can`
+//!   crate (the one frame type, DBC codec, CRC/counters and candump format of
+//!   the workspace).
 //! - [`bus`]: the [`Bus`] trait, [`BusError`], `scheme://` addresses
 //!   ([`BusUrl`]) and the send allow-list [`AllowedIds`].
 //! - Backends: [`socketcan_bus`] (Linux SocketCAN), [`socketcand`] (TCP
 //!   client *and* a server that behaves as a bus), [`hub`] (in-process bus
 //!   for the simulated machine).
-//! - [`dbc`]: generic signal codec driven by a parsed DBC file; the trial
-//!   machine's file is `dbc/excavator.dbc` ([`EXCAVATOR_DBC`]).
+//! - The trial machine's DBC is `dbc/excavator.dbc` ([`EXCAVATOR_DBC`]).
 //! - [`roles`]: which DBC signals are the gyro, spool command, operator and
 //!   heartbeat, configurable from TOML, resolved into allocation-free codecs.
-//! - [`integrity`]: CRC-8 (SAE J1850, AUTOSAR) and rolling counters.
-//! - [`candump`]: `candump -L` log lines.
 //! - [`machine`]: the simulated machine (the reference plant behind CAN frames).
 //! - [`trial`]: the trial configuration; the safety state machine is the `safety` crate
 //!   (SPEC §8.1), run by
@@ -20,13 +19,9 @@
 //!   [`rt`]: clocks, absolute-deadline sleep, SCHED_FIFO, mlockall.
 
 pub mod bus;
-pub mod candump;
 pub mod cli;
 pub mod daemon;
-pub mod dbc;
-pub mod frame;
 pub mod hub;
-pub mod integrity;
 pub mod logging;
 pub mod machine;
 pub mod roles;
@@ -36,6 +31,8 @@ pub mod socketcan_bus;
 pub mod socketcand;
 mod sys;
 pub mod trial;
+
+pub use can::{candump, dbc, frame, integrity};
 
 pub use bus::{AllowedIds, Bus, BusError, BusUrl};
 pub use dbc::{CodecError, Dbc, DbcError, MessageDef, SignalDef};

@@ -694,19 +694,9 @@ fn write_record(w: &mut Sink, s: &Stamped) -> Result<(), schema::SchemaError> {
             },
         ),
         Record::Frame { dir, frame } => {
-            let msg = pb::CanFrame {
-                bus: "can0".into(),
-                id: frame.id(),
-                extended: frame.is_extended(),
-                fd: frame.is_fd(),
-                brs: frame.brs(),
-                esi: frame.esi(),
-                rtr: frame.is_remote(),
-                error: frame.is_error(),
-                data: frame.data().to_vec(),
-                hw_timestamp_ns: 0,
-                kernel_timestamp_ns: frame.timestamp_ns().unwrap_or(0),
-            };
+            // A frame of a bus that does not name its interface (the in-process
+            // hub) is logged on `can0`, as before.
+            let msg = can::record::to_record(frame, "can0");
             match dir {
                 Dir::Rx => w.write_can_rx(ns, &msg),
                 Dir::Tx => w.write_can_tx(ns, &msg),

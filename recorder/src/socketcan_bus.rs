@@ -30,7 +30,7 @@ use socketcan::{
 };
 
 use crate::bus::{Bus, BusError};
-use crate::frame::{Frame, FrameError};
+use crate::frame::{Frame, FrameError, Iface};
 
 /// Which receive timestamp frames get.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -66,6 +66,8 @@ impl Default for SocketCanConfig {
 /// A SocketCAN raw socket as a [`Bus`].
 pub struct SocketCanBus {
     sock: CanFdSocket,
+    /// The interface, as frames carry it.
+    name: Iface,
     iface: String,
     config: SocketCanConfig,
 }
@@ -123,6 +125,8 @@ impl SocketCanBus {
             .map_err(|e| cfg_err("making the socket non-blocking", e))?;
         Ok(SocketCanBus {
             sock,
+            // Linux interface names fit a frame's (IFNAMSIZ).
+            name: Iface::new(iface).unwrap_or_default(),
             iface: iface.to_string(),
             config,
         })
@@ -148,7 +152,9 @@ impl SocketCanBus {
                 (f, hw.or_else(|| t.socket.and_then(system_time_ns)))
             }
         };
-        Ok(from_socketcan(&any)?.with_timestamp_ns(ts))
+        Ok(from_socketcan(&any)?
+            .with_timestamp_ns(ts)
+            .with_iface(self.name))
     }
 }
 

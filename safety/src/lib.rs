@@ -15,11 +15,10 @@
 //! Allocation-free and `Copy` throughout, so the real-time loop can run it. The daemon,
 //! the simulated machine's tests and replay all run this same code.
 
-mod counter;
 mod position;
 mod text;
 
-pub use counter::{CounterCheck, CounterStatus};
+pub use can::counter::{CounterCheck, CounterStatus};
 pub use position::{Gap, Position};
 pub use text::ShortText;
 

@@ -27,8 +27,17 @@
 //! or retyped, a unit or meaning changed, a channel renamed. Adding protobuf fields (with new
 //! numbers), [`pb::FaultFlag`] bits, channels or metadata keys is compatible and keeps the
 //! version, because readers ignore what they do not know. A reader refuses logs of a newer
-//! version than its own, and logs without one. A new version goes with a new protobuf
-//! package (`excavlog.v2`) if the messages change.
+//! version than its own, and logs without one, and reads every older one. A new version
+//! goes with a new protobuf package (`excavlog.v2`) if messages change incompatibly.
+//!
+//! History:
+//! - **1**: the first format.
+//! - **2**: a frame record ([`pb::CanFrame`]) keeps what the frame carried: `dlc` (new
+//!   field 12: a remote frame's requested length, a raw DLC 9..15) and `bus` as each frame's
+//!   own interface (version 1 wrote `can0` for every frame). The wire change is additive
+//!   (the package stays `excavlog.v1`), but a version 1 reader would silently read a
+//!   version 2 remote frame as DLC 0: hence the step. Version 1 logs read as before (their
+//!   `dlc` is 0: a remote frame's length unknown, every other frame's the one of its data).
 
 #![warn(missing_docs)]
 
@@ -56,7 +65,7 @@ pub use writer::{partial_path, LogWriter, WriterOptions};
 
 /// Version of the log format this build writes and the newest it reads. See the crate
 /// documentation for when it changes.
-pub const SCHEMA_VERSION: u32 = 1;
+pub const SCHEMA_VERSION: u32 = 2;
 
 /// Version of this software, written as `software_version` unless the caller gives one.
 pub const SOFTWARE_VERSION: &str = env!("CARGO_PKG_VERSION");

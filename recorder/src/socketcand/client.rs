@@ -29,7 +29,7 @@ use std::time::{Duration, Instant};
 
 use super::proto::{self, LineBuf, Message, Segmenter};
 use crate::bus::{Bus, BusError};
-use crate::frame::Frame;
+use crate::frame::{Frame, Iface};
 
 /// Default size of a client's outgoing buffer [bytes]: what the kernel's
 /// socket buffer has not taken yet may wait here. 4 KiB is about 30 ticks of
@@ -124,6 +124,8 @@ pub struct SocketcandClient {
     /// Non-frame segments seen in raw mode (`< ok >`, `< echo >`, unknown words).
     ignored: u64,
     tx: TxQueue,
+    /// The channel, marked on every received frame (empty if longer than a frame keeps).
+    iface: Iface,
 }
 
 impl SocketcandClient {
@@ -185,6 +187,7 @@ impl SocketcandClient {
             read_buf: Box::new([0; 4096]),
             ignored: 0,
             tx: TxQueue::new(config.tx_buffer),
+            iface: Iface::new(channel).unwrap_or_default(),
         };
         let deadline = deadline_after(config.handshake_timeout);
         c.expect(deadline, "the greeting", |m| matches!(m, Message::Hi))?;
@@ -432,7 +435,7 @@ impl Bus for SocketcandClient {
         self.flush_tx()?;
         loop {
             if let Some(f) = self.next_buffered()? {
-                return Ok(Some(f));
+                return Ok(Some(f.with_iface(self.iface)));
             }
             let left = deadline.saturating_duration_since(Instant::now());
             if !self.fill(left)? {

@@ -12,49 +12,28 @@
 //! | `autosar` CRC-8 AUTOSAR (CRC8H2F) | 0x2F | 0xFF | 0xFF | 0xDF |
 //!
 //! Both are the AUTOSAR CRC library's `Crc_CalculateCRC8` / `Crc_CalculateCRC8H2F`
-//! (not reflected). The CAN identifier is not part of the CRC (no E2E data ID).
+//! (not reflected), taken from the `crc` crate's catalogue. The CAN identifier is not
+//! part of the CRC (no E2E data ID). The receiver's rolling-counter check is
+//! [`CounterCheck`] (re-exported by the `safety` crate, which runs it).
 
+use crc::{Crc, CRC_8_AUTOSAR, CRC_8_SAE_J1850};
 use serde::{Deserialize, Serialize};
 
-const fn crc8_table(poly: u8) -> [u8; 256] {
-    let mut table = [0u8; 256];
-    let mut i = 0;
-    while i < 256 {
-        let mut c = i as u8;
-        let mut b = 0;
-        while b < 8 {
-            c = if c & 0x80 != 0 {
-                (c << 1) ^ poly
-            } else {
-                c << 1
-            };
-            b += 1;
-        }
-        table[i] = c;
-        i += 1;
-    }
-    table
-}
+pub use crate::counter::{CounterCheck, CounterStatus};
 
-static J1850_TABLE: [u8; 256] = crc8_table(0x1D);
-static AUTOSAR_TABLE: [u8; 256] = crc8_table(0x2F);
-
-fn crc8_with(table: &[u8; 256], bytes: impl IntoIterator<Item = u8>) -> u8 {
-    let mut crc = 0xFFu8;
-    for b in bytes {
-        crc = table[usize::from(crc ^ b)];
-    }
-    crc ^ 0xFF
-}
+/// The `crc` crate's CRC-8/SAE-J1850 (table-driven).
+static J1850: Crc<u8> = Crc::<u8>::new(&CRC_8_SAE_J1850);
+/// The `crc` crate's CRC-8/AUTOSAR (table-driven).
+static AUTOSAR: Crc<u8> = Crc::<u8>::new(&CRC_8_AUTOSAR);
 
 /// CRC-8 SAE J1850: poly 0x1D, init 0xFF, xorout 0xFF, not reflected.
 pub fn crc8_j1850(bytes: &[u8]) -> u8 {
-    crc8_with(&J1850_TABLE, bytes.iter().copied())
+    J1850.checksum(bytes)
 }
 
 /// CRC-8 AUTOSAR (CRC8H2F): poly 0x2F, init 0xFF, xorout 0xFF, not reflected.
 pub fn crc8_autosar(bytes: &[u8]) -> u8 {
-    crc8_with(&AUTOSAR_TABLE, bytes.iter().copied())
+    AUTOSAR.checksum(bytes)
 }
 
 /// Which CRC-8 a frame uses. Written `"j1850"` or `"autosar"` in TOML.
@@ -69,33 +48,33 @@ pub enum CrcKind {
 }
 
 impl CrcKind {
-    /// The CRC of `bytes`.
-    pub fn compute(self, bytes: &[u8]) -> u8 {
-        self.compute_iter(bytes.iter().copied())
-    }
-
-    /// The CRC of a byte sequence.
-    pub fn compute_iter(self, bytes: impl IntoIterator<Item = u8>) -> u8 {
+    fn algorithm(self) -> &'static Crc<u8> {
         match self {
-            CrcKind::J1850 => crc8_with(&J1850_TABLE, bytes),
-            CrcKind::Autosar => crc8_with(&AUTOSAR_TABLE, bytes),
+            CrcKind::J1850 => &J1850,
+            CrcKind::Autosar => &AUTOSAR,
         }
     }
 
+    /// The CRC of `bytes`.
+    pub fn compute(self, bytes: &[u8]) -> u8 {
+        self.algorithm().checksum(bytes)
+    }
+
     /// The CRC of a payload over all bytes except the one at `crc_byte`
-    /// (the CRC's own position), as the project's frames use it.
+    /// (the CRC's own position), as the project's frames use it. A `crc_byte`
+    /// past the payload leaves every byte in.
     pub fn over_payload(self, payload: &[u8], crc_byte: usize) -> u8 {
-        self.compute_iter(
-            payload
-                .iter()
-                .enumerate()
-                .filter(|(i, _)| *i != crc_byte)
-                .map(|(_, b)| *b),
-        )
+        let mut d = self.algorithm().digest();
+        match (payload.get(..crc_byte), payload.get(crc_byte + 1..)) {
+            (Some(head), Some(tail)) => {
+                d.update(head);
+                d.update(tail);
+            }
+            _ => d.update(payload),
+        }
+        d.finalize()
     }
 }
-
-pub use safety::{CounterCheck, CounterStatus};
 
 /// Sender-side rolling counter of 1..=8 bits.
 #[derive(Debug, Clone, Copy)]

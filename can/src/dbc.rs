@@ -1,26 +1,33 @@
-//! A generic CAN signal codec driven by a DBC file.
+//! The DBC codec: a DBC file parsed by [`can_dbc`], compiled into validated
+//! [`MessageDef`]s and [`SignalDef`]s that encode and decode payloads.
 //!
-//! The DBC text is parsed by the [`can_dbc`] crate; this module turns its
-//! syntax tree into validated, ready-to-use [`MessageDef`]s and [`SignalDef`]s
-//! and encodes/decodes payloads from them. No frame of the machine is coded by
-//! hand: another machine needs only another DBC and a [`crate::roles::Roles`]
-//! table naming its signals (SPEC §8).
+//! This is the one codec of the workspace: the recorder loads its DBC
+//! [strictly](LoadMode::Strict) (anything it cannot use is an error before the
+//! machine moves), analysis [leniently](LoadMode::Lenient) (what it cannot use is
+//! dropped with a [`DbcWarning`] and the rest still decodes). No frame of the
+//! machine is coded by hand: another machine needs only another DBC (SPEC §8).
 //!
-//! Supported signal layouts: Intel (`@1`, little endian: the start bit is the
-//! LSB, bits ascend through the bytes) and Motorola (`@0`, big endian: the
-//! start bit is the MSB in the DBC's sawtooth numbering), unsigned (`+`) and
-//! two's-complement signed (`-`) integers of 1..=64 bits, IEEE float32/64
-//! (`SIG_VALTYPE_` 1/2), `physical = raw * factor + offset`, `[min|max]`
-//! (no range when both are 0, as DBC editors write it), value tables (`VAL_`)
-//! and simple multiplexing (`M` / `mN`: a multiplexed signal is decoded only
-//! when the multiplexor's raw value is `N`; extended multiplexing
-//! `SG_MUL_VAL_` is not interpreted).
+//! Signal kinds, as cantools reads them: Intel (`@1`, little endian: the start
+//! bit is the LSB) and Motorola (`@0`, big endian: the start bit is the MSB in
+//! the DBC's sawtooth numbering) layouts; unsigned (`+`) and two's-complement
+//! signed (`-`) integers of 1..=64 bits; IEEE float32/64 (`SIG_VALTYPE_` 1/2);
+//! `physical = raw * factor + offset`; `[min|max]` (no range when both are 0);
+//! value tables (`VAL_`); simple multiplexing (`M` / `mN`) and extended
+//! multiplexing (`SG_MUL_VAL_` ranges, multiplexors that are themselves
+//! multiplexed, `mNM`): a multiplexed signal is present when its multiplexor is
+//! present and the multiplexor's raw value lies in one of its ranges.
 //!
-//! Decoding never allocates ([`Decoded`] reads signals lazily from the
-//! payload); every layout is checked against the message size when the DBC is
-//! loaded, so decoding a frame of the right length cannot fail.
+//! Text: UTF-8 (a byte-order mark is skipped); anything that is not valid UTF-8
+//! is read as Windows-1252, the encoding cantools uses for DBC files by default
+//! ([`decode_text`]). The parser is third-party code run on outside input: a panic
+//! in it is caught and reported as [`DbcError::ParserPanic`], never a crash.
+//!
+//! Bits are moved a window at a time (the bytes a signal spans, as one integer),
+//! not bit by bit; decoding never allocates ([`Decoded`] reads signals lazily).
 
+use std::borrow::Cow;
 use std::collections::HashMap;
+use std::fmt;
 use std::path::Path;
 
 use can_dbc::{
@@ -32,6 +39,7 @@ use crate::frame::{is_valid_fd_len, Frame, FrameError, CANFD_MAX_LEN, STANDARD_I
 
 /// Errors loading a DBC file.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum DbcError {
     /// The file could not be read.
     #[error("cannot read DBC file {path}: {source}")]
@@ -50,9 +58,17 @@ pub enum DbcError {
         /// The parser's message (with line and column where it gives them).
         message: String,
     },
+    /// The DBC parser panicked on the text (reported, not propagated).
+    #[error("cannot parse DBC {origin}: the DBC parser failed on this text (internal panic)")]
+    ParserPanic {
+        /// The file path, or "text".
+        origin: String,
+    },
     /// The DBC parses but describes something this codec cannot use.
-    #[error("DBC message {message}: {reason}")]
+    #[error("DBC {origin}: message {message}: {reason}")]
     Invalid {
+        /// The file path, or "text".
+        origin: String,
         /// The message (and signal) concerned.
         message: String,
         /// What is wrong.
@@ -60,8 +76,45 @@ pub enum DbcError {
     },
 }
 
+/// Something a [lenient](LoadMode::Lenient) load dropped, and why.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DbcWarning {
+    /// The message (and signal) concerned.
+    pub message: String,
+    /// What is wrong, and what was dropped.
+    pub reason: String,
+}
+
+impl fmt::Display for DbcWarning {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "message {}: {}", self.message, self.reason)
+    }
+}
+
+/// How strictly a DBC is checked when loaded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LoadMode {
+    /// Every message and signal must be usable; the first that is not is an
+    /// error (the recorder).
+    Strict,
+    /// Messages and signals that cannot be used are dropped, each with a
+    /// [`DbcWarning`] (analysis of logs whose DBC came from elsewhere).
+    Lenient,
+}
+
+/// A signal definition that cannot be used (see [`SignalDef::new`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("signal {signal}: {reason}")]
+pub struct LayoutError {
+    /// The signal.
+    pub signal: String,
+    /// What is wrong.
+    pub reason: String,
+}
+
 /// Errors encoding or decoding a payload.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
 pub enum CodecError {
     /// No message with this name in the DBC.
     #[error("no message named {0:?} in the DBC")]
@@ -129,6 +182,29 @@ pub enum CodecError {
     Frame(#[from] FrameError),
 }
 
+/// The text encoding a DBC file was read in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TextEncoding {
+    /// UTF-8 (or plain ASCII), with or without a byte-order mark.
+    Utf8,
+    /// Windows-1252 (a superset of Latin-1's printable range), cantools' default
+    /// for DBC files.
+    Windows1252,
+}
+
+/// DBC bytes as text: UTF-8 when they are valid UTF-8 (a leading byte-order
+/// mark removed), else Windows-1252. Every byte sequence decodes.
+pub fn decode_text(bytes: &[u8]) -> (Cow<'_, str>, TextEncoding) {
+    let bytes = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(bytes);
+    match std::str::from_utf8(bytes) {
+        Ok(s) => (Cow::Borrowed(s), TextEncoding::Utf8),
+        Err(_) => {
+            let (text, _, _) = encoding_rs::WINDOWS_1252.decode(bytes);
+            (text, TextEncoding::Windows1252)
+        }
+    }
+}
+
 /// Bit layout of a signal in the payload.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ByteOrder {
@@ -151,15 +227,28 @@ pub enum ValueKind {
     Float64,
 }
 
-/// Multiplexing role of a signal.
+/// Multiplexing role of a signal, as its DBC indicator says.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Multiplex {
-    /// Always present.
+    /// Always present (no indicator).
     Plain,
-    /// The multiplexor switch (`M`).
+    /// A multiplexor switch present in every frame (`M`).
     Multiplexor,
-    /// Present when the multiplexor's raw value equals this (`mN`).
+    /// Present when its multiplexor's raw value is this (`mN`), or in its
+    /// `SG_MUL_VAL_` ranges when the DBC gives them.
     Multiplexed(u64),
+    /// A multiplexor that is itself multiplexed (`mNM`, extended multiplexing).
+    MultiplexedMultiplexor(u64),
+}
+
+/// When a multiplexed signal is present: its multiplexor (an index into the
+/// message's signals) has a raw value in one of `ranges` (inclusive).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct MuxCondition {
+    /// Index of the multiplexor signal in [`MessageDef::signals`].
+    pub multiplexor: usize,
+    /// Inclusive ranges of the multiplexor's raw value.
+    pub ranges: Vec<(u64, u64)>,
 }
 
 /// One signal of a message, validated against the message size.
@@ -176,8 +265,9 @@ pub struct SignalDef {
     max: f64,
     unit: String,
     mux: Multiplex,
+    condition: Option<MuxCondition>,
     values: Vec<(i64, String)>,
-    /// Linear position of the LSB (little endian) or the MSB (big endian,
+    /// Linear position of the LSB (little endian) or of the MSB (big endian,
     /// counted MSB-first through the payload).
     pos: u16,
 }
@@ -205,26 +295,30 @@ impl SignalDef {
         min: f64,
         max: f64,
         message_size: usize,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, LayoutError> {
+        let err = |reason: String| LayoutError {
+            signal: name.to_string(),
+            reason,
+        };
         if !(1..=64).contains(&size) {
-            return Err(format!("signal {name}: size {size} is not 1..=64 bits"));
+            return Err(err(format!("size {size} is not 1..=64 bits")));
         }
         match kind {
             ValueKind::Float32 if size != 32 => {
-                return Err(format!("signal {name}: float32 signal of {size} bits"))
+                return Err(err(format!("float32 signal of {size} bits")))
             }
             ValueKind::Float64 if size != 64 => {
-                return Err(format!("signal {name}: float64 signal of {size} bits"))
+                return Err(err(format!("float64 signal of {size} bits")))
             }
             _ => {}
         }
         if !factor.is_finite() || factor == 0.0 || !offset.is_finite() {
-            return Err(format!(
-                "signal {name}: factor {factor} / offset {offset} must be finite, factor non-zero"
-            ));
+            return Err(err(format!(
+                "factor {factor} / offset {offset} must be finite, factor non-zero"
+            )));
         }
         if !min.is_finite() || !max.is_finite() || min > max {
-            return Err(format!("signal {name}: bad range [{min}|{max}]"));
+            return Err(err(format!("bad range [{min}|{max}]")));
         }
         let total_bits = message_size * 8;
         let pos = match byte_order {
@@ -232,13 +326,13 @@ impl SignalDef {
             ByteOrder::BigEndian => (start_bit / 8) * 8 + (7 - start_bit % 8),
         };
         if usize::from(pos) + usize::from(size) > total_bits {
-            return Err(format!(
-                "signal {name}: bits {start_bit}|{size}@{} do not fit in {message_size} bytes",
+            return Err(err(format!(
+                "bits {start_bit}|{size}@{} do not fit in {message_size} bytes",
                 match byte_order {
                     ByteOrder::LittleEndian => 1,
                     ByteOrder::BigEndian => 0,
                 }
-            ));
+            )));
         }
         Ok(SignalDef {
             name: name.to_string(),
@@ -252,6 +346,7 @@ impl SignalDef {
             max,
             unit: String::new(),
             mux: Multiplex::Plain,
+            condition: None,
             values: Vec::new(),
             pos,
         })
@@ -305,6 +400,17 @@ impl SignalDef {
     pub fn multiplex(&self) -> Multiplex {
         self.mux
     }
+    /// Whether the signal is a multiplexor (`M` or `mNM`).
+    pub fn is_multiplexor(&self) -> bool {
+        matches!(
+            self.mux,
+            Multiplex::Multiplexor | Multiplex::MultiplexedMultiplexor(_)
+        )
+    }
+    /// When the signal is present, if it is multiplexed.
+    pub fn condition(&self) -> Option<&MuxCondition> {
+        self.condition.as_ref()
+    }
     /// Value table (`VAL_`): raw value and its description.
     pub fn value_table(&self) -> &[(i64, String)] {
         &self.values
@@ -339,19 +445,9 @@ impl SignalDef {
         (usize::from(self.pos) + usize::from(self.size)).div_ceil(8)
     }
 
-    /// Payload position (byte, bit-in-byte) of value bit `i` (0 = LSB).
-    #[inline]
-    fn bit_at(&self, i: u16) -> (usize, u8) {
-        match self.byte_order {
-            ByteOrder::LittleEndian => {
-                let p = usize::from(self.pos + i);
-                (p / 8, (p % 8) as u8)
-            }
-            ByteOrder::BigEndian => {
-                let p = usize::from(self.pos + (self.size - 1 - i));
-                (p / 8, 7 - (p % 8) as u8)
-            }
-        }
+    /// Whether every bit of the signal lies within a payload of `len` bytes.
+    pub fn fits(&self, len: usize) -> bool {
+        self.min_len() <= len
     }
 
     fn mask(&self) -> u64 {
@@ -362,17 +458,37 @@ impl SignalDef {
         }
     }
 
+    /// The bytes the signal spans (first index, count, at most 9) and, for the
+    /// window read as one integer (little endian for Intel, big endian for
+    /// Motorola), the shift of the value's LSB in it.
+    #[inline]
+    fn window(&self) -> (usize, usize, u32) {
+        let pos = usize::from(self.pos);
+        let size = usize::from(self.size);
+        let first = pos / 8;
+        let n = (pos + size).div_ceil(8) - first;
+        let shift = match self.byte_order {
+            ByteOrder::LittleEndian => pos % 8,
+            ByteOrder::BigEndian => 8 * n - pos % 8 - size,
+        };
+        // n <= 9 and shift < 8: both fit.
+        (first, n, shift as u32)
+    }
+
     /// The raw bits of the signal (right-aligned, not sign-extended).
     /// `data` shorter than [`SignalDef::min_len`] reads the missing bits as 0.
     pub fn raw_bits(&self, data: &[u8]) -> u64 {
-        let mut v = 0u64;
-        for i in 0..self.size {
-            let (byte, bit) = self.bit_at(i);
-            if let Some(b) = data.get(byte) {
-                v |= u64::from((b >> bit) & 1) << i;
+        let (first, n, shift) = self.window();
+        let mut w = 0u128;
+        for k in 0..n {
+            let b = u128::from(data.get(first + k).copied().unwrap_or(0));
+            match self.byte_order {
+                ByteOrder::LittleEndian => w |= b << (8 * k),
+                ByteOrder::BigEndian => w = (w << 8) | b,
             }
         }
-        v
+        // The mask keeps the low 64 bits at most.
+        ((w >> shift) as u64) & self.mask()
     }
 
     /// The raw integer value: [`SignalDef::raw_bits`] sign-extended for a
@@ -380,12 +496,27 @@ impl SignalDef {
     pub fn raw_value(&self, data: &[u8]) -> i128 {
         let bits = self.raw_bits(data);
         match self.kind {
-            ValueKind::Signed if self.size < 64 => {
-                let shift = 64 - self.size;
-                i128::from(((bits << shift) as i64) >> shift)
-            }
-            ValueKind::Signed => i128::from(bits as i64),
+            ValueKind::Signed => i128::from(self.sign_extend(bits)),
             _ => i128::from(bits),
+        }
+    }
+
+    /// Raw bits as a 64-bit integer: sign-extended for a signed signal, the
+    /// bits reinterpreted otherwise (an unsigned 64-bit value above `i64::MAX`
+    /// wraps; floats give their bits).
+    pub fn raw_i64(&self, bits: u64) -> i64 {
+        match self.kind {
+            ValueKind::Signed => self.sign_extend(bits),
+            _ => bits as i64,
+        }
+    }
+
+    fn sign_extend(&self, bits: u64) -> i64 {
+        if self.size < 64 {
+            let shift = 64 - u32::from(self.size);
+            ((bits << shift) as i64) >> shift
+        } else {
+            bits as i64
         }
     }
 
@@ -393,14 +524,7 @@ impl SignalDef {
     pub fn physical(&self, bits: u64) -> f64 {
         let raw = match self.kind {
             ValueKind::Unsigned => bits as f64,
-            ValueKind::Signed => {
-                if self.size < 64 {
-                    let shift = 64 - self.size;
-                    (((bits << shift) as i64) >> shift) as f64
-                } else {
-                    bits as i64 as f64
-                }
-            }
+            ValueKind::Signed => self.sign_extend(bits) as f64,
             ValueKind::Float32 => f64::from(f32::from_bits(bits as u32)),
             ValueKind::Float64 => f64::from_bits(bits),
         };
@@ -431,7 +555,8 @@ impl SignalDef {
     }
 
     /// Converts a physical value to the signal's raw bits, checking that it
-    /// is finite, within `[min|max]` and representable in the bits.
+    /// is finite, within `[min|max]` and representable in the bits. Integers
+    /// round half to even, as cantools (Python's `round`) does.
     pub fn to_raw(&self, value: f64) -> Result<u64, CodecError> {
         if !value.is_finite() {
             return Err(CodecError::NonFinite {
@@ -463,21 +588,17 @@ impl SignalDef {
             }
             ValueKind::Float64 => Ok(scaled.to_bits()),
             ValueKind::Unsigned => {
-                let r = scaled.round();
-                let max = if self.size >= 64 {
-                    u64::MAX as f64
-                } else {
-                    ((1u64 << self.size) - 1) as f64
-                };
-                if r < 0.0 || r > max {
+                let r = scaled.round_ties_even();
+                // 2^size as f64 is exact; `r` must be below it.
+                if r < 0.0 || r >= 2f64.powi(i32::from(self.size)) {
                     return Err(overflow());
                 }
                 Ok((r as u64) & self.mask())
             }
             ValueKind::Signed => {
-                let r = scaled.round();
+                let r = scaled.round_ties_even();
                 let half = 2f64.powi(i32::from(self.size) - 1);
-                if r < -half || r > half - 1.0 {
+                if r < -half || r >= half {
                     return Err(overflow());
                 }
                 Ok((r as i64 as u64) & self.mask())
@@ -488,15 +609,18 @@ impl SignalDef {
     /// Writes raw bits (right-aligned; extra high bits ignored) into a payload.
     /// Bits beyond `data.len()` are not written.
     pub fn insert_raw(&self, bits: u64, data: &mut [u8]) {
-        let bits = bits & self.mask();
-        for i in 0..self.size {
-            let (byte, bit) = self.bit_at(i);
-            if let Some(b) = data.get_mut(byte) {
-                if (bits >> i) & 1 != 0 {
-                    *b |= 1 << bit;
-                } else {
-                    *b &= !(1 << bit);
-                }
+        let (first, n, shift) = self.window();
+        let w = u128::from(bits & self.mask()) << shift;
+        let m = u128::from(self.mask()) << shift;
+        for k in 0..n {
+            let at = match self.byte_order {
+                ByteOrder::LittleEndian => 8 * k,
+                ByteOrder::BigEndian => 8 * (n - 1 - k),
+            };
+            if let Some(b) = data.get_mut(first + k) {
+                // Truncation to the byte at `at` is the point.
+                let (wb, mb) = ((w >> at) as u8, (m >> at) as u8);
+                *b = (*b & !mb) | (wb & mb);
             }
         }
     }
@@ -551,6 +675,10 @@ impl MessageDef {
     pub fn signals(&self) -> &[SignalDef] {
         &self.signals
     }
+    /// The top-level multiplexor (`M`), if the message has one.
+    pub fn multiplexor(&self) -> Option<&SignalDef> {
+        self.multiplexor.and_then(|i| self.signals.get(i))
+    }
     /// A signal by name.
     pub fn signal(&self, name: &str) -> Option<&SignalDef> {
         self.signals.iter().find(|s| s.name == name)
@@ -576,6 +704,16 @@ impl MessageDef {
             message: self,
             data,
         })
+    }
+
+    /// A view for decoding a payload that may be shorter than the message:
+    /// signals that do not lie wholly in `data` are absent (cantools'
+    /// `allow_truncated`), never guessed.
+    pub fn decode_truncated<'a>(&'a self, data: &'a [u8]) -> Decoded<'a> {
+        Decoded {
+            message: self,
+            data,
+        }
     }
 
     /// Encodes `values` (signal name, physical value) into `out[..size]`.
@@ -613,14 +751,29 @@ impl MessageDef {
         }
     }
 
+    /// Whether signal `s` is present in `data`: it lies in the payload and,
+    /// if multiplexed, its multiplexor is present with a raw value in range
+    /// (walked up the chain of multiplexors; the chain is acyclic by
+    /// construction, and at most as long as the message has signals).
     fn active(&self, s: &SignalDef, data: &[u8]) -> bool {
-        match s.mux {
-            Multiplex::Plain | Multiplex::Multiplexor => true,
-            Multiplex::Multiplexed(v) => self
-                .multiplexor
-                .and_then(|i| self.signals.get(i))
-                .is_some_and(|m| m.raw_bits(data) == v),
+        let mut cur = s;
+        for _ in 0..=self.signals.len() {
+            if !cur.fits(data.len()) {
+                return false;
+            }
+            let Some(c) = &cur.condition else {
+                return true;
+            };
+            let Some(m) = self.signals.get(c.multiplexor) else {
+                return false;
+            };
+            let v = m.raw_bits(data);
+            if !c.ranges.iter().any(|(lo, hi)| (*lo..=*hi).contains(&v)) {
+                return false;
+            }
+            cur = m;
         }
+        false
     }
 }
 
@@ -632,27 +785,60 @@ pub struct Decoded<'a> {
     data: &'a [u8],
 }
 
+/// One decoded signal: its definition, raw bits and physical value.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SignalValue<'a> {
+    /// The signal.
+    pub signal: &'a SignalDef,
+    /// The raw bits, right-aligned (see [`SignalDef::raw_i64`] for the integer).
+    pub bits: u64,
+    /// The physical value `raw * factor + offset`.
+    pub value: f64,
+}
+
+impl SignalValue<'_> {
+    /// The raw integer (sign-extended; the bits for floats).
+    pub fn raw(&self) -> i64 {
+        self.signal.raw_i64(self.bits)
+    }
+    /// The value table's label for the raw value, if any.
+    pub fn label(&self) -> Option<&str> {
+        self.signal.describe(self.raw())
+    }
+}
+
 impl<'a> Decoded<'a> {
     /// The message definition.
     pub fn message(&self) -> &'a MessageDef {
         self.message
     }
-    /// The physical value of a signal; `None` for an unknown or inactive
-    /// (multiplexed-out) signal.
+    /// The physical value of a signal; `None` for an unknown or absent
+    /// (multiplexed-out, or truncated) signal.
     pub fn get(&self, name: &str) -> Option<f64> {
         let s = self.message.signal(name)?;
         self.message
             .active(s, self.data)
             .then(|| s.decode(self.data))
     }
-    /// All active signals with their physical values, in DBC order.
+    /// All present signals with their physical values, in DBC order.
     pub fn iter(&self) -> impl Iterator<Item = (&'a SignalDef, f64)> + 'a {
+        self.values().map(|v| (v.signal, v.value))
+    }
+    /// All present signals with raw bits and physical values, in DBC order.
+    pub fn values(&self) -> impl Iterator<Item = SignalValue<'a>> + 'a {
         let m = self.message;
         let d = self.data;
         m.signals
             .iter()
             .filter(move |s| m.active(s, d))
-            .map(move |s| (s, s.decode(d)))
+            .map(move |s| {
+                let bits = s.raw_bits(d);
+                SignalValue {
+                    signal: s,
+                    bits,
+                    value: s.physical(bits),
+                }
+            })
     }
 }
 
@@ -662,57 +848,127 @@ pub struct Dbc {
     messages: Vec<MessageDef>,
     by_id: HashMap<(u32, bool), usize>,
     source: String,
+    encoding: TextEncoding,
 }
 
 impl Dbc {
-    /// Reads and parses a DBC file.
+    /// Reads and strictly parses a DBC file (see [`decode_text`] for encodings).
     pub fn from_file(path: impl AsRef<Path>) -> Result<Self, DbcError> {
+        Self::load_file(path, LoadMode::Strict).map(|(d, _)| d)
+    }
+
+    /// Reads and parses a DBC file, with the warnings of a lenient load.
+    pub fn load_file(
+        path: impl AsRef<Path>,
+        mode: LoadMode,
+    ) -> Result<(Self, Vec<DbcWarning>), DbcError> {
         let path = path.as_ref();
         let bytes = std::fs::read(path).map_err(|source| DbcError::Io {
             path: path.display().to_string(),
             source,
         })?;
-        // DBC files are often CP1252; bytes that are not UTF-8 are replaced
-        // (they only occur in comments and units).
-        let text = String::from_utf8_lossy(&bytes);
-        Self::parse_with_origin(&text, &path.display().to_string())
+        Self::load_bytes(&bytes, &path.display().to_string(), mode)
     }
 
-    /// Parses DBC text.
+    /// Parses DBC bytes in any encoding [`decode_text`] reads; `origin` names
+    /// them in errors (a path, an attachment name).
+    pub fn load_bytes(
+        bytes: &[u8],
+        origin: &str,
+        mode: LoadMode,
+    ) -> Result<(Self, Vec<DbcWarning>), DbcError> {
+        let (text, encoding) = decode_text(bytes);
+        let (mut dbc, w) = Self::load_text(&text, origin, mode)?;
+        dbc.encoding = encoding;
+        Ok((dbc, w))
+    }
+
+    /// Strictly parses DBC text.
     pub fn parse(text: &str) -> Result<Self, DbcError> {
-        Self::parse_with_origin(text, "text")
+        Self::load_text(text, "text", LoadMode::Strict).map(|(d, _)| d)
     }
 
-    fn parse_with_origin(text: &str, origin: &str) -> Result<Self, DbcError> {
-        let ast = can_dbc::Dbc::try_from(text).map_err(|e| DbcError::Parse {
+    /// Parses DBC text in the given mode; `origin` names it in errors.
+    pub fn load_text(
+        text: &str,
+        origin: &str,
+        mode: LoadMode,
+    ) -> Result<(Self, Vec<DbcWarning>), DbcError> {
+        // Third-party parser on outside input: a panic is a bad file, not a crash.
+        let parsed = std::panic::catch_unwind(|| can_dbc::Dbc::try_from(text)).map_err(|_| {
+            DbcError::ParserPanic {
+                origin: origin.to_string(),
+            }
+        })?;
+        let ast = parsed.map_err(|e| DbcError::Parse {
             origin: origin.to_string(),
             message: e.to_string(),
         })?;
+        let mut warnings = Vec::new();
         let mut messages = Vec::with_capacity(ast.messages.len());
         let mut by_id = HashMap::new();
         for m in &ast.messages {
-            let def = convert_message(&ast, m)?;
-            if by_id
-                .insert((def.id, def.extended), messages.len())
-                .is_some()
-            {
-                return Err(DbcError::Invalid {
+            let def = match convert_message(&ast, m, mode, &mut warnings) {
+                Ok(d) => d,
+                Err(reason) => {
+                    let e = DbcError::Invalid {
+                        origin: origin.to_string(),
+                        message: m.name.clone(),
+                        reason,
+                    };
+                    match (mode, e) {
+                        (
+                            LoadMode::Lenient,
+                            DbcError::Invalid {
+                                message, reason, ..
+                            },
+                        ) => {
+                            warnings.push(DbcWarning {
+                                message,
+                                reason: format!("{reason}; message dropped"),
+                            });
+                            continue;
+                        }
+                        (_, e) => return Err(e),
+                    }
+                }
+            };
+            if by_id.contains_key(&(def.id, def.extended)) {
+                let reason = format!("identifier 0x{:X} is used by two messages", def.id);
+                if mode == LoadMode::Strict {
+                    return Err(DbcError::Invalid {
+                        origin: origin.to_string(),
+                        message: def.name.clone(),
+                        reason,
+                    });
+                }
+                warnings.push(DbcWarning {
                     message: def.name.clone(),
-                    reason: format!("identifier 0x{:X} is used by two messages", def.id),
+                    reason: format!("{reason}; the later one dropped"),
                 });
+                continue;
             }
+            by_id.insert((def.id, def.extended), messages.len());
             messages.push(def);
         }
-        Ok(Dbc {
-            messages,
-            by_id,
-            source: text.to_string(),
-        })
+        Ok((
+            Dbc {
+                messages,
+                by_id,
+                source: text.to_string(),
+                encoding: TextEncoding::Utf8,
+            },
+            warnings,
+        ))
     }
 
     /// The DBC text it was parsed from (for log attachments).
     pub fn source(&self) -> &str {
         &self.source
+    }
+    /// The encoding the bytes were read in ([`TextEncoding::Utf8`] for text).
+    pub fn encoding(&self) -> TextEncoding {
+        self.encoding
     }
     /// All messages in DBC order.
     pub fn messages(&self) -> &[MessageDef] {
@@ -758,29 +1014,45 @@ impl Dbc {
     }
 }
 
-fn convert_message(ast: &can_dbc::Dbc, m: &can_dbc::Message) -> Result<MessageDef, DbcError> {
-    let invalid = |reason: String| DbcError::Invalid {
-        message: m.name.clone(),
-        reason,
-    };
+/// Converts one message of the syntax tree; `Err(reason)` when the message as
+/// a whole cannot be used. In lenient mode a bad signal is dropped with a
+/// warning instead (and so are the signals it multiplexes).
+fn convert_message(
+    ast: &can_dbc::Dbc,
+    m: &can_dbc::Message,
+    mode: LoadMode,
+    warnings: &mut Vec<DbcWarning>,
+) -> Result<MessageDef, String> {
     let (id, extended) = match m.id {
         MessageId::Standard(id) => (u32::from(id), false),
         MessageId::Extended(id) => (id, true),
     };
     if !extended && id > STANDARD_ID_MAX {
-        return Err(invalid(format!(
+        return Err(format!(
             "standard identifier {id} (0x{id:X}) does not fit in 11 bits; \
              extended identifiers are written with bit 31 set"
-        )));
+        ));
     }
     let size = usize::try_from(m.size).unwrap_or(usize::MAX);
     if size > CANFD_MAX_LEN || !is_valid_fd_len(size) {
-        return Err(invalid(format!(
+        return Err(format!(
             "size of {size} bytes is not a CAN / CAN FD payload length"
-        )));
+        ));
     }
-    let mut signals = Vec::with_capacity(m.signals.len());
-    let mut multiplexor = None;
+    // A bad signal: an error (strict) or dropped with a warning (lenient).
+    let mut bad = |signal: &str, reason: String| -> Result<(), String> {
+        match mode {
+            LoadMode::Strict => Err(format!("signal {signal}: {reason}")),
+            LoadMode::Lenient => {
+                warnings.push(DbcWarning {
+                    message: m.name.clone(),
+                    reason: format!("signal {signal}: {reason}; signal dropped"),
+                });
+                Ok(())
+            }
+        }
+    };
+    let mut signals: Vec<SignalDef> = Vec::with_capacity(m.signals.len());
     for s in &m.signals {
         let kind = match ast.extended_value_type_for_signal(m.id, &s.name) {
             Some(SignalExtendedValueType::IEEEfloat32Bit) => ValueKind::Float32,
@@ -794,11 +1066,14 @@ fn convert_message(ast: &can_dbc::Dbc, m: &can_dbc::Message) -> Result<MessageDe
             DbcByteOrder::LittleEndian => ByteOrder::LittleEndian,
             DbcByteOrder::BigEndian => ByteOrder::BigEndian,
         };
-        let start = u16::try_from(s.start_bit)
-            .map_err(|_| invalid(format!("signal {}: start bit {}", s.name, s.start_bit)))?;
-        let bits = u16::try_from(s.size)
-            .map_err(|_| invalid(format!("signal {}: size {}", s.name, s.size)))?;
-        let mut def = SignalDef::new(
+        let (Ok(start), Ok(bits)) = (u16::try_from(s.start_bit), u16::try_from(s.size)) else {
+            bad(
+                &s.name,
+                format!("start bit {} / size {}", s.start_bit, s.size),
+            )?;
+            continue;
+        };
+        let mut def = match SignalDef::new(
             &s.name,
             start,
             bits,
@@ -809,38 +1084,166 @@ fn convert_message(ast: &can_dbc::Dbc, m: &can_dbc::Message) -> Result<MessageDe
             numeric(&s.min),
             numeric(&s.max),
             size,
-        )
-        .map_err(invalid)?;
+        ) {
+            Ok(d) => d,
+            Err(e) => {
+                bad(&s.name, e.reason)?;
+                continue;
+            }
+        };
+        if signals.iter().any(|o| o.name == def.name) {
+            bad(&s.name, "defined twice".into())?;
+            continue;
+        }
         def.unit = s.unit.clone();
         def.mux = match s.multiplexer_indicator {
             MultiplexIndicator::Plain => Multiplex::Plain,
-            MultiplexIndicator::Multiplexor => {
-                if multiplexor.is_some() {
-                    return Err(invalid("more than one multiplexor signal".into()));
-                }
-                multiplexor = Some(signals.len());
-                Multiplex::Multiplexor
+            MultiplexIndicator::Multiplexor => Multiplex::Multiplexor,
+            MultiplexIndicator::MultiplexedSignal(v) => Multiplex::Multiplexed(v),
+            MultiplexIndicator::MultiplexorAndMultiplexedSignal(v) => {
+                Multiplex::MultiplexedMultiplexor(v)
             }
-            MultiplexIndicator::MultiplexedSignal(v)
-            | MultiplexIndicator::MultiplexorAndMultiplexedSignal(v) => Multiplex::Multiplexed(v),
         };
         if let Some(vals) = ast.value_descriptions_for_signal(m.id, &s.name) {
             def.values = vals.iter().map(|v| (v.id, v.description.clone())).collect();
         }
-        if signals.iter().any(|o: &SignalDef| o.name == def.name) {
-            return Err(invalid(format!("signal {} is defined twice", def.name)));
-        }
         signals.push(def);
     }
-    if signals
+
+    // Multiplexing: which multiplexor, and which of its values, each signal needs.
+    let ext: Vec<&can_dbc::ExtendedMultiplex> = ast
+        .extended_multiplex
         .iter()
-        .any(|s| matches!(s.mux, Multiplex::Multiplexed(_)))
-        && multiplexor.is_none()
-    {
-        return Err(invalid(
-            "multiplexed signals but no multiplexor (M) signal".into(),
-        ));
+        .filter(|e| e.message_id == m.id)
+        .collect();
+    let plain_muxes: Vec<usize> = signals
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| s.mux == Multiplex::Multiplexor)
+        .map(|(i, _)| i)
+        .collect();
+    let multiplexor = plain_muxes.first().copied();
+    let mut conditions: Vec<Option<MuxCondition>> = vec![None; signals.len()];
+    let mut drop = vec![false; signals.len()];
+    for (i, s) in signals.iter().enumerate() {
+        let v = match s.mux {
+            Multiplex::Multiplexed(v) | Multiplex::MultiplexedMultiplexor(v) => v,
+            Multiplex::Plain | Multiplex::Multiplexor => continue,
+        };
+        let mut mine = ext.iter().filter(|e| e.signal_name == s.name);
+        let cond = match (mine.next(), mine.next()) {
+            (Some(_), Some(_)) => Err("more than one SG_MUL_VAL_ line".to_string()),
+            (Some(e), None) => {
+                match signals
+                    .iter()
+                    .position(|o| o.name == e.multiplexor_signal_name)
+                {
+                    Some(p) if signals[p].is_multiplexor() && p != i => Ok(MuxCondition {
+                        multiplexor: p,
+                        ranges: e
+                            .mappings
+                            .iter()
+                            .map(|r| (r.min_value, r.max_value))
+                            .collect(),
+                    }),
+                    Some(_) => Err(format!(
+                        "SG_MUL_VAL_ names {} which is not a multiplexor (M) of this message",
+                        e.multiplexor_signal_name
+                    )),
+                    None => Err(format!(
+                        "SG_MUL_VAL_ names multiplexor {} which this message lacks",
+                        e.multiplexor_signal_name
+                    )),
+                }
+            }
+            (None, _) => match plain_muxes.as_slice() {
+                [p] => Ok(MuxCondition {
+                    multiplexor: *p,
+                    ranges: vec![(v, v)],
+                }),
+                [] => Err("multiplexed (m) but the message has no multiplexor (M)".to_string()),
+                _ => Err(
+                    "multiplexed (m) without SG_MUL_VAL_, and the message has several multiplexors"
+                        .to_string(),
+                ),
+            },
+        };
+        match cond {
+            Ok(c) => conditions[i] = Some(c),
+            Err(reason) => {
+                bad(&s.name, reason)?;
+                drop[i] = true;
+            }
+        }
     }
+    if plain_muxes.len() > 1 && ext.is_empty() {
+        for &p in &plain_muxes[1..] {
+            bad(
+                &signals[p].name,
+                "a second multiplexor (M) without SG_MUL_VAL_".into(),
+            )?;
+            drop[p] = true;
+        }
+    }
+    // A condition chain must end at a signal without one (no cycle).
+    for i in 0..signals.len() {
+        let mut cur = i;
+        let mut steps = 0;
+        while let Some(c) = &conditions[cur] {
+            cur = c.multiplexor;
+            steps += 1;
+            if steps > signals.len() {
+                bad(&signals[i].name, "its multiplexors form a cycle".into())?;
+                drop[i] = true;
+                break;
+            }
+        }
+    }
+    // Signals whose multiplexor was dropped go too (lenient mode only gets here
+    // with drops), repeated until nothing changes.
+    loop {
+        let mut changed = false;
+        for i in 0..signals.len() {
+            if drop[i] {
+                continue;
+            }
+            if let Some(c) = &conditions[i] {
+                if drop[c.multiplexor] {
+                    bad(
+                        &signals[i].name,
+                        format!(
+                            "its multiplexor {} was dropped",
+                            signals[c.multiplexor].name
+                        ),
+                    )?;
+                    drop[i] = true;
+                    changed = true;
+                }
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
+    // Renumber: keep the signals not dropped, with their conditions' indices remapped.
+    let mut new_index = vec![usize::MAX; signals.len()];
+    let mut kept = Vec::with_capacity(signals.len());
+    for (i, (mut s, c)) in signals.into_iter().zip(conditions).enumerate() {
+        if drop[i] {
+            continue;
+        }
+        new_index[i] = kept.len();
+        s.condition = c;
+        kept.push(s);
+    }
+    for s in &mut kept {
+        if let Some(c) = &mut s.condition {
+            c.multiplexor = new_index[c.multiplexor];
+        }
+    }
+    let multiplexor = multiplexor
+        .and_then(|i| new_index.get(i).copied())
+        .filter(|i| *i != usize::MAX);
     let cycle_time_ms = match ast.resolved_message_attribute(m.id, "GenMsgCycleTime") {
         Some(can_dbc::AttributeValue::Uint(v)) => u32::try_from(*v).ok(),
         Some(can_dbc::AttributeValue::Int(v)) => u32::try_from(*v).ok(),
@@ -856,7 +1259,7 @@ fn convert_message(ast: &can_dbc::Dbc, m: &can_dbc::Message) -> Result<MessageDe
         extended,
         size,
         transmitter: m.transmitter.clone(),
-        signals,
+        signals: kept,
         multiplexor,
         cycle_time_ms,
     })

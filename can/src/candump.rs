@@ -1,34 +1,54 @@
-//! `candump -L` log lines (can-utils' log file format), read and written.
+//! `candump -L` log files (can-utils' log format), read and written, as
+//! can-utils' `lib.h` documents the frame text and as python-can's
+//! `CanutilsLogWriter` writes it.
 //!
 //! ```text
 //! (1700000000.123456) can0 123#DEADBEEF        classic, 11-bit id (3 hex digits)
 //! (1700000000.123457) can0 12345678#00         classic, 29-bit id (8 hex digits)
-//! (1700000000.123458) can0 123##1DEADBEEF      CAN FD: flags nibble (1 = BRS, 2 = ESI), data
-//! (1700000000.123459) can0 123#R               remote frame, DLC 0
-//! (1700000000.123460) can0 123#R4              remote frame, DLC 4
-//! (1700000000.123461) can0 20000004#0008000000000000   error frame (CAN_ERR_FLAG set)
+//! (1700000000.123458) can0 123#1122334455667788_E   8 bytes, raw DLC 14 (len8_dlc)
+//! (1700000000.123459) can0 123##1DEADBEEF      CAN FD: flags nibble (1 = BRS, 2 = ESI), data
+//! (1700000000.123460) can0 123#R               remote frame, DLC 0
+//! (1700000000.123461) can0 123#R7              remote frame, DLC 7
+//! (1700000000.123462) can0 123#R8_9            remote frame, length 8, raw DLC 9
+//! (1700000000.123463) can0 20000004#0008000000000000   error frame (CAN_ERR_FLAG set)
+//! (1700000000.123464) can0 20000080##0         error frame as python-can writes an FD one
+//! (1700000000.123465) can0 123#DEADBEEF R      direction suffix: R received, T sent
 //! ```
 //!
-//! Data bytes may be separated by `.` when read (as `cansend` accepts); a
-//! classic 8-byte frame may carry a `_X` raw-DLC suffix, which is read and
-//! ignored. Blank lines are skipped. Errors name the line number and text.
-//! Written lines use upper-case hex and 6 fraction digits, as candump does.
+//! The direction suffix is what `candump -L -x` and python-can write; data bytes
+//! may be separated by `.` (as `cansend` accepts). Blank lines are skipped;
+//! errors name the line number, the text and what is wrong. Written lines use
+//! upper-case hex and 6 fraction digits, as candump does, and each frame's own
+//! interface. CAN XL frames (`<vcid><prio>#<flags>:<sdt>:<af>#<data>`) are refused.
 
 use std::fmt;
 use std::io::BufRead;
 
-use crate::frame::{Frame, CANFD_MAX_LEN, CAN_MAX_LEN};
+use crate::frame::{Frame, FrameError, Iface, CANFD_MAX_LEN, CAN_MAX_LEN};
 
-const CAN_ERR_FLAG: u32 = 0x2000_0000;
+/// `CAN_ERR_FLAG`: bit 29 of an 8-digit identifier marks an error frame.
+pub const CAN_ERR_FLAG: u32 = 0x2000_0000;
 const CAN_ERR_MASK: u32 = 0x1FFF_FFFF;
+/// Longest line read; a longer one is an error, not an allocation.
+pub const MAX_LINE_LEN: usize = 512;
 
-/// One log line: interface name and frame (with its timestamp).
+/// Which way a frame went, as the ` R` / ` T` suffix of `candump -L -x` says.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Direction {
+    /// Received (` R`).
+    Rx,
+    /// Sent (` T`).
+    Tx,
+}
+
+/// One log line: the frame (with its interface and timestamp) and the
+/// direction, when the line gives one.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct CandumpRecord {
-    /// Interface name, e.g. `can0`.
-    pub iface: String,
-    /// The frame; `timestamp_ns` is the line's time.
+    /// The frame; `timestamp_ns` is the line's time, `iface` its interface.
     pub frame: Frame,
+    /// The direction suffix, if any.
+    pub direction: Option<Direction>,
 }
 
 /// A line that is not a valid `candump -L` record.
@@ -37,7 +57,7 @@ pub struct CandumpRecord {
 pub struct CandumpError {
     /// 1-based line number.
     pub line_no: usize,
-    /// The line as read.
+    /// The line as read (cut to [`MAX_LINE_LEN`] bytes).
     pub text: String,
     /// What is wrong.
     pub reason: String,
@@ -59,6 +79,7 @@ fn parse_timestamp(tok: &str) -> Result<u64, String> {
         .ok_or_else(|| format!("timestamp {tok:?} is not (SEC.USEC)"))?;
     let (sec, frac) = inner.split_once('.').unwrap_or((inner, ""));
     if sec.is_empty()
+        || sec.len() > 19
         || !sec.bytes().all(|b| b.is_ascii_digit())
         || !frac.bytes().all(|b| b.is_ascii_digit())
         || frac.len() > 9
@@ -105,13 +126,27 @@ fn parse_data(s: &str, max: usize, out: &mut [u8; CANFD_MAX_LEN]) -> Result<usiz
     Ok(n)
 }
 
-/// Parses the `ID#DATA` part (no timestamp).
+/// A `_X` raw-DLC suffix: one hex digit 9..=F.
+fn parse_len8_dlc(tok: &str, d: &str) -> Result<u8, String> {
+    let mut b = d.bytes();
+    match (b.next().and_then(hex_nibble), b.next()) {
+        (Some(v), None) if v > 8 => Ok(v),
+        _ => Err(format!(
+            "frame {tok:?}: raw DLC suffix _{d} must be one hex digit 9..F"
+        )),
+    }
+}
+
+/// Parses the `ID#DATA` part (no timestamp, no interface).
 pub fn parse_frame(tok: &str) -> Result<Frame, String> {
     let (id_s, rest) = tok
         .split_once('#')
         .ok_or_else(|| format!("frame {tok:?} has no '#'"))?;
     if id_s.is_empty() || !id_s.bytes().all(|b| b.is_ascii_hexdigit()) {
         return Err(format!("identifier {id_s:?} is not hex"));
+    }
+    if rest.contains('#') && !rest.starts_with('#') || rest.contains(':') {
+        return Err(format!("frame {tok:?}: CAN XL frames are not supported"));
     }
     let raw = match id_s.len() {
         3 | 8 => u32::from_str_radix(id_s, 16).map_err(|e| format!("identifier {id_s:?}: {e}"))?,
@@ -123,19 +158,31 @@ pub fn parse_frame(tok: &str) -> Result<Frame, String> {
     };
     let extended = id_s.len() == 8;
     let mut data = [0u8; CANFD_MAX_LEN];
-    let fe = |e: crate::frame::FrameError| e.to_string();
+    let fe = |e: FrameError| e.to_string();
     if extended && raw & CAN_ERR_FLAG != 0 {
         if raw & !(CAN_ERR_FLAG | CAN_ERR_MASK) != 0 {
             return Err(format!(
                 "identifier {id_s:?} mixes the error flag with others"
             ));
         }
-        let n = parse_data(rest, CAN_MAX_LEN, &mut data)?;
+        // python-can writes an FD error frame as `20000080##0…`: the flags
+        // nibble is dropped (an error frame is a classic frame in SocketCAN).
+        let payload = match rest.strip_prefix('#') {
+            Some(fd) => {
+                let mut b = fd.bytes();
+                b.next().and_then(hex_nibble).ok_or_else(|| {
+                    format!("error frame {tok:?} lacks its flags digit after '##'")
+                })?;
+                &fd[1..]
+            }
+            None => rest,
+        };
+        let n = parse_data(payload, CAN_MAX_LEN, &mut data)?;
         return Frame::new_error(raw & CAN_ERR_MASK, &data[..n]).map_err(fe);
     }
     if let Some(fd) = rest.strip_prefix('#') {
-        let mut chars = fd.bytes();
-        let flags = chars
+        let flags = fd
+            .bytes()
             .next()
             .and_then(hex_nibble)
             .ok_or_else(|| format!("CAN FD frame {tok:?} lacks its flags digit after '##'"))?;
@@ -144,47 +191,83 @@ pub fn parse_frame(tok: &str) -> Result<Frame, String> {
             .map_err(fe);
     }
     if let Some(r) = rest.strip_prefix(['R', 'r']) {
-        let dlc = match r.len() {
-            0 => 0,
-            1 => r
-                .bytes()
-                .next()
-                .and_then(hex_nibble)
-                .map(usize::from)
-                .ok_or_else(|| format!("remote frame {tok:?}: bad DLC {r:?}"))?,
-            _ => return Err(format!("remote frame {tok:?}: bad DLC {r:?}")),
+        let (len_s, dlc_s) = match r.split_once('_') {
+            Some((l, d)) => (l, Some(d)),
+            None => (r, None),
         };
-        return Frame::new_remote(raw, extended, dlc).map_err(fe);
+        let mut b = len_s.bytes();
+        let len = match (b.next(), b.next()) {
+            (None, _) => 0,
+            (Some(c), None) => hex_nibble(c)
+                .map(usize::from)
+                .filter(|v| *v <= CAN_MAX_LEN)
+                .ok_or_else(|| format!("remote frame {tok:?}: length {len_s:?} is not 0..8"))?,
+            _ => {
+                return Err(format!(
+                    "remote frame {tok:?}: length {len_s:?} is not 0..8"
+                ))
+            }
+        };
+        let f = Frame::new_remote(raw, extended, len).map_err(fe)?;
+        return match dlc_s {
+            None => Ok(f),
+            Some(d) if len == CAN_MAX_LEN => f.with_raw_dlc(parse_len8_dlc(tok, d)?).map_err(fe),
+            Some(d) => Err(format!(
+                "remote frame {tok:?}: raw DLC suffix _{d} needs length 8"
+            )),
+        };
     }
-    let (payload, len8) = match rest.split_once('_') {
+    let (payload, dlc_s) = match rest.split_once('_') {
         Some((p, d)) => (p, Some(d)),
         None => (rest, None),
     };
     let n = parse_data(payload, CAN_MAX_LEN, &mut data)?;
-    if let Some(d) = len8 {
-        let ok = d.len() == 1 && d.bytes().next().and_then(hex_nibble).is_some_and(|v| v > 8);
-        if !ok || n != 8 {
-            return Err(format!("frame {tok:?}: bad raw DLC suffix _{d}"));
-        }
+    let f = Frame::new(raw, extended, &data[..n]).map_err(fe)?;
+    match dlc_s {
+        None => Ok(f),
+        Some(d) if n == CAN_MAX_LEN => f.with_raw_dlc(parse_len8_dlc(tok, d)?).map_err(fe),
+        Some(d) => Err(format!(
+            "frame {tok:?}: raw DLC suffix _{d} needs 8 data bytes"
+        )),
     }
-    Frame::new(raw, extended, &data[..n]).map_err(fe)
 }
 
 /// Parses one line (without the line number; see [`parse_log`]).
 pub fn parse_line(line: &str) -> Result<CandumpRecord, String> {
+    if line.len() > MAX_LINE_LEN {
+        return Err(format!("line longer than {MAX_LINE_LEN} bytes"));
+    }
     let mut t = line.split_ascii_whitespace();
     let (Some(ts), Some(iface), Some(frame)) = (t.next(), t.next(), t.next()) else {
-        return Err("expected \"(SEC.USEC) IFACE ID#DATA\"".into());
+        return Err("expected \"(SEC.USEC) IFACE ID#DATA [R|T]\"".into());
+    };
+    let direction = match t.next() {
+        None => None,
+        Some("R" | "r") => Some(Direction::Rx),
+        Some("T" | "t") => Some(Direction::Tx),
+        Some(x) => {
+            return Err(format!(
+                "unexpected text {x:?} after the frame (only a direction R or T may follow)"
+            ))
+        }
     };
     if t.next().is_some() {
-        return Err("unexpected text after the frame".into());
+        return Err("unexpected text after the direction".into());
     }
     let ts = parse_timestamp(ts)?;
-    let frame = parse_frame(frame)?.with_timestamp_ns(Some(ts));
-    Ok(CandumpRecord {
-        iface: iface.to_string(),
-        frame,
-    })
+    let iface = Iface::new(iface).map_err(|e| e.to_string())?;
+    let frame = parse_frame(frame)?
+        .with_timestamp_ns(Some(ts))
+        .with_iface(iface);
+    Ok(CandumpRecord { frame, direction })
+}
+
+fn cut(line: &str) -> String {
+    let mut end = line.len().min(MAX_LINE_LEN);
+    while !line.is_char_boundary(end) {
+        end -= 1;
+    }
+    line[..end].to_string()
 }
 
 /// Parses a whole log; stops at the first bad line.
@@ -196,7 +279,7 @@ pub fn parse_log(text: &str) -> Result<Vec<CandumpRecord>, CandumpError> {
         }
         out.push(parse_line(line).map_err(|reason| CandumpError {
             line_no: i + 1,
-            text: line.to_string(),
+            text: cut(line),
             reason,
         })?);
     }
@@ -246,14 +329,14 @@ impl<R: BufRead> Iterator for CandumpReader<R> {
             }
             return Some(parse_line(line).map_err(|reason| CandumpError {
                 line_no: self.line_no,
-                text: line.to_string(),
+                text: cut(line),
                 reason,
             }));
         }
     }
 }
 
-/// Writes `ID#DATA` as candump does.
+/// Writes `ID#DATA` as candump does (with `_X` for a raw DLC).
 pub fn write_frame(out: &mut impl fmt::Write, f: &Frame) -> fmt::Result {
     if f.is_error() {
         write!(out, "{:08X}#", f.id() | CAN_ERR_FLAG)?;
@@ -267,22 +350,31 @@ pub fn write_frame(out: &mut impl fmt::Write, f: &Frame) -> fmt::Result {
         if !f.is_empty() {
             write!(out, "{:X}", f.len())?;
         }
-        return Ok(());
+    } else {
+        if f.is_fd() {
+            let flags = u8::from(f.brs()) | (u8::from(f.esi()) << 1);
+            write!(out, "#{flags:X}")?;
+        }
+        for b in f.data() {
+            write!(out, "{b:02X}")?;
+        }
     }
-    if f.is_fd() {
-        let flags = u8::from(f.brs()) | (u8::from(f.esi()) << 1);
-        write!(out, "#{flags:X}")?;
-    }
-    for b in f.data() {
-        write!(out, "{b:02X}")?;
+    if let Some(d) = f.len8_dlc() {
+        write!(out, "_{d:X}")?;
     }
     Ok(())
 }
 
-/// Writes one line `(SEC.USEC) IFACE ID#DATA` (no newline). A frame without a
+/// Writes one line `(SEC.USEC) IFACE ID#DATA` (no newline), the interface the
+/// frame's own, or `default_iface` when it has none. A frame without a
 /// timestamp is written at time 0.
-pub fn write_line(out: &mut impl fmt::Write, iface: &str, f: &Frame) -> fmt::Result {
+pub fn write_line(out: &mut impl fmt::Write, default_iface: &str, f: &Frame) -> fmt::Result {
     let ts = f.timestamp_ns().unwrap_or(0);
+    let iface = if f.iface().is_empty() {
+        default_iface
+    } else {
+        f.iface().as_str()
+    };
     write!(
         out,
         "({}.{:06}) {iface} ",
@@ -292,11 +384,16 @@ pub fn write_line(out: &mut impl fmt::Write, iface: &str, f: &Frame) -> fmt::Res
     write_frame(out, f)
 }
 
-/// One line as a `String` (no newline).
-pub fn format_line(iface: &str, f: &Frame) -> String {
+/// One line as a `String` (no newline), with the direction suffix when given.
+pub fn format_line(default_iface: &str, f: &Frame, direction: Option<Direction>) -> String {
     let mut s = String::with_capacity(48 + 2 * f.len());
     // Writing to a String cannot fail.
-    let _ = write_line(&mut s, iface, f);
+    let _ = write_line(&mut s, default_iface, f);
+    match direction {
+        Some(Direction::Rx) => s.push_str(" R"),
+        Some(Direction::Tx) => s.push_str(" T"),
+        None => {}
+    }
     s
 }
 
@@ -315,13 +412,17 @@ mod tests {
 (1700000000.123462) can0 7FF#
 (1700000000.123463) can0 00000001##3
 (1700000000.123464) can0 120##0000102030405060708090A0B
+(1700000000.123465) can0 123#R7 R
+(1700000000.123466) vcan2 123#R8_9 T
+(1700000000.123467) can0 123#1122334455667788_E
+(1700000000.123468) can1 12345678#DEADBEEF T
 ";
 
     #[test]
     fn parse_known_lines() {
         let r = parse_log(LOG).unwrap();
-        assert_eq!(r.len(), 9);
-        assert_eq!(r[0].iface, "can0");
+        assert_eq!(r.len(), 13);
+        assert_eq!(r[0].frame.iface().as_str(), "can0");
         assert_eq!(
             r[0].frame,
             Frame::new(0x123, false, &[0xDE, 0xAD, 0xBE, 0xEF]).unwrap()
@@ -332,7 +433,7 @@ mod tests {
             r[2].frame,
             Frame::new_fd(0x123, false, &[0xDE, 0xAD, 0xBE, 0xEF], true, false).unwrap()
         );
-        assert_eq!(r[3].iface, "vcan1");
+        assert_eq!(r[3].frame.iface().as_str(), "vcan1");
         assert_eq!(r[3].frame, Frame::new_remote(0x123, false, 0).unwrap());
         assert_eq!(r[4].frame, Frame::new_remote(0x123, false, 4).unwrap());
         assert!(r[5].frame.is_error());
@@ -346,8 +447,55 @@ mod tests {
     fn format_round_trip() {
         for (i, line) in LOG.lines().enumerate() {
             let rec = parse_line(line).unwrap();
-            assert_eq!(format_line(&rec.iface, &rec.frame), line, "line {}", i + 1);
+            assert_eq!(
+                format_line("x", &rec.frame, rec.direction),
+                line,
+                "line {}",
+                i + 1
+            );
         }
+    }
+
+    /// The defects of issue 8, each a line another tool writes.
+    #[test]
+    fn lines_other_tools_write() {
+        // candump -L -x and python-can's CanutilsLogWriter: direction suffix.
+        let r = parse_line("(1700000000.000001) can0 123#DEADBEEF R").unwrap();
+        assert_eq!(r.direction, Some(Direction::Rx));
+        assert_eq!(r.frame.data(), &[0xDE, 0xAD, 0xBE, 0xEF]);
+        let r = parse_line("(1.000000) vcan0 123#R T").unwrap();
+        assert_eq!(r.direction, Some(Direction::Tx));
+        assert!(r.frame.is_remote());
+        // A remote frame keeps its DLC.
+        let r = parse_line("(1.0) can0 123#R7").unwrap();
+        assert_eq!((r.frame.len(), r.frame.dlc()), (7, 7));
+        assert_eq!(
+            format_line("can0", &r.frame, None),
+            "(1.000000) can0 123#R7"
+        );
+        // Raw DLC (lib.h): remote and data.
+        let r = parse_line("(1.0) can0 123#R8_9").unwrap();
+        assert_eq!((r.frame.len(), r.frame.dlc()), (8, 9));
+        let r = parse_line("(1.0) can0 123#1122334455667788_E").unwrap();
+        assert_eq!((r.frame.len(), r.frame.dlc()), (8, 14));
+        // python-can's FD error frame.
+        let r = parse_line("(1.0) can0 20000080##0").unwrap();
+        assert!(r.frame.is_error());
+        assert_eq!(r.frame.id(), 0x80);
+        // lib.h's error frame example: CAN_ERR_FLAG with other class bits.
+        let r = parse_line("(1.0) can0 32345678#112233").unwrap();
+        assert!(r.frame.is_error());
+        assert_eq!(r.frame.id(), 0x1234_5678);
+        // lib.h's lower-case remote and dotted data.
+        assert!(parse_line("(1.0) can0 7A1#r").unwrap().frame.is_remote());
+        let r = parse_line("(1.0) can0 123#11.2233.44556677.88").unwrap();
+        assert_eq!(r.frame.len(), 8);
+        // Each frame keeps its interface.
+        let r = parse_line("(1.0) vcan7 123#00").unwrap();
+        assert_eq!(
+            format_line("can0", &r.frame, None),
+            "(1.000000) vcan7 123#00"
+        );
     }
 
     #[test]
@@ -380,6 +528,13 @@ mod tests {
             "(1.0) can0 123#R9",
             "(1.0) can0 123#0102_C",
             "(1.0) can0 123#00 extra",
+            "(1.0) can0 123#00 R R",
+            "(1.0) can0 123#R8_8",
+            "(1.0) can0 123#R7_9",
+            "(1.0) can0 123##1R",
+            "(1.0) can0 123#0102030405060708_G",
+            "(1.0) a-very-long-interface 123#00",
+            "(1.0) can0 123#0102030405060708_9A",
             "1.0 can0 123#00",
             "(1.0.0) can0 123#00",
             "(1.0) can0 800#00",

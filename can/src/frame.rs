@@ -1,4 +1,4 @@
-//! The CAN frame type every bus backend, codec and log in the recorder shares.
+//! The CAN frame type every bus backend, codec, candump file and log shares.
 //!
 //! A [`Frame`] is a plain `Copy` value: the payload (up to 64 bytes, CAN FD) is
 //! stored inline, so building, queueing and sending a frame never allocates. This
@@ -12,10 +12,18 @@
 //! - an error frame as SocketCAN reports it: the identifier holds the error
 //!   class bits (`CAN_ERR_*`, 29 bits) and the 8 data bytes the details.
 //!
+//! A frame also carries what can-utils and python-can keep about it: a remote
+//! frame's DLC, the raw DLC 9..=15 of a classic 8-byte frame (`len8_dlc`, can-utils'
+//! `123#1122334455667788_E`), and the interface ([`Iface`]) it came from.
+//!
 //! Constructors validate identifier range and payload length and return a
-//! [`FrameError`] instead of panicking.
+//! [`FrameError`] instead of panicking; [`Frame::from_id`] takes the typed
+//! identifiers of `embedded-can` ([`StandardId`], [`ExtendedId`]) so an
+//! out-of-range identifier cannot even be built.
 
 use std::fmt;
+
+pub use embedded_can::{ExtendedId, Id, StandardId};
 
 /// Largest payload of a classic CAN frame.
 pub const CAN_MAX_LEN: usize = 8;
@@ -46,6 +54,19 @@ pub enum FrameError {
         /// Whether an extended (29-bit) identifier was asked for.
         extended: bool,
     },
+    /// A raw DLC (`len8_dlc`) that is not 9..=15, or given for a frame that is not
+    /// a classic frame of 8 bytes.
+    #[error("raw DLC {dlc} is only valid (9..=15) on a classic frame of 8 bytes")]
+    BadRawDlc {
+        /// The rejected DLC.
+        dlc: u8,
+    },
+    /// An interface name longer than [`IFACE_MAX_LEN`] bytes.
+    #[error("interface name {name:?} is longer than {IFACE_MAX_LEN} bytes")]
+    IfaceTooLong {
+        /// The rejected name.
+        name: String,
+    },
     /// The payload is longer than the frame kind allows, or (CAN FD) is not one
     /// of the lengths a DLC can express.
     #[error("payload of {len} bytes is not valid for a {kind} frame")]
@@ -57,15 +78,70 @@ pub enum FrameError {
     },
 }
 
+/// Longest interface name a frame carries (Linux `IFNAMSIZ` less its NUL).
+pub const IFACE_MAX_LEN: usize = 15;
+
+/// The name of the interface (bus) a frame came from or goes to, e.g. `can0`;
+/// stored inline, `Copy`, at most [`IFACE_MAX_LEN`] bytes. Empty when unknown.
+#[derive(Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub struct Iface {
+    len: u8,
+    name: [u8; IFACE_MAX_LEN],
+}
+
+impl Iface {
+    /// The interface called `name`; an error when longer than [`IFACE_MAX_LEN`] bytes.
+    pub fn new(name: &str) -> Result<Self, FrameError> {
+        let b = name.as_bytes();
+        if b.len() > IFACE_MAX_LEN {
+            return Err(FrameError::IfaceTooLong {
+                name: name.to_string(),
+            });
+        }
+        let mut out = Iface::default();
+        out.name[..b.len()].copy_from_slice(b);
+        // b.len() <= 15 was checked above.
+        out.len = b.len() as u8;
+        Ok(out)
+    }
+
+    /// The name (empty when unknown).
+    pub fn as_str(&self) -> &str {
+        // Built from a `&str` whole: always valid UTF-8.
+        std::str::from_utf8(&self.name[..usize::from(self.len)]).unwrap_or("")
+    }
+
+    /// Whether no interface is known.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+}
+
+impl fmt::Debug for Iface {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{:?}", self.as_str())
+    }
+}
+
+impl fmt::Display for Iface {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
 /// One CAN or CAN FD frame, payload stored inline (no allocation), `Copy`.
 ///
-/// Equality compares identifier, flags and payload, and ignores the timestamp.
+/// Equality compares identifier, flags, DLC and payload, and ignores the
+/// timestamp and the interface.
 #[derive(Clone, Copy)]
 pub struct Frame {
     id: u32,
     flags: u8,
-    /// Payload length; for a remote frame the requested DLC.
+    /// Payload length; for a remote frame the requested length.
     len: u8,
+    /// can-utils' `len8_dlc`: a raw DLC 9..=15 on a classic 8-byte frame, else 0.
+    len8_dlc: u8,
+    iface: Iface,
     data: [u8; CANFD_MAX_LEN],
     timestamp_ns: Option<u64>,
 }
@@ -91,6 +167,8 @@ impl Frame {
             flags,
             // data.len() <= 64 is checked by every caller.
             len: data.len() as u8,
+            len8_dlc: 0,
+            iface: Iface::default(),
             data: buf,
             timestamp_ns: None,
         }
@@ -107,6 +185,25 @@ impl Frame {
         }
         let flags = if extended { F_EXTENDED } else { 0 };
         Ok(Self::build(id, flags, data))
+    }
+
+    /// A classic data frame from a typed identifier (which cannot be out of range).
+    pub fn from_id(id: impl Into<Id>, data: &[u8]) -> Result<Self, FrameError> {
+        match id.into() {
+            Id::Standard(s) => Self::new(u32::from(s.as_raw()), false, data),
+            Id::Extended(e) => Self::new(e.as_raw(), true, data),
+        }
+    }
+
+    /// The identifier as a typed `embedded-can` [`Id`] (for an error frame, the
+    /// error class as an extended identifier).
+    pub fn typed_id(&self) -> Id {
+        if self.is_extended() {
+            ExtendedId::new(self.id).map_or(Id::Extended(ExtendedId::ZERO), Id::Extended)
+        } else {
+            // `id` was checked to fit in 11 bits when the frame was built.
+            StandardId::new(self.id as u16).map_or(Id::Standard(StandardId::ZERO), Id::Standard)
+        }
     }
 
     /// A classic data frame with an 11-bit identifier.
@@ -179,6 +276,33 @@ impl Frame {
         Ok(Self::build(class, F_ERROR | F_EXTENDED, data))
     }
 
+    /// The same frame with a raw DLC: `dlc` 9..=15 on a classic data or remote
+    /// frame of length 8 (can-utils' `len8_dlc`: the wire DLC above 8 that still
+    /// means 8 bytes), or the DLC the length already gives (no change).
+    pub fn with_raw_dlc(mut self, dlc: u8) -> Result<Self, FrameError> {
+        if dlc == len_to_dlc(usize::from(self.len)) && !self.is_fd() {
+            self.len8_dlc = 0;
+            return Ok(self);
+        }
+        if !(9..=15).contains(&dlc) || self.is_fd() || self.is_error() || self.len != 8 {
+            return Err(FrameError::BadRawDlc { dlc });
+        }
+        self.len8_dlc = dlc;
+        Ok(self)
+    }
+
+    /// The same frame marked as coming from (or going to) interface `iface`.
+    #[must_use]
+    pub fn with_iface(mut self, iface: Iface) -> Self {
+        self.iface = iface;
+        self
+    }
+
+    /// The interface the frame came from (empty when unknown).
+    pub fn iface(&self) -> &Iface {
+        &self.iface
+    }
+
     /// The same frame with a receive timestamp in nanoseconds (see
     /// [`Frame::timestamp_ns`]).
     #[must_use]
@@ -247,9 +371,19 @@ impl Frame {
         self.len == 0
     }
 
-    /// The 4-bit data length code the payload length encodes as on the wire.
+    /// The 4-bit data length code as on the wire: the raw DLC when one was
+    /// given ([`Frame::with_raw_dlc`]), else the one the length encodes.
     pub fn dlc(&self) -> u8 {
-        len_to_dlc(usize::from(self.len))
+        if self.len8_dlc != 0 {
+            self.len8_dlc
+        } else {
+            len_to_dlc(usize::from(self.len))
+        }
+    }
+
+    /// The raw DLC 9..=15 of a classic 8-byte frame, if one was given.
+    pub fn len8_dlc(&self) -> Option<u8> {
+        (self.len8_dlc != 0).then_some(self.len8_dlc)
     }
 
     /// Receive timestamp in nanoseconds since the Unix epoch (wall clock), as
@@ -267,6 +401,7 @@ impl PartialEq for Frame {
         self.id == other.id
             && self.flags == other.flags
             && self.len == other.len
+            && self.len8_dlc == other.len8_dlc
             && self.data() == other.data()
     }
 }
@@ -276,6 +411,9 @@ impl Eq for Frame {}
 impl fmt::Debug for Frame {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(f, "Frame({self})")?;
+        if !self.iface.is_empty() {
+            write!(f, " on {}", self.iface)?;
+        }
         if let Some(ts) = self.timestamp_ns {
             write!(f, " @{ts}ns")?;
         }
@@ -409,6 +547,39 @@ mod tests {
     fn frame_is_small_and_copy() {
         fn assert_copy<T: Copy + Send + Sync>() {}
         assert_copy::<Frame>();
-        assert!(std::mem::size_of::<Frame>() <= 96);
+        assert!(std::mem::size_of::<Frame>() <= 112);
+    }
+
+    #[test]
+    fn raw_dlc_and_iface() {
+        let f = Frame::new(0x123, false, &[0; 8]).unwrap();
+        let e = f.with_raw_dlc(14).unwrap();
+        assert_eq!(e.dlc(), 14);
+        assert_eq!(e.len8_dlc(), Some(14));
+        assert_ne!(e, f);
+        assert_eq!(f.with_raw_dlc(8).unwrap(), f);
+        assert!(Frame::new(1, false, &[0; 7])
+            .unwrap()
+            .with_raw_dlc(9)
+            .is_err());
+        assert!(f.with_raw_dlc(16).is_err());
+        let r = Frame::new_remote(1, false, 8)
+            .unwrap()
+            .with_raw_dlc(9)
+            .unwrap();
+        assert_eq!(r.dlc(), 9);
+        let i = Iface::new("vcan1").unwrap();
+        let g = f.with_iface(i);
+        assert_eq!(g.iface().as_str(), "vcan1");
+        assert_eq!(g, f);
+        assert!(Iface::new("a-very-long-interface").is_err());
+        assert_eq!(
+            Frame::from_id(StandardId::new(0x7FF).unwrap(), &[1]).unwrap(),
+            Frame::new(0x7FF, false, &[1]).unwrap()
+        );
+        assert_eq!(
+            Frame::new(0x1234, true, &[]).unwrap().typed_id(),
+            Id::Extended(ExtendedId::new(0x1234).unwrap())
+        );
     }
 }
