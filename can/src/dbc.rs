@@ -1116,21 +1116,27 @@ fn convert_message(
         .iter()
         .filter(|e| e.message_id == m.id)
         .collect();
+    // Top-level multiplexors: `M` without an SG_MUL_VAL_ line of their own (cantools
+    // writes a multiplexed multiplexor as `M` with an SG_MUL_VAL_ line).
     let plain_muxes: Vec<usize> = signals
         .iter()
         .enumerate()
-        .filter(|(_, s)| s.mux == Multiplex::Multiplexor)
+        .filter(|(_, s)| {
+            s.mux == Multiplex::Multiplexor && !ext.iter().any(|e| e.signal_name == s.name)
+        })
         .map(|(i, _)| i)
         .collect();
     let multiplexor = plain_muxes.first().copied();
     let mut conditions: Vec<Option<MuxCondition>> = vec![None; signals.len()];
     let mut drop = vec![false; signals.len()];
     for (i, s) in signals.iter().enumerate() {
+        let mut mine = ext.iter().filter(|e| e.signal_name == s.name);
         let v = match s.mux {
             Multiplex::Multiplexed(v) | Multiplex::MultiplexedMultiplexor(v) => v,
+            // An `M` with an SG_MUL_VAL_ line is a multiplexed multiplexor.
+            Multiplex::Multiplexor if mine.clone().next().is_some() => 0,
             Multiplex::Plain | Multiplex::Multiplexor => continue,
         };
-        let mut mine = ext.iter().filter(|e| e.signal_name == s.name);
         let cond = match (mine.next(), mine.next()) {
             (Some(_), Some(_)) => Err("more than one SG_MUL_VAL_ line".to_string()),
             (Some(e), None) => {
@@ -1477,5 +1483,130 @@ SIG_VALTYPE_ 2147484160 F32 : 1;
         )
         .unwrap();
         assert_eq!(s.byte_index(), None);
+    }
+    /// Extended multiplexing as cantools writes it: `MUX2` is itself multiplexed
+    /// (on `MUX` = 1, written `M` with an SG_MUL_VAL_ line), `B` needs `MUX2` in 0..=2.
+    const EXT_MUX: &str = r#"VERSION ""
+
+BU_: A
+
+BO_ 291 M1: 8 A
+ SG_ B m0 : 31|8@0+ (1,0) [0|0] "" A
+ SG_ MUX2 M : 16|4@1+ (1,0) [0|0] "" A
+ SG_ A m0 : 8|8@1+ (0.5,1) [0|0] "" A
+ SG_ C m3 : 40|8@1+ (1,0) [0|0] "" A
+ SG_ MUX M : 0|4@1+ (1,0) [0|0] "" A
+
+SG_MUL_VAL_ 291 A MUX 0-0;
+SG_MUL_VAL_ 291 MUX2 MUX 1-1;
+SG_MUL_VAL_ 291 B MUX2 0-2;
+SG_MUL_VAL_ 291 C MUX 3-3, 5-7;
+"#;
+
+    fn names(d: &Decoded<'_>) -> Vec<String> {
+        d.iter().map(|(s, _)| s.name().to_string()).collect()
+    }
+
+    #[test]
+    fn extended_multiplexing() {
+        let d = Dbc::parse(EXT_MUX).unwrap();
+        let m = d.message_by_id(291, false).unwrap();
+        assert_eq!(m.multiplexor().unwrap().name(), "MUX");
+        // MUX = 0: only A.
+        let dec = m.decode(&[0, 6, 0, 0, 0, 0, 0, 0]).unwrap();
+        assert_eq!(names(&dec), ["A", "MUX"]);
+        assert_eq!(dec.get("A"), Some(4.0));
+        // MUX = 1, MUX2 = 2: MUX2 and B (the first multiplexor declared does not win).
+        let dec = m.decode(&[1, 0, 2, 0x80, 0, 0, 0, 0]).unwrap();
+        assert_eq!(names(&dec), ["B", "MUX2", "MUX"]);
+        assert_eq!(dec.get("B"), Some(128.0));
+        // MUX = 1, MUX2 = 3: B absent.
+        let dec = m.decode(&[1, 0, 3, 0x80, 0, 0, 0, 0]).unwrap();
+        assert_eq!(names(&dec), ["MUX2", "MUX"]);
+        // MUX = 6: C by its second range; MUX2 absent, so B too.
+        let dec = m.decode(&[6, 0, 2, 0x80, 0, 9, 0, 0]).unwrap();
+        assert_eq!(names(&dec), ["C", "MUX"]);
+        assert_eq!(dec.get("B"), None);
+    }
+
+    #[test]
+    fn windows_1252_text_loads_as_cantools_reads_it() {
+        let text = "VERSION \"\"\n\nBU_: A\n\nBO_ 1 M: 1 A\n SG_ T : 0|8@1+ (1,0) [0|0] \"\u{B0}C\" A\n\nCM_ SG_ 1 T \"Temp\u{E9}rature \u{20AC}\";\n";
+        let (cp1252, _, _) = encoding_rs::WINDOWS_1252.encode(text);
+        assert!(std::str::from_utf8(&cp1252).is_err());
+        let (d, w) = Dbc::load_bytes(&cp1252, "x.dbc", LoadMode::Strict).unwrap();
+        assert!(w.is_empty());
+        assert_eq!(d.encoding(), TextEncoding::Windows1252);
+        assert_eq!(
+            d.message_by_id(1, false).unwrap().signals()[0].unit(),
+            "\u{B0}C"
+        );
+        // The same text in UTF-8 (with a BOM) reads the same.
+        let mut utf8 = b"\xEF\xBB\xBF".to_vec();
+        utf8.extend_from_slice(text.as_bytes());
+        let (d2, _) = Dbc::load_bytes(&utf8, "y.dbc", LoadMode::Strict).unwrap();
+        assert_eq!(d2.encoding(), TextEncoding::Utf8);
+        assert_eq!(d2.messages(), d.messages());
+    }
+
+    #[test]
+    fn lenient_load_drops_with_warnings() {
+        let text = "VERSION \"\"\n\nBU_: A\n\nBO_ 1 M: 2 A\n SG_ Ok : 0|8@1+ (1,0) [0|0] \"\" A\n SG_ Wide : 10|8@1+ (1,0) [0|0] \"\" A\n SG_ Orphan m1 : 8|2@1+ (1,0) [0|0] \"\" A\n\nBO_ 4000 Big: 2 A\n";
+        assert!(Dbc::parse(text).is_err());
+        let (d, w) = Dbc::load_text(text, "t.dbc", LoadMode::Lenient).unwrap();
+        assert_eq!(d.messages().len(), 1);
+        let m = d.message_by_id(1, false).unwrap();
+        assert_eq!(m.signals().len(), 1);
+        assert_eq!(w.len(), 3, "{w:?}");
+        assert!(w[0].to_string().contains("Wide"), "{}", w[0]);
+        assert!(w[2].to_string().contains("Big"), "{}", w[2]);
+        // A truncated payload decodes what lies in it.
+        assert_eq!(m.decode_truncated(&[7]).get("Ok"), Some(7.0));
+        assert_eq!(m.decode_truncated(&[]).get("Ok"), None);
+    }
+
+    #[test]
+    fn bit_windows_match_bit_by_bit() {
+        // Every Intel/Motorola layout of every width in 9 bytes: window codec vs a
+        // per-bit reference.
+        let data: Vec<u8> = (0..16u8).map(|i| i.wrapping_mul(37) ^ 0x5A).collect();
+        for order in [ByteOrder::LittleEndian, ByteOrder::BigEndian] {
+            for size in 1..=64u16 {
+                for start in 0..128u16 {
+                    let Ok(s) = SignalDef::new(
+                        "S",
+                        start,
+                        size,
+                        order,
+                        ValueKind::Unsigned,
+                        1.0,
+                        0.0,
+                        0.0,
+                        0.0,
+                        16,
+                    ) else {
+                        continue;
+                    };
+                    let mut want = 0u64;
+                    for i in 0..size {
+                        let p = match order {
+                            ByteOrder::LittleEndian => usize::from(s.pos + i),
+                            ByteOrder::BigEndian => usize::from(s.pos + size - 1 - i),
+                        };
+                        let bit = match order {
+                            ByteOrder::LittleEndian => p % 8,
+                            ByteOrder::BigEndian => 7 - p % 8,
+                        };
+                        want |= u64::from((data[p / 8] >> bit) & 1) << i;
+                    }
+                    assert_eq!(s.raw_bits(&data), want, "{order:?} {start}|{size}");
+                    let mut buf = data.clone();
+                    s.insert_raw(!want, &mut buf);
+                    assert_eq!(s.raw_bits(&buf), !want & s.mask());
+                    s.insert_raw(want, &mut buf);
+                    assert_eq!(buf, data, "{order:?} {start}|{size}");
+                }
+            }
+        }
     }
 }

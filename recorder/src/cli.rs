@@ -577,7 +577,8 @@ pub enum DbcCmd {
     /// for a frame it cannot decode).
     Decode(DbcDecodeArgs),
     /// Encode messages given as JSON lines `{"message": NAME, "signals": {name: value}}`
-    /// into a `candump -L` file on stdout (one line each, at time 0 on `can0`).
+    /// (a value a number or its decimal text) into a `candump -L` file on stdout (one line
+    /// each, at time 0 on `can0`).
     Encode(DbcEncodeArgs),
 }
 
@@ -693,8 +694,12 @@ pub fn run_dbc(cmd: DbcCmd) -> Result<ExitCode> {
                 let mut values = Vec::new();
                 if let Some(m) = v["signals"].as_object() {
                     for (k, x) in m {
+                        // A number, or its text (exact: Rust's float parsing is
+                        // correctly rounded).
                         let x = x
-                            .as_f64()
+                            .as_str()
+                            .and_then(|t| t.parse::<f64>().ok())
+                            .or_else(|| x.as_f64())
                             .ok_or_else(|| anyhow!("{}: signal {k} is not a number", at()))?;
                         values.push((k.as_str(), x));
                     }

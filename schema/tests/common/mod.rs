@@ -62,6 +62,7 @@ pub fn can_frame(k: u64) -> pb::CanFrame {
         data: (0..(k % 9) as u8).collect(),
         hw_timestamp_ns: k * 1000,
         kernel_timestamp_ns: k * 1001,
+        dlc: (k % 9) as u32,
     }
 }
 
