@@ -22,7 +22,7 @@ fi
 echo "== building (release profile, once)"
 cargo build --release --workspace --all-targets
 
-echo "== fuzzing the log reader (bounded: FUZZ_SECONDS, default 60)"
+echo "== fuzzing the log reader, the DBC loader and the candump reader (bounded: FUZZ_SECONDS, default 60, split across them)"
 # libFuzzer via cargo-fuzz when a nightly toolchain is present (installs cargo-fuzz if
 # missing), else the deterministic stable harness replay/tests/fuzz_reader.rs.
 bash fuzz/run.sh "${FUZZ_SECONDS:-60}"

@@ -406,3 +406,62 @@ fn candump_import_and_export_round_trip() {
         String::from_utf8_lossy(&o.stderr)
     );
 }
+
+/// Issue 8: `import-candump --dbc` takes a Windows-1252 DBC (as cantools and `excavlog
+/// export` load it) and attaches it as it is; `export-candump` writes each frame's own
+/// interface, a remote frame's DLC, a raw DLC and (with `--direction`) the direction.
+#[test]
+fn candump_import_export_keeps_what_frames_carry() {
+    let dir = tempfile::tempdir().unwrap();
+    let dbc = dir.path().join("cp1252.dbc");
+    let text =
+        "VERSION \"\"\n\nBU_: A\n\nBO_ 291 M: 8 A\n SG_ T : 0|8@1+ (1,0) [0|0] \"\u{B0}C\" A\n";
+    let bytes: Vec<u8> = text
+        .chars()
+        .map(|c| u8::try_from(u32::from(c)).unwrap())
+        .collect();
+    assert!(std::str::from_utf8(&bytes).is_err());
+    std::fs::write(&dbc, &bytes).unwrap();
+    let dump = dir.path().join("in.log");
+    let lines = [
+        "(1.000001) can0 123#11 R",
+        "(1.000002) vcan1 123#R7 T",
+        "(1.000003) can2 124#R8_9",
+        "(1.000004) can0 125#1122334455667788_E",
+        "(1.000005) can0 20000080##0",
+    ];
+    std::fs::write(&dump, lines.join("\n") + "\n").unwrap();
+    let log = dir.path().join("x.mcap");
+    let o = excavlog()
+        .arg("import-candump")
+        .arg(&dump)
+        .arg(&log)
+        .arg("--dbc")
+        .arg(&dbc)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let l = schema::Log::open(&log).unwrap();
+    assert_eq!((l.can_rx().len(), l.can_tx().len()), (4, 1));
+    assert_eq!(l.attachments()[0].data, bytes);
+    let back = dir.path().join("back.log");
+    assert!(excavlog()
+        .arg("export-candump")
+        .arg("--direction")
+        .arg(&log)
+        .arg(&back)
+        .status()
+        .unwrap()
+        .success());
+    let got = std::fs::read_to_string(&back).unwrap();
+    assert_eq!(
+        got.lines().collect::<Vec<_>>(),
+        [
+            "(1.000001) can0 123#11 R",
+            "(1.000002) vcan1 123#R7 T",
+            "(1.000003) can2 124#R8_9 R",
+            "(1.000004) can0 125#1122334455667788_E R",
+            "(1.000005) can0 20000080# R",
+        ]
+    );
+}

@@ -546,8 +546,10 @@ fn bad_input_exits_2_naming_the_file_or_key_without_panicking() {
     let mut w = schema::LogWriter::new(std::io::Cursor::new(Vec::new()), "x", &meta).unwrap();
     w.write_tick(0, &log.ticks()[0].1).unwrap();
     let mut raw = w.finish_into_inner().unwrap().into_inner();
-    // Patch the schema_version value "1" to "9" in the metadata record.
-    let pat = b"schema_version\x01\x00\x00\x001";
+    // Patch the schema_version value (this build's, one digit) to "9" in the metadata record.
+    let mut pat = b"schema_version\x01\x00\x00\x00".to_vec();
+    pat.extend_from_slice(schema::SCHEMA_VERSION.to_string().as_bytes());
+    let pat = pat.as_slice();
     let at = raw.windows(pat.len()).position(|w| w == pat).unwrap();
     raw[at + pat.len() - 1] = b'9';
     // The data section's CRC no longer matches: mark it as not computed (0), as MCAP allows.

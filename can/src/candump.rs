@@ -63,7 +63,8 @@ pub struct CandumpError {
     pub reason: String,
 }
 
-fn hex_nibble(b: u8) -> Option<u8> {
+/// The value of one ASCII hex digit (either case).
+pub fn hex_nibble(b: u8) -> Option<u8> {
     match b {
         b'0'..=b'9' => Some(b - b'0'),
         b'a'..=b'f' => Some(b - b'a' + 10),

@@ -281,19 +281,15 @@ fn numeric(v: &NumericValue) -> f64 {
 }
 
 impl SignalDef {
-    /// Builds a signal definition by hand (tests, tools); checks that it fits
-    /// in `message_size` bytes.
-    #[allow(clippy::too_many_arguments)]
+    /// Builds a signal definition by hand (tests, tools): unscaled (factor 1,
+    /// offset 0), no range; checks that it fits in `message_size` bytes. See
+    /// [`SignalDef::with_scaling`] and [`SignalDef::with_range`].
     pub fn new(
         name: &str,
         start_bit: u16,
         size: u16,
         byte_order: ByteOrder,
         kind: ValueKind,
-        factor: f64,
-        offset: f64,
-        min: f64,
-        max: f64,
         message_size: usize,
     ) -> Result<Self, LayoutError> {
         let err = |reason: String| LayoutError {
@@ -312,20 +308,11 @@ impl SignalDef {
             }
             _ => {}
         }
-        if !factor.is_finite() || factor == 0.0 || !offset.is_finite() {
-            return Err(err(format!(
-                "factor {factor} / offset {offset} must be finite, factor non-zero"
-            )));
-        }
-        if !min.is_finite() || !max.is_finite() || min > max {
-            return Err(err(format!("bad range [{min}|{max}]")));
-        }
-        let total_bits = message_size * 8;
         let pos = match byte_order {
             ByteOrder::LittleEndian => start_bit,
             ByteOrder::BigEndian => (start_bit / 8) * 8 + (7 - start_bit % 8),
         };
-        if usize::from(pos) + usize::from(size) > total_bits {
+        if usize::from(pos) + usize::from(size) > message_size * 8 {
             return Err(err(format!(
                 "bits {start_bit}|{size}@{} do not fit in {message_size} bytes",
                 match byte_order {
@@ -340,16 +327,43 @@ impl SignalDef {
             size,
             byte_order,
             kind,
-            factor,
-            offset,
-            min,
-            max,
+            factor: 1.0,
+            offset: 0.0,
+            min: 0.0,
+            max: 0.0,
             unit: String::new(),
             mux: Multiplex::Plain,
             condition: None,
             values: Vec::new(),
             pos,
         })
+    }
+
+    fn layout_error(&self, reason: String) -> LayoutError {
+        LayoutError {
+            signal: self.name.clone(),
+            reason,
+        }
+    }
+
+    /// The same signal with `physical = raw * factor + offset` (finite, factor non-zero).
+    pub fn with_scaling(mut self, factor: f64, offset: f64) -> Result<Self, LayoutError> {
+        if !factor.is_finite() || factor == 0.0 || !offset.is_finite() {
+            return Err(self.layout_error(format!(
+                "factor {factor} / offset {offset} must be finite, factor non-zero"
+            )));
+        }
+        (self.factor, self.offset) = (factor, offset);
+        Ok(self)
+    }
+
+    /// The same signal with the physical range `[min|max]` (`[0|0]`: none).
+    pub fn with_range(mut self, min: f64, max: f64) -> Result<Self, LayoutError> {
+        if !min.is_finite() || !max.is_finite() || min > max {
+            return Err(self.layout_error(format!("bad range [{min}|{max}]")));
+        }
+        (self.min, self.max) = (min, max);
+        Ok(self)
     }
 
     /// Signal name.
@@ -1073,18 +1087,10 @@ fn convert_message(
             )?;
             continue;
         };
-        let mut def = match SignalDef::new(
-            &s.name,
-            start,
-            bits,
-            byte_order,
-            kind,
-            s.factor,
-            s.offset,
-            numeric(&s.min),
-            numeric(&s.max),
-            size,
-        ) {
+        let def = SignalDef::new(&s.name, start, bits, byte_order, kind, size)
+            .and_then(|d| d.with_scaling(s.factor, s.offset))
+            .and_then(|d| d.with_range(numeric(&s.min), numeric(&s.max)));
+        let mut def = match def {
             Ok(d) => d,
             Err(e) => {
                 bad(&s.name, e.reason)?;
@@ -1441,48 +1447,11 @@ SIG_VALTYPE_ 2147484160 F32 : 1;
 
     #[test]
     fn byte_index() {
-        let s = SignalDef::new(
-            "C",
-            56,
-            8,
-            ByteOrder::LittleEndian,
-            ValueKind::Unsigned,
-            1.0,
-            0.0,
-            0.0,
-            0.0,
-            8,
-        )
-        .unwrap();
-        assert_eq!(s.byte_index(), Some(7));
-        let s = SignalDef::new(
-            "C",
-            63,
-            8,
-            ByteOrder::BigEndian,
-            ValueKind::Unsigned,
-            1.0,
-            0.0,
-            0.0,
-            0.0,
-            8,
-        )
-        .unwrap();
-        assert_eq!(s.byte_index(), Some(7));
-        let s = SignalDef::new(
-            "C",
-            4,
-            8,
-            ByteOrder::LittleEndian,
-            ValueKind::Unsigned,
-            1.0,
-            0.0,
-            0.0,
-            0.0,
-            8,
-        )
-        .unwrap();
-        assert_eq!(s.byte_index(), None);
+        let sig =
+            |start, order| SignalDef::new("C", start, 8, order, ValueKind::Unsigned, 8).unwrap();
+        assert_eq!(sig(56, ByteOrder::LittleEndian).byte_index(), Some(7));
+        assert_eq!(sig(63, ByteOrder::BigEndian).byte_index(), Some(7));
+        assert_eq!(sig(4, ByteOrder::LittleEndian).byte_index(), None);
     }
     /// Extended multiplexing as cantools writes it: `MUX2` is itself multiplexed
     /// (on `MUX` = 1, written `M` with an SG_MUL_VAL_ line), `B` needs `MUX2` in 0..=2.
@@ -1573,18 +1542,8 @@ SG_MUL_VAL_ 291 C MUX 3-3, 5-7;
         for order in [ByteOrder::LittleEndian, ByteOrder::BigEndian] {
             for size in 1..=64u16 {
                 for start in 0..128u16 {
-                    let Ok(s) = SignalDef::new(
-                        "S",
-                        start,
-                        size,
-                        order,
-                        ValueKind::Unsigned,
-                        1.0,
-                        0.0,
-                        0.0,
-                        0.0,
-                        16,
-                    ) else {
+                    let Ok(s) = SignalDef::new("S", start, size, order, ValueKind::Unsigned, 16)
+                    else {
                         continue;
                     };
                     let mut want = 0u64;

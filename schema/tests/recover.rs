@@ -30,7 +30,8 @@ fn cut_in_the_middle_keeps_every_complete_chunk() {
         assert!(!report.input_complete);
         assert!(report.stop_reason.is_some());
         assert!(report.lost_anything());
-        assert_eq!(report.schema_version.as_deref(), Some("1"));
+        let version = schema::SCHEMA_VERSION.to_string();
+        assert_eq!(report.schema_version.as_deref(), Some(version.as_str()));
 
         let log = Log::from_bytes(&repaired).unwrap();
         let want: Vec<_> = (0..kept).map(|k| (k * 10_000_000, tick(k))).collect();

@@ -121,7 +121,7 @@ fn every_channel_round_trips() {
     assert_eq!(LIBRARY, format!("excavlog {SOFTWARE_VERSION}"));
     assert_eq!(log.schema_version(), SCHEMA_VERSION);
     let md = log.metadata();
-    assert_eq!(md[keys::SCHEMA_VERSION], "1");
+    assert_eq!(md[keys::SCHEMA_VERSION], SCHEMA_VERSION.to_string());
     assert_eq!(md[keys::SOFTWARE_VERSION], SOFTWARE_VERSION);
     assert_eq!(md[keys::KIND], "sim");
     assert_eq!(md[keys::CONTROLLER], r#"{"name":"smc"}"#);

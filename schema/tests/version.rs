@@ -65,7 +65,7 @@ fn newer_schema_version_is_refused_naming_the_version() {
             err,
             SchemaError::UnsupportedSchemaVersion {
                 found: 999,
-                supported: 1,
+                supported: schema::SCHEMA_VERSION,
                 ..
             }
         ),

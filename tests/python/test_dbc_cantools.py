@@ -171,16 +171,19 @@ def random_raw(rng, sig):
     return rng.randrange(1 << sig.length)
 
 
+def children_ids(msg, mux):
+    """The multiplexor values the children of `mux` are present for."""
+    return sorted({i for c in msg.signals if c.multiplexer_signal == mux for i in c.multiplexer_ids})
+
+
 def payload(rng, msg):
     """Random raw values for one random branch of the multiplexing tree, encoded by cantools
     (unused bits random through padding), so cantools can decode it."""
     raw = {}
-    by_name = {s.name: s for s in msg.signals}
     for s in msg.signals:
         if s.multiplexer_signal is None:
             if s.is_multiplexer:
-                ids = sorted({i for c in msg.signals if c.multiplexer_signal == s.name
-                              for i in c.multiplexer_ids})
+                ids = children_ids(msg, s.name)
                 raw[s.name] = rng.choice(ids) if ids else 0
             else:
                 raw[s.name] = random_raw(rng, s)
@@ -192,14 +195,9 @@ def payload(rng, msg):
                 continue
             if raw[s.multiplexer_signal] not in s.multiplexer_ids:
                 continue
-            if s.is_multiplexer:
-                ids = sorted({i for c in msg.signals if c.multiplexer_signal == s.name
-                              for i in c.multiplexer_ids})
-                raw[s.name] = rng.choice(ids) if ids else 0
-            else:
-                raw[s.name] = random_raw(rng, s)
+            ids = children_ids(msg, s.name)
+            raw[s.name] = (rng.choice(ids) if ids else 0) if s.is_multiplexer else random_raw(rng, s)
             changed = True
-    del by_name
     return bytes(msg.encode(raw, scaling=False, padding=rng.random() < 0.5, strict=False))
 
 

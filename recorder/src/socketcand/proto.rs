@@ -252,14 +252,7 @@ fn parse_timestamp(tok: &str) -> Option<u64> {
     sec.checked_mul(1_000_000_000)?.checked_add(ns)
 }
 
-fn hex_nibble(b: u8) -> Option<u8> {
-    match b {
-        b'0'..=b'9' => Some(b - b'0'),
-        b'a'..=b'f' => Some(b - b'a' + 10),
-        b'A'..=b'F' => Some(b - b'A' + 10),
-        _ => None,
-    }
-}
+use crate::candump::hex_nibble;
 
 fn parse_frame<'a>(
     mut tokens: impl Iterator<Item = &'a str>,
