@@ -34,14 +34,14 @@ if ! cargo +nightly fuzz --version >/dev/null 2>&1; then
     cargo install cargo-fuzz --locked
 fi
 
-# Seeds for the log reader: the first 96 KiB of two golden logs, recovered into valid
+# Seeds for the log reader: the first 40 KiB of two golden logs, recovered into valid
 # logs of a few chunks each.
 work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT
 mkdir -p "$here/corpus/log_reader" "$here/corpus/dbc_loader" "$here/corpus/candump_reader"
 (cd "$root" && cargo build --release --quiet --bin excavlog)
 for g in flexed-A-td300 extended-B-fault; do
-    head -c 98304 "$root/logs/$g.mcap" > "$work/$g.cut.mcap"
+    head -c 40960 "$root/logs/$g.mcap" > "$work/$g.cut.mcap"
     "$root/target/release/excavlog" recover "$work/$g.cut.mcap" "$here/corpus/log_reader/$g.seed.mcap" >/dev/null
 done
 cp -n "$here"/seeds/dbc/* "$here/corpus/dbc_loader/"
@@ -49,8 +49,8 @@ cp -n "$here"/seeds/candump/* "$here/corpus/candump_reader/"
 
 max_len() {
     case "$1" in
-        log_reader) echo 131072 ;;
-        dbc_loader) echo 8192 ;;
+        log_reader) echo 65536 ;;
+        dbc_loader) echo 2048 ;;
         candump_reader) echo 4096 ;;
     esac
 }

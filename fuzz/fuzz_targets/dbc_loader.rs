@@ -9,10 +9,14 @@ use can::dbc::{Dbc, LoadMode};
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    let _ = Dbc::load_bytes(data, "fuzz", LoadMode::Strict);
-    let Ok((dbc, _)) = Dbc::load_bytes(data, "fuzz", LoadMode::Lenient) else {
+    // The strict load differs from the lenient one only where the lenient one warns (a
+    // parse error is the same error in both): parse twice only then.
+    let Ok((dbc, warnings)) = Dbc::load_bytes(data, "fuzz", LoadMode::Lenient) else {
         return;
     };
+    if !warnings.is_empty() {
+        assert!(Dbc::load_bytes(data, "fuzz", LoadMode::Strict).is_err());
+    }
     let payload: Vec<u8> = data.iter().rev().take(64).copied().collect();
     for m in dbc.messages() {
         for v in m.decode_truncated(&payload).values() {

@@ -1,6 +1,7 @@
 //! Fuzz target: arbitrary bytes as an excavlog log. The reader must refuse what it cannot
 //! read with an error, and replay must handle whatever it accepts (scores, open-loop
-//! check, closed-loop baseline), never panic. Seed the corpus with `logs/*.mcap`.
+//! check, closed-loop baseline), never panic. `fuzz/run.sh` seeds the corpus with golden
+//! logs cut to their first chunks (small inputs, so each run is fast), not the whole logs.
 
 #![no_main]
 
@@ -11,8 +12,11 @@ use replay::counterfactual::baseline_controller;
 use replay::Recording;
 
 fuzz_target!(|data: &[u8]| {
-    let _ = schema::Log::from_bytes(data);
-    let Ok(rec) = Recording::from_bytes(data, "fuzz-input") else {
+    // Parsed once: the recording is built from the log the reader accepted.
+    let Ok(log) = schema::Log::from_bytes(data) else {
+        return;
+    };
+    let Ok(rec) = Recording::from_log(&log) else {
         return;
     };
     let _ = rec.run.scores();
