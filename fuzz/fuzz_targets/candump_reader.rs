@@ -16,6 +16,9 @@ fuzz_target!(|data: &[u8]| {
         };
         assert_eq!(back, rec, "{line}");
         assert_eq!(back.frame.iface(), rec.frame.iface());
-        assert_eq!(back.frame.timestamp_ns().map(|t| t / 1000), rec.frame.timestamp_ns().map(|t| t / 1000));
+        assert_eq!(
+            back.frame.timestamp_ns().map(|t| t / 1000),
+            rec.frame.timestamp_ns().map(|t| t / 1000)
+        );
     }
 });
