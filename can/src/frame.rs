@@ -78,6 +78,18 @@ pub enum FrameError {
     },
 }
 
+/// One `pub fn NAME(&self) -> bool` per flag bit of [`Frame`], with its doc comment.
+macro_rules! flag_accessors {
+    ($($(#[$doc:meta])* $name:ident => $bit:ident;)*) => {
+        $(
+            $(#[$doc])*
+            pub fn $name(&self) -> bool {
+                self.flags & $bit != 0
+            }
+        )*
+    };
+}
+
 /// Longest interface name a frame carries (Linux `IFNAMSIZ` less its NUL).
 pub const IFACE_MAX_LEN: usize = 15;
 
@@ -322,34 +334,19 @@ impl Frame {
         self.id
     }
 
-    /// Whether the identifier is a 29-bit extended one.
-    pub fn is_extended(&self) -> bool {
-        self.flags & F_EXTENDED != 0
-    }
-
-    /// Whether this is a CAN FD frame.
-    pub fn is_fd(&self) -> bool {
-        self.flags & F_FD != 0
-    }
-
-    /// CAN FD bit rate switch: the data phase used the faster bit rate.
-    pub fn brs(&self) -> bool {
-        self.flags & F_BRS != 0
-    }
-
-    /// CAN FD error state indicator: the sender was error passive.
-    pub fn esi(&self) -> bool {
-        self.flags & F_ESI != 0
-    }
-
-    /// Whether this is a remote (RTR) frame.
-    pub fn is_remote(&self) -> bool {
-        self.flags & F_RTR != 0
-    }
-
-    /// Whether this is an error frame (the identifier holds the error class).
-    pub fn is_error(&self) -> bool {
-        self.flags & F_ERROR != 0
+    flag_accessors! {
+        /// Whether the identifier is a 29-bit extended one.
+        is_extended => F_EXTENDED;
+        /// Whether this is a CAN FD frame.
+        is_fd => F_FD;
+        /// CAN FD bit rate switch: the data phase used the faster bit rate.
+        brs => F_BRS;
+        /// CAN FD error state indicator: the sender was error passive.
+        esi => F_ESI;
+        /// Whether this is a remote (RTR) frame.
+        is_remote => F_RTR;
+        /// Whether this is an error frame (the identifier holds the error class).
+        is_error => F_ERROR;
     }
 
     /// The payload. Empty for a remote frame.
