@@ -18,7 +18,7 @@
 use std::fmt;
 use std::time::Duration;
 
-use crate::frame::{Frame, FrameError};
+use crate::frame::{Frame, FrameError, Iface};
 
 /// Errors of a bus backend. Each variant says what failed and where.
 #[derive(Debug, thiserror::Error)]
@@ -112,6 +112,12 @@ pub trait Bus: Send {
     fn tx_queued(&self) -> usize {
         0
     }
+
+    /// The interface this bus is (marked on the frames it receives, and logged with the
+    /// frames sent on it); empty when it has no name of its own (the in-process hub).
+    fn iface(&self) -> Iface {
+        Iface::default()
+    }
 }
 
 impl<B: Bus + ?Sized> Bus for Box<B> {
@@ -126,6 +132,9 @@ impl<B: Bus + ?Sized> Bus for Box<B> {
     }
     fn tx_queued(&self) -> usize {
         (**self).tx_queued()
+    }
+    fn iface(&self) -> Iface {
+        (**self).iface()
     }
 }
 

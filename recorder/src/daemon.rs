@@ -8,7 +8,7 @@
 //! deterministic and as fast as the CPU allows).
 
 use crate::bus::{Bus, BusError};
-use crate::frame::Frame;
+use crate::frame::{Frame, Iface};
 use crate::integrity::RollingCounter;
 use crate::logging::{
     Counters, Dir, LogQueue, Record, SinkConfig, StatusRec, TickRec, WriterHandle, WriterReport,
@@ -50,6 +50,10 @@ pub trait Link {
     /// Whether the bus is open.
     fn is_open(&self) -> bool {
         true
+    }
+    /// The bus's interface (empty when closed or unnamed), logged with each sent frame.
+    fn iface(&self) -> Iface {
+        Iface::default()
     }
     /// Drops the bus after an error (the loop goes on without it).
     fn close(&mut self) {}
@@ -106,6 +110,9 @@ impl<B: Bus> RealLink<B> {
 }
 
 impl<B: Bus + 'static> Link for RealLink<B> {
+    fn iface(&self) -> Iface {
+        self.bus.as_ref().map(Bus::iface).unwrap_or_default()
+    }
     fn now_ns(&self) -> u64 {
         crate::rt::monotonic_ns() - self.start_mono
     }
@@ -451,7 +458,7 @@ impl Io<'_> {
             link.log_time_ns(link.now_ns()),
             Record::Frame {
                 dir: Dir::Tx,
-                frame: *f,
+                frame: f.with_iface(link.iface()),
             },
         );
     }

@@ -192,6 +192,10 @@ impl Bus for SocketCanBus {
         }
     }
 
+    fn iface(&self) -> Iface {
+        self.name
+    }
+
     fn recv(&mut self, timeout: Duration) -> Result<Option<Frame>, BusError> {
         let ready = crate::sys::wait_readable(self.sock.as_raw_fd(), timeout)
             .map_err(|e| BusError::io(format!("waiting on socketcan://{}", self.iface), e))?;

@@ -448,6 +448,10 @@ impl Bus for SocketcandClient {
     fn tx_queued(&self) -> usize {
         self.tx.queued()
     }
+
+    fn iface(&self) -> Iface {
+        self.iface
+    }
 }
 
 /// A small kernel send buffer, and `SO_LINGER` 0: when the recorder drops the
