@@ -18,7 +18,7 @@
 use std::fmt;
 use std::time::Duration;
 
-use crate::frame::{Frame, FrameError};
+use crate::frame::{Frame, FrameError, Iface};
 
 /// Errors of a bus backend. Each variant says what failed and where.
 #[derive(Debug, thiserror::Error)]
@@ -121,6 +121,11 @@ pub trait Bus: Send {
     fn local_timestamps(&self) -> bool {
         false
     }
+    /// The interface this bus is (marked on the frames it receives, and logged with the
+    /// frames sent on it); empty when it has no name of its own (the in-process hub).
+    fn iface(&self) -> Iface {
+        Iface::default()
+    }
 }
 
 impl<B: Bus + ?Sized> Bus for Box<B> {
@@ -138,6 +143,9 @@ impl<B: Bus + ?Sized> Bus for Box<B> {
     }
     fn local_timestamps(&self) -> bool {
         (**self).local_timestamps()
+    }
+    fn iface(&self) -> Iface {
+        (**self).iface()
     }
 }
 
@@ -367,6 +375,9 @@ impl<B: Bus> Bus for AllowedIds<B> {
     }
     fn local_timestamps(&self) -> bool {
         self.inner.local_timestamps()
+    }
+    fn iface(&self) -> Iface {
+        self.inner.iface()
     }
 }
 

@@ -32,7 +32,8 @@ impl Bus for Queued {
     }
 }
 
-fn dates(local: bool) -> Vec<(u64, u64)> {
+/// `(date, before, after)` of each frame: the loop times bracketing the wait.
+fn dates(local: bool) -> Vec<(u64, u64, u64)> {
     let frames = (0..3)
         .map(|i| Frame::new(0x120, false, &[i; 8]).unwrap())
         .collect();
@@ -44,27 +45,41 @@ fn dates(local: bool) -> Vec<(u64, u64)> {
     // Well into the loop's clock, so 50 ms before now is after its start.
     std::thread::sleep(Duration::from_millis(100));
     let mut got = Vec::new();
-    let deadline = link.now_ns() + 5_000_000;
-    link.wait_until(deadline, &mut |_, t| got.push(t)).unwrap();
+    let before = link.now_ns();
+    link.wait_until(before + 5_000_000, &mut |_, t| got.push(t))
+        .unwrap();
     let after = link.now_ns();
-    got.into_iter().map(|t| (t, after)).collect()
+    got.into_iter().map(|t| (t, before, after)).collect()
 }
 
 #[test]
 fn a_queued_frame_is_dated_by_its_kernel_timestamp() {
     let got = dates(true);
     assert_eq!(got.len(), 3);
-    for (t, after) in got {
-        // Read within the 5 ms before `after`, stamped 50 ms before it was read.
-        let age = after - t;
-        assert!((50_000_000..56_000_000).contains(&age), "age {age} ns");
+    for (t, before, after) in got {
+        // Read between `before` and `after`, stamped 50 ms before it was read: never
+        // dated later than 50 ms before `after`, nor (allowing 20 ms for the thread to be
+        // descheduled between the stamp and the read) much earlier than `before` - 50 ms.
+        assert!(
+            t <= after - 50_000_000,
+            "dated {} ns before `after`",
+            after - t
+        );
+        assert!(
+            t + 70_000_000 >= before,
+            "dated {} ns before `before`",
+            before - t
+        );
     }
 }
 
 #[test]
 fn timestamps_of_another_clock_are_not_used() {
-    for (t, after) in dates(false) {
-        assert!(after - t < 6_000_000, "dated {} ns back", after - t);
+    for (t, before, after) in dates(false) {
+        assert!(
+            before <= t && t <= after,
+            "{t} outside the wait {before}..{after}"
+        );
     }
 }
 

@@ -170,6 +170,8 @@ def test_recorded_frames_equal_the_witness(guest, name):
     if name == "clean":
         assert not missed and not spans
     assert all(f.hw_timestamp_ns == 0 for _, f in rec_rx), "vcan has no hardware timestamps"
+    # Each frame names the interface it was received or sent on.
+    assert {f.bus for _, f in rec_rx} == {"vcan0"} and {f.bus for _, f in rec_tx} == {"vcan0"}
 
 
 def scores(path):
