@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
 # The project's whole test suite, runnable on a fresh machine: installs what the interop
-# tests need (Python packages, Debian packages), builds once in the release profile, fuzzes
-# the log reader for a bounded time, runs the Rust tests (the safety property tests and the
-# cross-process fault campaign among them), one bounded shard of mutation testing of the
-# safety state machine, the Python interop tests and the golden-log replay check.
+# tests need (Python packages, Debian packages), builds once in the release profile, checks
+# formatting and clippy (-D warnings), fuzzes the log reader, DBC loader and candump reader
+# for a bounded time, runs the Rust tests (the safety property tests and the cross-process
+# fault campaign among them), one bounded shard of mutation testing of the safety state
+# machine, the Python interop tests (the kernel test under qemu among them) and the
+# golden-log replay check.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -21,6 +23,10 @@ fi
 
 echo "== building (release profile, once)"
 cargo build --release --workspace --all-targets
+
+echo "== formatting and lints"
+cargo fmt --all --check
+cargo clippy --release --workspace --all-targets -- -D warnings
 
 echo "== fuzzing the log reader, the DBC loader and the candump reader (bounded: FUZZ_SECONDS, default 60, split across them)"
 # libFuzzer via cargo-fuzz when a nightly toolchain is present (installs cargo-fuzz if
