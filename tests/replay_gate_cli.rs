@@ -247,3 +247,60 @@ fn junit_is_valid_xml_whatever_the_labels_hold() {
         None => eprintln!("no python3: the XML parser check is skipped"),
     }
 }
+
+/// The manifest of `g` with `from` replaced by `to` once (asserting it was there).
+fn edit_manifest(g: &Path, from: &str, to: &str) {
+    let m = std::fs::read_to_string(g.join("manifest.toml")).unwrap();
+    assert!(m.contains(from), "{from}");
+    std::fs::write(g.join("manifest.toml"), m.replacen(from, to, 1)).unwrap();
+}
+
+#[test]
+fn an_undefined_score_of_a_reaching_segment_is_a_manifest_error() {
+    // Segment 1 of extended-A-td300 reaches the band (t_reach = 1.86): its sigma_rms
+    // cannot be undefined. It used to pass as "expected undefined, now 0.0724 (improved)".
+    let Some((_d, g)) = golden_copy() else { return };
+    edit_manifest(
+        &g,
+        "sigma_rms = 0.07243947177245291",
+        "sigma_rms = \"undefined\"",
+    );
+    let o = run(&["replay", "ci", s(&g)]);
+    let t = text(&o);
+    assert_eq!(code(&o), 2, "{t}");
+    assert!(
+        t.contains("extended-A-td300.mcap")
+            && t.contains("recorded segment 1")
+            && t.contains("sigma_rms")
+            && !t.contains("(improved)"),
+        "{t}"
+    );
+}
+
+#[test]
+fn tolerances_beyond_their_bounds_and_a_float_version_are_refused() {
+    let Some((_d, g)) = golden_copy() else { return };
+    let orig = std::fs::read_to_string(g.join("manifest.toml")).unwrap();
+    for (from, to, needle) in [
+        ("rel = 0.01\n", "rel = 1e308\n", "rel = 1e308"),
+        (
+            "open_loop_tol = 0.0\n",
+            "open_loop_tol = 1e308\n",
+            "open_loop_tol = 1e308",
+        ),
+        (
+            "[tolerance.keys.t_reach]\nabs = 0.02",
+            "[tolerance.keys.t_reach]\nabs = 1e300",
+            "keys.t_reach.abs = 1e300",
+        ),
+        ("version = 2\n", "version = 2.0\n", "must be an integer"),
+    ] {
+        std::fs::write(g.join("manifest.toml"), &orig).unwrap();
+        edit_manifest(&g, from, to);
+        let o = run(&["replay", "ci", s(&g)]);
+        let t = text(&o);
+        assert_eq!(code(&o), 2, "{to}: {t}");
+        assert!(t.contains(needle) && !t.contains("missing"), "{to}: {t}");
+        assert!(!t.contains("0000000000"), "{to}: {t}");
+    }
+}

@@ -168,6 +168,14 @@ fn ser_segments<S: serde::Serializer>(
     ser.collect_seq(segs.iter().map(SegTable))
 }
 
+/// Largest relative tolerance a manifest may give (`rel`): 10 = 1000 %.
+pub const MAX_REL_TOL: f64 = 10.0;
+/// Largest absolute tolerance a manifest may give (`abs`, in the score's unit).
+pub const MAX_ABS_TOL: f64 = 1e3;
+/// Largest `open_loop_tol` a manifest may give (relative, with an absolute floor of the
+/// same size: see [`check::differs`]).
+pub const MAX_OPEN_LOOP_TOL: f64 = 1e-3;
+
 /// Checks a manifest number: finite, and non-negative when `nonneg`.
 fn check_num(what: &str, x: f64, nonneg: bool) -> std::result::Result<(), String> {
     if !x.is_finite() {
@@ -179,10 +187,31 @@ fn check_num(what: &str, x: f64, nonneg: bool) -> std::result::Result<(), String
     Ok(())
 }
 
+/// Checks a tolerance: finite, non-negative and at most `max`.
+fn check_tol(what: &str, x: f64, max: f64) -> std::result::Result<(), String> {
+    check_num(what, x, true)?;
+    if x > max {
+        return Err(format!(
+            "{what} = {} is above the largest tolerance allowed, {}",
+            crate::variants::short_num(x),
+            crate::variants::short_num(max)
+        ));
+    }
+    Ok(())
+}
+
+fn tol_max(k: &str) -> f64 {
+    if k == "rel" {
+        MAX_REL_TOL
+    } else {
+        MAX_ABS_TOL
+    }
+}
+
 fn check_tolerances(what: &str, t: &Tolerances) -> std::result::Result<(), String> {
     for (k, x) in [("rel", t.rel), ("abs", t.abs)] {
         if let Some(x) = x {
-            check_num(&format!("{what} {k}"), x, true)?;
+            check_tol(&format!("{what} {k}"), x, tol_max(k))?;
         }
     }
     let known = tolerance_keys();
@@ -195,7 +224,7 @@ fn check_tolerances(what: &str, t: &Tolerances) -> std::result::Result<(), Strin
         }
         for (k, x) in [("rel", kt.rel), ("abs", kt.abs)] {
             if let Some(x) = x {
-                check_num(&format!("{what} keys.{key}.{k}"), x, true)?;
+                check_tol(&format!("{what} keys.{key}.{k}"), x, tol_max(k))?;
             }
         }
     }
@@ -279,7 +308,81 @@ fn parse_segment(
         None => return Err(format!("{what}: key `u_sign_changes` is missing")),
     };
     sc.pred_rmse = num("pred_rmse")?;
+    check_defined(what, &sc)?;
     Ok(sc)
+}
+
+/// The scores measured from the first tick in the band (`scores::score`): defined exactly
+/// when `t_reach` is. None of them is better or worse for being defined: an expectation of
+/// `"undefined"` that is now defined is not an improvement.
+pub const REACH_DEPENDENT: [&str; 3] = ["sigma_rms", "sigma_max", "penetration"];
+
+/// Scores whose being defined says nothing good or bad by itself ([`REACH_DEPENDENT`],
+/// `t_sliding`, defined only for a run that reaches, and `pred_rmse`, defined when the
+/// predictor's horizon fits in the segment): "undefined -> defined" is not an improvement.
+pub const UNORDERED_WHEN_UNDEFINED: [&str; 5] = [
+    "sigma_rms",
+    "sigma_max",
+    "penetration",
+    "t_sliding",
+    "pred_rmse",
+];
+
+/// Refuses an expected segment no run can give (mirrors `scores::score`): the
+/// [`REACH_DEPENDENT`] scores defined exactly when `t_reach` is; `t_sliding` only when
+/// `t_reach` is, and not before it; `t_sliding` undefined (the last tick outside the
+/// band) only with `sigma_max > 0.01`; `settle_time` undefined exactly when `final_error`
+/// is outside the 0.5° settling band.
+fn check_defined(what: &str, sc: &SegmentScores) -> std::result::Result<(), String> {
+    let f = |v: Option<f64>| v.map_or(format!("\"{UNDEFINED}\""), |x| x.to_string());
+    let reach = sc.t_reach.is_some();
+    for (key, v) in [
+        ("sigma_rms", sc.sigma_rms),
+        ("sigma_max", sc.sigma_max),
+        ("penetration", sc.penetration),
+    ] {
+        if v.is_some() != reach {
+            return Err(format!(
+                "{what} {key} = {} with t_reach = {}: {key} is defined exactly when t_reach \
+                 is (it is measured from the first tick in the band), so no run gives this",
+                f(v),
+                f(sc.t_reach)
+            ));
+        }
+    }
+    match (sc.t_reach, sc.t_sliding) {
+        (None, Some(ts)) => {
+            return Err(format!(
+                "{what} t_sliding = {ts} with t_reach = \"{UNDEFINED}\": a run that never \
+                 reaches the band never slides, so no run gives this"
+            ))
+        }
+        (Some(tr), Some(ts)) if ts < tr => {
+            return Err(format!(
+                "{what} t_sliding = {ts} is before t_reach = {tr}: no run gives this"
+            ))
+        }
+        (Some(_), None) if sc.sigma_max.is_some_and(|m| m <= scores::REACH_BAND) => {
+            return Err(format!(
+                "{what} t_sliding = \"{UNDEFINED}\" (the last tick outside the band) with \
+                 sigma_max = {} <= {}: no run gives this",
+                f(sc.sigma_max),
+                scores::REACH_BAND
+            ))
+        }
+        _ => {}
+    }
+    let unsettled = sc.final_error > scores::SETTLE_BAND;
+    if sc.settle_time.is_none() != unsettled {
+        return Err(format!(
+            "{what} settle_time = {} with final_error = {}: settle_time is undefined exactly \
+             when the final error is outside the settling band ({} rad), so no run gives this",
+            f(sc.settle_time),
+            sc.final_error,
+            scores::SETTLE_BAND
+        ));
+    }
+    Ok(())
 }
 
 /// A manifest as written, before its numbers are checked.
@@ -312,7 +415,11 @@ struct RawEntry {
 impl RawEntry {
     fn check(self) -> std::result::Result<Entry, String> {
         let name = format!("log `{}`", self.file);
-        check_num(&format!("{name}: open_loop_tol"), self.open_loop_tol, true)?;
+        check_tol(
+            &format!("{name}: open_loop_tol"),
+            self.open_loop_tol,
+            MAX_OPEN_LOOP_TOL,
+        )?;
         if let Some(t) = &self.tolerance {
             check_tolerances(&format!("{name}: [log.tolerance]"), t)?;
         }
@@ -398,10 +505,22 @@ impl Manifest {
     /// Parses a manifest; `name` is used in errors.
     pub fn parse(text: &str, name: &str) -> Result<Self> {
         // The version first, so that an old manifest gets a clear message.
-        let version = toml::from_str::<toml::Table>(text)
+        let version = match toml::from_str::<toml::Table>(text)
             .map_err(|e| ReplayError::input(name, e.to_string()))?
             .get("version")
-            .and_then(toml::Value::as_integer);
+        {
+            None => None,
+            Some(toml::Value::Integer(v)) => Some(*v),
+            Some(v) => {
+                return Err(ReplayError::input(
+                    name,
+                    format!(
+                        "version = {v}: the version must be an integer (this build reads \
+                         version = {MANIFEST_VERSION})"
+                    ),
+                ))
+            }
+        };
         if version != Some(i64::from(MANIFEST_VERSION)) {
             let v = version.map_or("missing".to_string(), |v| v.to_string());
             return Err(ReplayError::input(
@@ -659,6 +778,14 @@ fn compare_value(
             *fail = true;
             out.push(format!(
                 "{what} {key}: expected {e}, now undefined (regressed: never reaches the band)"
+            ));
+        }
+        (None, Some(a)) if UNORDERED_WHEN_UNDEFINED.contains(&key) => {
+            // Being defined is neither better nor worse: nothing to compare it with.
+            *fail = true;
+            out.push(format!(
+                "{what} {key}: expected undefined, now {a}: no expectation to compare it \
+                 with, not an improvement (run --bless)"
             ));
         }
         (None, Some(a)) => out.push(format!(
@@ -1093,7 +1220,9 @@ pub fn run_ci(dir: &Path, opts: &CiOptions) -> Result<CiReport> {
                 && c.name != "open_loop"
                 && c.name != "manifest"
                 && !c.name.starts_with("candidate ")
-                && !c.details.iter().all(|d| d.contains("(run --bless)"))
+                && c.details
+                    .iter()
+                    .any(|d| !d.contains("(run --bless)") && !d.contains("(improved"))
         };
         unblessed = logs
             .iter()
@@ -1611,7 +1740,10 @@ mod tests {
     fn full_segment() -> String {
         let mut m = Manifest::default();
         let mut e = Entry::new("a.mcap", String::new());
-        e.recorded = vec![seg(None)];
+        let mut s = seg(Some(0.01));
+        s.settle_time = None;
+        s.final_error = 0.1;
+        e.recorded = vec![s];
         m.logs.push(e);
         let text = m.to_toml().unwrap();
         let at = text.find("[[log.recorded]]").unwrap() + "[[log.recorded]]".len();
@@ -1621,7 +1753,7 @@ mod tests {
     #[test]
     fn every_manifest_number_is_checked_and_named() {
         let full = full_segment();
-        assert!(full.contains("sigma_rms = \"undefined\""), "{full}");
+        assert!(full.contains("settle_time = \"undefined\""), "{full}");
         assert!(Manifest::parse(&manifest_with(&full, ""), "m").is_ok());
         // NaN, infinite and negative tolerances, anywhere.
         for (extra, needle) in [
@@ -1656,9 +1788,13 @@ mod tests {
             ("u_tv = 1.2", "u_tv = inf", "u_tv = inf"),
             ("t_reach = 1.5", "t_reach = nan", "t_reach = NaN"),
             ("t_reach = 1.5", "", "`t_reach` is missing"),
-            ("sigma_rms = \"undefined\"", "", "`sigma_rms` is missing"),
             (
-                "final_error = 0.001",
+                "settle_time = \"undefined\"",
+                "",
+                "`settle_time` is missing",
+            ),
+            (
+                "final_error = 0.1",
                 "final_error = \"undefined\"",
                 "always defined",
             ),

@@ -673,3 +673,165 @@ fn the_manifest_fails_closed() {
     assert!(e.contains("no golden logs"), "{e}");
     let _ = Status::Pass;
 }
+
+/// `text` with `key` of closed-loop segment 0 set to `value` (the line must exist).
+fn set_closed_loop_key(text: &str, key: &str, value: &str) -> String {
+    let at = text.find("[[log.closed_loop]]").unwrap();
+    let start = at + text[at..].find(&format!("\n{key} = ")).unwrap() + 1;
+    let end = start + text[start..].find('\n').unwrap();
+    format!("{}{key} = {value}{}", &text[..start], &text[end..])
+}
+
+#[test]
+fn an_undefined_score_no_run_can_give_is_a_manifest_error_never_an_improvement() {
+    let dir = tempfile::tempdir().unwrap();
+    let g = dir.path();
+    let short = Scenario {
+        duration: 2.0,
+        ..Scenario::default()
+    };
+    sim_log(g, "a.mcap", &short);
+    let text = blessed(g);
+    let m: toml::Value = toml::from_str(&text).unwrap();
+    let seg0 = &m["log"][0]["closed_loop"][0];
+    assert!(seg0["t_reach"].as_float().is_some(), "{text}");
+    let ci = || run_ci(g, &CiOptions::default());
+    let write = |t: &str| std::fs::write(g.join("manifest.toml"), t).unwrap();
+
+    // Every score that is defined, set to "undefined" while t_reach is defined: a manifest
+    // error naming log, segment and key, or (no rule the manifest can check) a failure;
+    // never a pass as "improved".
+    for key in [
+        "sigma_rms",
+        "sigma_max",
+        "penetration",
+        "t_sliding",
+        "settle_time",
+        "pred_rmse",
+    ] {
+        if seg0[key].as_str().is_some() {
+            continue;
+        }
+        write(&set_closed_loop_key(&text, key, "\"undefined\""));
+        match ci() {
+            Err(e) => {
+                let e = e.to_string();
+                assert!(
+                    e.contains("a.mcap") && e.contains("closed_loop segment 0") && e.contains(key),
+                    "{key}: {e}"
+                );
+            }
+            Ok(r) => {
+                assert!(
+                    !["sigma_rms", "sigma_max", "penetration"].contains(&key),
+                    "{key}: must be a manifest error"
+                );
+                let out = replay::ci::report_text(&r);
+                assert_eq!(r.exit_code(), 1, "{key}: {out}");
+                assert!(
+                    out.contains(key) && !out.contains("(improved)"),
+                    "{key}: {out}"
+                );
+            }
+        }
+    }
+    for key in ["sigma_rms", "sigma_max", "penetration"] {
+        assert!(seg0[key].as_float().is_some(), "{key}: {text}");
+    }
+    // settle_time is undefined exactly when the final error is outside the 0.5° band.
+    if seg0["final_error"].as_float().unwrap() <= scores::SETTLE_BAND {
+        write(&set_closed_loop_key(&text, "settle_time", "\"undefined\""));
+        let e = ci().unwrap_err().to_string();
+        assert!(
+            e.contains("settle_time") && e.contains("final_error"),
+            "{e}"
+        );
+    }
+    // t_reach undefined while the scores measured from it are defined.
+    write(&set_closed_loop_key(&text, "t_reach", "\"undefined\""));
+    let e = ci().unwrap_err().to_string();
+    assert!(
+        e.contains("t_reach") && e.contains("closed_loop segment 0"),
+        "{e}"
+    );
+
+    // A consistent "never reaches": t_reach improves, the rest has nothing to compare
+    // with, so the log fails until blessed; --bless writes it without
+    // --accept-regressions.
+    let mut never = text.clone();
+    for key in [
+        "t_reach",
+        "t_sliding",
+        "sigma_rms",
+        "sigma_max",
+        "penetration",
+    ] {
+        never = set_closed_loop_key(&never, key, "\"undefined\"");
+    }
+    write(&never);
+    let r = ci().unwrap();
+    let out = replay::ci::report_text(&r);
+    assert_eq!(r.exit_code(), 1, "{out}");
+    assert!(out.contains("t_reach: expected undefined") && out.contains("(improved)"));
+    for key in ["sigma_rms", "sigma_max", "penetration", "t_sliding"] {
+        if seg0[key].as_str().is_some() {
+            continue;
+        }
+        let line = out
+            .lines()
+            .find(|l| l.contains(&format!("{key}: expected undefined")))
+            .unwrap_or_else(|| panic!("{key}: {out}"));
+        assert!(line.contains("not an improvement"), "{line}");
+    }
+    assert_eq!(blessed(g), text);
+}
+
+#[test]
+fn tolerances_have_upper_bounds_and_the_version_is_an_integer() {
+    let full = "version = 2\n[[log]]\nfile = \"a.mcap\"\n";
+    assert!(Manifest::parse(full, "m").is_ok());
+    let ok = full.replace(
+        "file = \"a.mcap\"",
+        "file = \"a.mcap\"\nopen_loop_tol = 1e-3",
+    );
+    assert!(Manifest::parse(&format!("{ok}\n[tolerance]\nrel = 10.0\nabs = 1e3\n"), "m").is_ok());
+    for (edit, needle) in [
+        ("[tolerance]\nrel = 1e308", "[tolerance] rel = 1e308"),
+        ("[tolerance]\nrel = 10.5", "rel = 10.5"),
+        ("[tolerance]\nabs = 1001.0", "abs = 1001"),
+        (
+            "[tolerance.keys.t_reach]\nabs = 1e300",
+            "keys.t_reach.abs = 1e300",
+        ),
+        ("[log.tolerance]\nrel = 11.0", "[log.tolerance] rel = 11"),
+    ] {
+        let t = format!("{full}{edit}\n");
+        let e = Manifest::parse(&t, "m.toml").unwrap_err().to_string();
+        assert!(
+            e.contains(needle) && e.contains("largest") && e.contains("m.toml"),
+            "{edit}: {e}"
+        );
+    }
+    let t = full.replace(
+        "file = \"a.mcap\"",
+        "file = \"a.mcap\"\nopen_loop_tol = 1e308",
+    );
+    let e = Manifest::parse(&t, "m").unwrap_err().to_string();
+    assert!(
+        e.contains("a.mcap") && e.contains("open_loop_tol = 1e308") && e.contains("largest"),
+        "{e}"
+    );
+    for v in ["2.0", "\"2\"", "2e0"] {
+        let e = Manifest::parse(&full.replace("version = 2", &format!("version = {v}")), "m")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("must be an integer") && !e.contains("missing"),
+            "{v}: {e}"
+        );
+    }
+    let e = Manifest::parse("[[log]]\nfile = \"a\"\n", "m")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("missing"), "{e}");
+}
