@@ -63,7 +63,7 @@ pub enum RegistryError {
         why: String,
     },
     /// The parameters do not validate.
-    #[error("controller `{name}`: {error}")]
+    #[error("controller `{name}`: {}", param_text(.error))]
     Param {
         /// Controller name.
         name: String,
@@ -78,6 +78,38 @@ pub enum RegistryError {
         /// What is wrong.
         why: String,
     },
+}
+
+/// A number in its shortest form that parses back to the same `f64` (`0.4`, `2`, `1e308`),
+/// never hundreds of digits.
+pub fn short_num(x: f64) -> String {
+    let s = format!("{x:?}");
+    match s.strip_suffix(".0") {
+        Some(whole) => whole.to_string(),
+        None => s,
+    }
+}
+
+/// A parameter error with its value in shortest round-trip form.
+fn param_text(e: &hydraulics::ParamError) -> String {
+    match e {
+        hydraulics::ParamError::Invalid {
+            field,
+            value,
+            reason,
+        } => format!("parameter `{field}` = {}: {reason}", short_num(*value)),
+        other => other.to_string(),
+    }
+}
+
+/// `x` with a negative zero made positive: `-0` and `0` are the same setting and must give
+/// the same parameter hash and label.
+pub fn canonical_zero(x: f64) -> f64 {
+    if x == 0.0 {
+        0.0
+    } else {
+        x
+    }
 }
 
 /// A parsed `NAME@VERSION[,KEY=VALUE…]`.
@@ -127,7 +159,13 @@ pub fn parse_spec(text: &str) -> Result<ControllerSpec, RegistryError> {
             .trim()
             .parse()
             .map_err(|_| syntax(&format!("value of `{}` (`{v}`) is not a number", k.trim())))?;
-        overrides.push((k.trim().to_string(), value));
+        let k = k.trim();
+        if overrides.iter().any(|(key, _): &(String, f64)| key == k) {
+            return Err(syntax(&format!(
+                "key `{k}` is given twice: give each parameter once"
+            )));
+        }
+        overrides.push((k.to_string(), canonical_zero(value)));
     }
     Ok(ControllerSpec {
         name,
@@ -218,6 +256,10 @@ mod tests {
             vec![("td_hat".into(), 0.4), ("m_p".into(), 1.34e5)]
         );
         assert_eq!(parse_spec("smc-satvel").unwrap().version, 1);
+        let e = parse_spec("smc@1,td_hat=0.3,td_hat=0.4").unwrap_err();
+        assert!(e.to_string().contains("`td_hat` is given twice"), "{e}");
+        let z = parse_spec("smc@1,td_hat=-0").unwrap();
+        assert_eq!(z.overrides[0].1.to_bits(), 0.0f64.to_bits());
         assert!(parse_spec("smc@x").is_err());
         assert!(parse_spec("smc@1,td_hat").is_err());
         assert!(parse_spec("smc@1,td_hat=abc")
@@ -237,6 +279,11 @@ mod tests {
         assert!(e.to_string().contains("foo"), "{e}");
         let e = build(&parse_spec("smc@1,h=-1").unwrap(), &base).unwrap_err();
         assert!(e.to_string().contains("`h`"), "{e}");
+        let e = build(&parse_spec("smc@1,td_hat=1e308").unwrap(), &base).unwrap_err();
+        assert!(
+            e.to_string().contains("`td_hat` = 1e308:") && !e.to_string().contains("000000"),
+            "{e}"
+        );
         let sv = build(&parse_spec("smc-satvel@1,v_max=0.3").unwrap(), &base).unwrap();
         assert_eq!(sv.identity().name, "smc-satvel");
         assert_eq!(sv.params().v_max, Some(0.3));

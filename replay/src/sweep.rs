@@ -61,7 +61,7 @@ pub fn parse_grid(text: &str) -> Result<GridAxis> {
                 format!("value `{x}` is not finite"),
             ));
         }
-        values.push(x);
+        values.push(controller::registry::canonical_zero(x));
     }
     Ok(GridAxis {
         key: key.to_string(),
@@ -135,6 +135,27 @@ pub fn check_grid(grid: &[GridAxis]) -> Result<()> {
                     ),
                 ));
             }
+        }
+    }
+    Ok(())
+}
+
+/// Refuses a grid key that the base variant (`--controller`) already fixes: the grid
+/// would silently replace it.
+pub fn check_grid_base(base: &Variant, grid: &[GridAxis]) -> Result<()> {
+    for a in grid {
+        if let Some((_, x)) = base.spec.overrides.iter().find(|(k, _)| *k == a.key) {
+            return Err(ReplayError::input(
+                format!("--grid {}=…", a.key),
+                format!(
+                    "key `{}` is already fixed by {} ({}={}): give it in the grid or in the \
+                     controller, not both",
+                    a.key,
+                    base.origin,
+                    a.key,
+                    crate::variants::short_num(*x)
+                ),
+            ));
         }
     }
     Ok(())
@@ -311,6 +332,7 @@ pub fn run_sweep(rec: &Recording, spec: &SweepSpec, show_progress: bool) -> Resu
         },
     };
     let base_variant = spec.base.clone().unwrap_or_else(|| ran.clone());
+    check_grid_base(&base_variant, &spec.grid)?;
     let variants = grid_variants(&base_variant, &spec.grid);
     let mut built: Vec<(Variant, Smc)> = Vec::with_capacity(variants.len());
     for v in variants {
@@ -627,6 +649,21 @@ mod tests {
             .to_string();
         assert!(e.contains("twice"), "{e}");
         assert!(check_grid(&[a, parse_grid("h=1,2").unwrap()]).is_ok());
+        // -0 is 0: the same variant twice.
+        let z = parse_grid("td_hat=0,-0").unwrap();
+        assert_eq!(z.values[1].to_bits(), 0.0f64.to_bits());
+        let e = check_grid(&[z]).unwrap_err().to_string();
+        assert!(e.contains("value 0 of `td_hat` is given twice"), "{e}");
+        // A key the controller already fixes is not silently replaced by the grid.
+        let base = Variant::parse("smc@1,td_hat=0.4").unwrap();
+        let e = check_grid_base(&base, &[parse_grid("td_hat=0.3,0.5").unwrap()])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("`td_hat` is already fixed by --controller smc@1,td_hat=0.4"),
+            "{e}"
+        );
+        assert!(check_grid_base(&base, &[parse_grid("h=1,2").unwrap()]).is_ok());
     }
 
     #[test]

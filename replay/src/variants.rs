@@ -72,7 +72,9 @@ impl Variant {
     pub fn with_override(&self, key: &str, value: f64) -> Self {
         let mut v = self.clone();
         v.spec.overrides.retain(|(k, _)| k != key);
-        v.spec.overrides.push((key.to_string(), value));
+        v.spec
+            .overrides
+            .push((key.to_string(), registry::canonical_zero(value)));
         v.label = spec_text(&v.spec);
         v
     }
@@ -149,8 +151,16 @@ pub fn parse_file(text: &str, name: &str) -> Result<Vec<Variant>> {
                 error,
             })?;
         for (k, v) in e.params {
-            spec.overrides.retain(|(key, _)| *key != k);
-            spec.overrides.push((k, v));
+            if spec.overrides.iter().any(|(key, _)| *key == k) {
+                return Err(ReplayError::input(
+                    &origin,
+                    format!(
+                        "key `{k}` is given twice (in `controller` and in `params`): give \
+                         each parameter once"
+                    ),
+                ));
+            }
+            spec.overrides.push((k, registry::canonical_zero(v)));
         }
         out.push(Variant {
             label: e.label.unwrap_or_else(|| spec_text(&spec)),
@@ -269,6 +279,46 @@ controller = "smc-satvel@1,v_max=0.5"
         .unwrap();
         let e = build_all(&vs, &base).unwrap_err().to_string();
         assert!(e.contains("zz") && e.contains("f: variant 1"), "{e}");
+    }
+
+    #[test]
+    fn a_key_given_twice_is_refused_and_negative_zero_is_zero() {
+        let e = Variant::parse("smc@1,td_hat=0.3,td_hat=0.4")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("`td_hat` is given twice") && e.contains("--controller"),
+            "{e}"
+        );
+        let e = parse_file(
+            "[[variant]]\ncontroller = \"smc@1,td_hat=0.3\"\nparams = { td_hat = 0.4 }",
+            "v.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("`td_hat` is given twice") && e.contains("v.toml"),
+            "{e}"
+        );
+        let base = SmcParams::default();
+        let zero = Variant::parse("smc@1,td_hat=0").unwrap();
+        let neg = Variant::parse("smc@1,td_hat=-0").unwrap();
+        assert_eq!(neg.spec, zero.spec);
+        let (a, b) = (zero.build(&base).unwrap(), neg.build(&base).unwrap());
+        assert_eq!(a.identity().params_hash, b.identity().params_hash);
+        let w = zero.with_override("h", -0.0);
+        assert_eq!(w.spec.overrides[1].1.to_bits(), 0.0f64.to_bits());
+        assert_eq!(w.label, "smc@1,td_hat=0,h=0");
+    }
+
+    #[test]
+    fn a_huge_value_is_printed_short() {
+        let e = Variant::parse("smc@1,td_hat=1e308")
+            .unwrap()
+            .build(&SmcParams::default())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("`td_hat` = 1e308:") && e.len() < 200, "{e}");
     }
 
     #[test]

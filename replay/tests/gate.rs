@@ -835,3 +835,52 @@ fn tolerances_have_upper_bounds_and_the_version_is_an_integer() {
         .to_string();
     assert!(e.contains("missing"), "{e}");
 }
+
+#[test]
+fn sweep_and_sim_refuse_repeated_and_shadowed_keys_and_zero_is_zero() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = sim_log(
+        dir.path(),
+        "ref.mcap",
+        &Scenario {
+            duration: 2.0,
+            ..Scenario::default()
+        },
+    );
+    let rec = Recording::open(&path).unwrap();
+    let sweep = |base: Option<&str>, grid: &str| {
+        run_sweep(
+            &rec,
+            &SweepSpec {
+                base: base.map(|b| Variant::parse(b).unwrap()),
+                grid: vec![parse_grid(grid).unwrap()],
+                monte_carlo: None,
+            },
+            false,
+        )
+    };
+    // td_hat=0 and td_hat=-0 are one variant: a duplicate, refused.
+    let e = sweep(None, "td_hat=0,-0").unwrap_err().to_string();
+    assert!(e.contains("given twice"), "{e}");
+    // The grid key is fixed by the controller: refused, not silently replaced.
+    let e = sweep(Some("smc@1,td_hat=0.4"), "td_hat=0.3,0.5")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("`td_hat` is already fixed") && e.contains("0.4"),
+        "{e}"
+    );
+    assert!(sweep(Some("smc@1,td_hat=0.4"), "h=1.5,2").is_ok());
+    // A key repeated in one controller spec.
+    let e = Variant::parse("smc@1,td_hat=0.3,td_hat=0.4")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("`td_hat` is given twice"), "{e}");
+    // A huge value is printed short.
+    let e = Variant::parse("smc@1,td_hat=1e308")
+        .unwrap()
+        .build(&rec.base_params)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("= 1e308:") && !e.contains("00000000"), "{e}");
+}
