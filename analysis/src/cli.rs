@@ -186,18 +186,10 @@ pub fn run_report(a: ReportArgs) -> Result<ExitCode> {
 }
 
 /// Prints `text` on stdout: a closed pipe (`| head`) ends the output quietly, any other
-/// write error (a full disk) is an error (exit 2). The same rule as `replay::cli::emit`,
-/// which the binary's `score` and `replay` commands use; analysis does not depend on
-/// replay, so this is its mirror (keep the two alike).
+/// write error (a full disk) is an error (exit 2): [`runlog::write_stdout`], as
+/// `replay::cli::emit` is.
 pub fn emit(text: &str) -> Result<()> {
-    use std::io::Write;
-    let mut out = std::io::stdout().lock();
-    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
-        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
-            Err(anyhow::Error::new(e).context("writing to stdout"))
-        }
-        _ => Ok(()),
-    }
+    runlog::write_stdout(text).map_err(|e| anyhow::Error::new(e).context("writing to stdout"))
 }
 
 /// `excavlog identify`.

@@ -177,17 +177,10 @@ pub fn run(cmd: ReplayCmd) -> Result<ExitCode> {
 /// Prints `text` on stdout; a closed pipe (the reader went away, as `| head` does) is not
 /// an error: the rest is dropped quietly. Any other write error (a full disk, `>/dev/full`)
 /// is an error saying so, which the binary reports with exit 2. Every command that prints
-/// more than a status line goes through here (`score`, `replay …`; `identify` through its
-/// mirror `analysis::cli::emit`, as analysis does not depend on replay).
+/// more than a status line goes through here (`score`, `replay …`), on
+/// [`runlog::write_stdout`] as `analysis::cli::emit` is.
 pub fn emit(text: &str) -> Result<()> {
-    use std::io::Write;
-    let mut out = std::io::stdout().lock();
-    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
-        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
-            Err(anyhow::Error::new(e).context("writing to stdout"))
-        }
-        _ => Ok(()),
-    }
+    runlog::write_stdout(text).map_err(|e| anyhow::Error::new(e).context("writing to stdout"))
 }
 
 fn open(path: &Path) -> Result<Recording> {

@@ -509,3 +509,15 @@ mod tests {
         assert_eq!(FaultFlag::Latched as u32, faults::LATCHED);
     }
 }
+
+/// Writes `text` to stdout, for every command that prints more than a status line (the
+/// CLI, replay, analysis): a closed pipe (`| head`) ends the output quietly (`Ok`), any
+/// other write error (a full disk) is returned, so no command panics on its stdout.
+pub fn write_stdout(text: &str) -> std::io::Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e),
+        _ => Ok(()),
+    }
+}
