@@ -492,6 +492,18 @@ pub fn score_trace(trace: &Trace, h: f64) -> Vec<SegmentScores> {
     Columns::from_trace(trace, h).score_own()
 }
 
+/// Writes `text` to stdout, for every command that prints more than a status line (the
+/// CLI, replay, analysis): a closed pipe (`| head`) ends the output quietly (`Ok`), any
+/// other write error (a full disk) is returned, so no command panics on its stdout.
+pub fn write_stdout(text: &str) -> std::io::Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e),
+        _ => Ok(()),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use controller::faults;
@@ -507,17 +519,5 @@ mod tests {
         assert_eq!(FaultFlag::GyroRange as u32, faults::OUT_OF_RANGE);
         assert_eq!(FaultFlag::Operator as u32, faults::OPERATOR_RELEASE);
         assert_eq!(FaultFlag::Latched as u32, faults::LATCHED);
-    }
-}
-
-/// Writes `text` to stdout, for every command that prints more than a status line (the
-/// CLI, replay, analysis): a closed pipe (`| head`) ends the output quietly (`Ok`), any
-/// other write error (a full disk) is returned, so no command panics on its stdout.
-pub fn write_stdout(text: &str) -> std::io::Result<()> {
-    use std::io::Write;
-    let mut out = std::io::stdout().lock();
-    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
-        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e),
-        _ => Ok(()),
     }
 }
