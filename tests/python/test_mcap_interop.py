@@ -93,7 +93,8 @@ def test_header_and_metadata(decoded):
     assert decoded["header"].library.startswith("excavlog ")
     assert decoded["header"].profile == ""
     meta = decoded["metadata"]["excavlog"]
-    assert meta["schema_version"] == "1"
+    # Version 2 (issue 8): frame records keep a remote frame's DLC and their interface.
+    assert meta["schema_version"] == "2"
     assert meta["software_version"]
     assert meta.get("kind") in {"sim", "record", "replay"}
     for key in ("controller", "plant", "scenario"):
