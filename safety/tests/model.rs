@@ -13,6 +13,9 @@
 //!
 //! Budget: `SAFETY_MODEL_TICKS` (default 500 000) ticks in total over all cases.
 
+// A test, not pure code: its length comes from the environment and it prints coverage.
+#![allow(clippy::disallowed_methods, clippy::disallowed_macros)]
+
 use controller::faults;
 use proptest::prelude::*;
 use proptest::test_runner::{Config as PtConfig, TestCaseError, TestRunner};
