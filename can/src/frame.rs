@@ -156,6 +156,7 @@ pub struct Frame {
     iface: Iface,
     data: [u8; CANFD_MAX_LEN],
     timestamp_ns: Option<u64>,
+    hw_timestamp_ns: Option<u64>,
 }
 
 impl Frame {
@@ -183,6 +184,7 @@ impl Frame {
             iface: Iface::default(),
             data: buf,
             timestamp_ns: None,
+            hw_timestamp_ns: None,
         }
     }
 
@@ -390,6 +392,21 @@ impl Frame {
     /// locally and not yet sent.
     pub fn timestamp_ns(&self) -> Option<u64> {
         self.timestamp_ns
+    }
+
+    /// The same frame with the adapter's hardware receive timestamp [ns] (see
+    /// [`Frame::hw_timestamp_ns`]).
+    #[must_use]
+    pub fn with_hw_timestamp_ns(mut self, ts: Option<u64>) -> Self {
+        self.hw_timestamp_ns = ts;
+        self
+    }
+
+    /// The CAN adapter's own receive timestamp in nanoseconds, in the adapter's clock (not
+    /// the wall clock), when the interface has hardware timestamps and they were asked
+    /// for (SocketCAN `SO_TIMESTAMPING` raw hardware); `None` otherwise.
+    pub fn hw_timestamp_ns(&self) -> Option<u64> {
+        self.hw_timestamp_ns
     }
 }
 

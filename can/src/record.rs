@@ -26,7 +26,7 @@ pub fn to_record(f: &Frame, default_bus: &str) -> pb::CanFrame {
         rtr: f.is_remote(),
         error: f.is_error(),
         data: f.data().to_vec(),
-        hw_timestamp_ns: 0,
+        hw_timestamp_ns: f.hw_timestamp_ns().unwrap_or(0),
         kernel_timestamp_ns: f.timestamp_ns().unwrap_or(0),
         dlc: u32::from(f.dlc()),
     }
@@ -92,6 +92,19 @@ mod tests {
     }
 
     /// A record as schema version 1 wrote it (no `dlc`) still reads.
+    #[test]
+    fn both_receive_timestamps_reach_the_record() {
+        let f = Frame::new(0x120, false, &[1; 8])
+            .unwrap()
+            .with_timestamp_ns(Some(1_700_000_000_123_456_789))
+            .with_hw_timestamp_ns(Some(42_000));
+        let r = to_record(&f, "can0");
+        assert_eq!(r.kernel_timestamp_ns, 1_700_000_000_123_456_789);
+        assert_eq!(r.hw_timestamp_ns, 42_000);
+        let none = to_record(&Frame::new(0x120, false, &[]).unwrap(), "can0");
+        assert_eq!((none.kernel_timestamp_ns, none.hw_timestamp_ns), (0, 0));
+    }
+
     #[test]
     fn version_1_record_reads() {
         let v1 = pb::CanFrame {

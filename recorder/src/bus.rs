@@ -152,10 +152,13 @@ impl<B: Bus + ?Sized> Bus for Box<B> {
 /// A parsed bus address (see the module table).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum BusUrl {
-    /// `socketcan://IFACE`
+    /// `socketcan://IFACE`, or `socketcan://IFACE?timestamps=hardware` to also log the
+    /// adapter's hardware receive timestamps where the interface has them.
     SocketCan {
         /// Interface name, e.g. `can0`, `vcan0`.
         iface: String,
+        /// Ask for hardware receive timestamps (`SO_TIMESTAMPING`) beside the kernel's.
+        hardware_timestamps: bool,
     },
     /// `socketcand://HOST:PORT/CHANNEL`
     Socketcand {
@@ -185,13 +188,25 @@ impl BusUrl {
         })?;
         match scheme {
             "socketcan" => {
-                if rest.is_empty() || rest.contains('/') || rest.len() > 15 {
+                let (iface, query) = match rest.split_once('?') {
+                    Some((i, q)) => (i, Some(q)),
+                    None => (rest, None),
+                };
+                if iface.is_empty() || iface.contains('/') || iface.len() > 15 {
                     return Err(bad(
                         "expected socketcan://IFACE with an interface name of 1 to 15 characters",
                     ));
                 }
+                let hardware_timestamps = match query {
+                    None | Some("timestamps=kernel") => false,
+                    Some("timestamps=hardware") => true,
+                    Some(_) => return Err(bad(
+                        "the only option is ?timestamps=kernel (default) or ?timestamps=hardware",
+                    )),
+                };
                 Ok(BusUrl::SocketCan {
-                    iface: rest.to_string(),
+                    iface: iface.to_string(),
+                    hardware_timestamps,
                 })
             }
             "socketcand" => {
@@ -230,7 +245,10 @@ impl BusUrl {
     /// [`crate::hub::Hub::endpoint`], this returns [`BusError::Unsupported`].
     pub fn open(&self) -> Result<Box<dyn Bus>, BusError> {
         match self {
-            BusUrl::SocketCan { iface } => open_socketcan(iface),
+            BusUrl::SocketCan {
+                iface,
+                hardware_timestamps,
+            } => open_socketcan(iface, *hardware_timestamps),
             BusUrl::Socketcand {
                 host,
                 port,
@@ -273,7 +291,14 @@ pub fn guard<B: Bus>(bus: B, allowed: &[(u32, bool)], listen_only: bool) -> Allo
 impl fmt::Display for BusUrl {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            BusUrl::SocketCan { iface } => write!(f, "socketcan://{iface}"),
+            BusUrl::SocketCan {
+                iface,
+                hardware_timestamps: false,
+            } => write!(f, "socketcan://{iface}"),
+            BusUrl::SocketCan {
+                iface,
+                hardware_timestamps: true,
+            } => write!(f, "socketcan://{iface}?timestamps=hardware"),
             BusUrl::Socketcand {
                 host,
                 port,
@@ -291,12 +316,21 @@ impl fmt::Display for BusUrl {
 }
 
 #[cfg(target_os = "linux")]
-fn open_socketcan(iface: &str) -> Result<Box<dyn Bus>, BusError> {
-    Ok(Box::new(crate::socketcan_bus::SocketCanBus::open(iface)?))
+fn open_socketcan(iface: &str, hardware_timestamps: bool) -> Result<Box<dyn Bus>, BusError> {
+    use crate::socketcan_bus::{SocketCanBus, SocketCanConfig, TimestampMode};
+    let config = SocketCanConfig {
+        timestamps: if hardware_timestamps {
+            TimestampMode::Hardware
+        } else {
+            TimestampMode::Kernel
+        },
+        ..SocketCanConfig::default()
+    };
+    Ok(Box::new(SocketCanBus::open_with(iface, config)?))
 }
 
 #[cfg(not(target_os = "linux"))]
-fn open_socketcan(iface: &str) -> Result<Box<dyn Bus>, BusError> {
+fn open_socketcan(iface: &str, _hardware_timestamps: bool) -> Result<Box<dyn Bus>, BusError> {
     Err(BusError::Unsupported(format!(
         "socketcan://{iface}: SocketCAN exists only on Linux"
     )))
@@ -391,9 +425,27 @@ mod tests {
         assert_eq!(
             BusUrl::parse("socketcan://vcan0").unwrap(),
             BusUrl::SocketCan {
-                iface: "vcan0".into()
+                iface: "vcan0".into(),
+                hardware_timestamps: false,
             }
         );
+        let hw = BusUrl::parse("socketcan://can1?timestamps=hardware").unwrap();
+        assert_eq!(
+            hw,
+            BusUrl::SocketCan {
+                iface: "can1".into(),
+                hardware_timestamps: true,
+            }
+        );
+        assert_eq!(hw.to_string(), "socketcan://can1?timestamps=hardware");
+        assert_eq!(BusUrl::parse(&hw.to_string()).unwrap(), hw);
+        for bad in [
+            "socketcan://can0?",
+            "socketcan://can0?timestamps=gps",
+            "socketcan://?timestamps=hardware",
+        ] {
+            assert!(BusUrl::parse(bad).is_err(), "{bad}");
+        }
         let u = BusUrl::parse("socketcand://127.0.0.1:29536/can0").unwrap();
         assert_eq!(
             u,

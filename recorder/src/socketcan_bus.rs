@@ -149,7 +149,10 @@ impl SocketCanBus {
                 let (f, t) = self.sock.read_frame_with_timestamps().map_err(io)?;
                 let hw =
                     t.hw.map(|d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
-                (f, hw.or_else(|| t.socket.and_then(system_time_ns)))
+                return Ok(from_socketcan(&f)?
+                    .with_timestamp_ns(t.socket.and_then(system_time_ns))
+                    .with_hw_timestamp_ns(hw)
+                    .with_iface(self.name));
             }
         };
         Ok(from_socketcan(&any)?
@@ -165,9 +168,10 @@ fn system_time_ns(t: SystemTime) -> Option<u64> {
 }
 
 impl Bus for SocketCanBus {
-    /// Kernel software timestamps are this host's wall clock; hardware ones are not.
+    /// The kernel's software timestamps (taken in both `Kernel` and `Hardware` modes)
+    /// are this host's wall clock; the hardware ones ride along in their own field.
     fn local_timestamps(&self) -> bool {
-        self.config.timestamps == TimestampMode::Kernel
+        self.config.timestamps != TimestampMode::None
     }
     fn send(&mut self, f: &Frame) -> Result<(), BusError> {
         if f.is_error() {

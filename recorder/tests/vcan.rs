@@ -77,3 +77,35 @@ fn vcan0_classic_fd_and_timestamps() {
     // Own frames do not come back.
     assert!(a.recv(Duration::from_millis(50)).unwrap().is_none());
 }
+
+/// With hardware timestamps asked for (`socketcan://IFACE?timestamps=hardware`), frames
+/// still carry the kernel's software timestamp (the loop's freshness needs it); vcan has
+/// no hardware clock, so the hardware timestamp stays absent.
+#[test]
+fn hardware_mode_keeps_the_kernel_timestamp() {
+    use recorder::socketcan_bus::{SocketCanConfig, TimestampMode};
+    let Some((mut a, _)) = open_pair() else {
+        return;
+    };
+    let iface = iface();
+    let cfg = SocketCanConfig {
+        timestamps: TimestampMode::Hardware,
+        ..SocketCanConfig::default()
+    };
+    let mut b = SocketCanBus::open_with(&iface, cfg).unwrap();
+    while b.try_recv().unwrap().is_some() {}
+    let f = Frame::new(0x321, false, &[1, 2, 3]).unwrap();
+    a.send(&f).unwrap();
+    let got = b.recv(Duration::from_secs(2)).unwrap().expect("frame");
+    assert_eq!(got, f);
+    assert!(
+        got.timestamp_ns().is_some(),
+        "kernel timestamp in hardware mode"
+    );
+    assert_eq!(
+        got.hw_timestamp_ns(),
+        None,
+        "vcan has no hardware timestamps"
+    );
+    assert!(b.local_timestamps());
+}

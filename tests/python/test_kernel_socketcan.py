@@ -254,4 +254,4 @@ def test_the_recorders_socketcan_test_passes_on_an_fd_interface(guest):
     assert "vcan0: <NOARP,UP,LOWER_UP> mtu 16 " in links, links
     assert "vcan1: <NOARP,UP,LOWER_UP> mtu 72 " in links, links
     assert rc(guest, "vcan-test") == 0, (guest / "vcan-test.out").read_text()
-    assert "1 passed" in (guest / "vcan-test.out").read_text()
+    assert "2 passed" in (guest / "vcan-test.out").read_text()
