@@ -156,7 +156,8 @@ pub struct Frame {
     iface: Iface,
     data: [u8; CANFD_MAX_LEN],
     timestamp_ns: Option<u64>,
-    hw_timestamp_ns: Option<u64>,
+    /// 0 for none (as in the log record): 8 bytes, not an `Option`'s 16.
+    hw_timestamp_ns: u64,
 }
 
 impl Frame {
@@ -184,7 +185,7 @@ impl Frame {
             iface: Iface::default(),
             data: buf,
             timestamp_ns: None,
-            hw_timestamp_ns: None,
+            hw_timestamp_ns: 0,
         }
     }
 
@@ -398,15 +399,16 @@ impl Frame {
     /// [`Frame::hw_timestamp_ns`]).
     #[must_use]
     pub fn with_hw_timestamp_ns(mut self, ts: Option<u64>) -> Self {
-        self.hw_timestamp_ns = ts;
+        self.hw_timestamp_ns = ts.unwrap_or(0);
         self
     }
 
     /// The CAN adapter's own receive timestamp in nanoseconds, in the adapter's clock (not
     /// the wall clock), when the interface has hardware timestamps and they were asked
-    /// for (SocketCAN `SO_TIMESTAMPING` raw hardware); `None` otherwise.
+    /// for (SocketCAN `SO_TIMESTAMPING` raw hardware); `None` otherwise (a stamp of
+    /// exactly 0 reads as none, as in the log record).
     pub fn hw_timestamp_ns(&self) -> Option<u64> {
-        self.hw_timestamp_ns
+        (self.hw_timestamp_ns != 0).then_some(self.hw_timestamp_ns)
     }
 }
 
