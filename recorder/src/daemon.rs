@@ -454,9 +454,7 @@ impl Io<'_> {
                     .spool
                     .encode(0.0, false, self.spool_counter.next_value())
                 {
-                    let at = link.now_ns();
-                    if link.send(&closed).is_ok() {
-                        self.logged_tx(link, &closed, at);
+                    if self.try_send(link, &closed).is_ok() {
                         // And the heartbeat: disarmed with the fault, on this tick.
                         let st = RecorderStatus {
                             state: 3,
@@ -465,10 +463,7 @@ impl Io<'_> {
                             drops: self.counters.dropped(),
                         };
                         if let Ok(hb) = self.status.encode(&st) {
-                            let at = link.now_ns();
-                            if link.send(&hb).is_ok() {
-                                self.logged_tx(link, &hb, at);
-                            }
+                            let _ = self.try_send(link, &hb);
                         }
                     }
                 }
@@ -482,9 +477,11 @@ impl Io<'_> {
         }
     }
 
-    /// Logs `f` as sent at loop time `sent_ns` (read just before the send: a frame
-    /// cannot be on the bus before it was handed to the kernel).
-    fn logged_tx(&self, link: &dyn Link, f: &Frame, sent_ns: u64) {
+    /// Sends `f` and, when it went out, logs it as sent at the loop time read just before
+    /// the send (a frame cannot be on the bus before it was handed to the kernel).
+    fn try_send(&self, link: &mut dyn Link, f: &Frame) -> Result<(), BusError> {
+        let sent_ns = link.now_ns();
+        link.send(f)?;
         self.counters.frames_tx.fetch_add(1, Ordering::Relaxed);
         self.queue.push(
             link.log_time_ns(sent_ns),
@@ -493,21 +490,17 @@ impl Io<'_> {
                 frame: f.with_iface(link.iface()),
             },
         );
+        Ok(())
     }
 
-    /// Sends `f` (nothing when listen-only or the bus is down).
     /// Sends `f`; whether it went out (nothing goes out when listen-only or the bus is
     /// down; a failure is a bus error).
     fn send(&mut self, link: &mut dyn Link, safety: &mut Safety, f: &Frame) -> bool {
         if self.listen_only || !link.is_open() {
             return false;
         }
-        let at = link.now_ns();
-        match link.send(f) {
-            Ok(()) => {
-                self.logged_tx(link, f, at);
-                true
-            }
+        match self.try_send(link, f) {
+            Ok(()) => true,
             Err(e) => {
                 self.bus_error(link, safety, &e, true);
                 false
