@@ -17,6 +17,15 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+/// The real-time trials (a machine and a recorder each, on 2 cores in CI) run one at a
+/// time: run side by side they would judge the scheduler, not the recorder.
+static REAL_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Holds [`REAL_TIME`] for one test (a failed test does not poison it for the others).
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    REAL_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn excavlog() -> Command {
     Command::new(env!("CARGO_BIN_EXE_excavlog"))
 }
@@ -69,6 +78,7 @@ fn scores(files: &[PathBuf]) -> Vec<serde_json::Value> {
 
 #[test]
 fn recorded_trial_over_socketcand_agrees_with_the_simulation() {
+    let _serial = one_at_a_time();
     let (mut machine, addr) = start_machine(&[]);
     let dir = tempfile::tempdir().unwrap();
     // This test judges agreement with the simulation, not real-time faults: on a loaded
@@ -157,6 +167,7 @@ fn recorded_trial_over_socketcand_agrees_with_the_simulation() {
 
 #[test]
 fn injected_fault_over_socketcand_zeroes_the_command_and_is_logged() {
+    let _serial = one_at_a_time();
     let (mut machine, addr) = start_machine(&["--inject", "bad-crc@1.5"]);
     let dir = tempfile::tempdir().unwrap();
     let st = excavlog()
@@ -214,6 +225,7 @@ fn signal(child: &Child, sig: libc::c_int) {
 
 #[test]
 fn sigterm_leaves_a_valid_indexed_file() {
+    let _serial = one_at_a_time();
     let dir = tempfile::tempdir().unwrap();
     let mut child = excavlog()
         .args(["record", "--bus", "sim", "--out"])
@@ -245,6 +257,7 @@ fn sigterm_leaves_a_valid_indexed_file() {
 
 #[test]
 fn sigkill_leaves_a_partial_file_that_recover_rebuilds() {
+    let _serial = one_at_a_time();
     let dir = tempfile::tempdir().unwrap();
     let mut child = excavlog()
         .args(["record", "--bus", "sim", "--out"])
