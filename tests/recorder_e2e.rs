@@ -5,10 +5,17 @@
 //! Tolerance of a recorded trial against `excavlog sim` on the same scenario: the
 //! recorder sees the plant through CAN (yaw rate quantised to 1e-6 rad/s, set-point to
 //! 1e-5 rad, command to 1/32767), integrates the gyro for the position, and runs
-//! unsynchronised with the machine's 100 Hz gyro (the sample it uses is 0-10 ms old, plus
-//! TCP latency; the command takes effect when it arrives). Measured on this machine:
-//! `sigma_rms` +4 %, `t_reach` +0.01 s, `u_tv` +1 %. Asserted: `sigma_rms` within 15 %,
-//! `t_reach` within 0.05 s, `u_tv` within 10 %, final error below 0.5°.
+//! unsynchronised with the machine's 100 Hz gyro: the sample a tick uses is 0-10 ms old
+//! (plus TCP latency), by the phase between the two clocks, which is random per run and
+//! steady within it. That age is extra loop delay, and `sigma_rms` is steep in it (+17 %
+//! for 8 ms), so the reference is `sim` with the valve deadtime lengthened by the mean
+//! sample age measured in the log (tick time less the machine's own stamp of the gyro
+//! frame the tick used). Measured on this machine over six trials with mean ages of
+//! 1.7-8.1 ms: `sigma_rms` within 3 % of that reference (against `sim` at the bare
+//! deadtime: +4 % to +15 %, the earlier flake), `t_reach` within 0.01 s, `u_tv` within
+//! 4 %. Asserted, around the span of references 1 ms either side of the measured age:
+//! `sigma_rms` within 15 %, `t_reach` within 0.05 s, `u_tv` within 10 %, final error
+//! below 0.5°.
 
 #![allow(clippy::unwrap_used)] // test helpers: a panic is how a test fails
 
@@ -76,6 +83,59 @@ fn scores(files: &[PathBuf]) -> Vec<serde_json::Value> {
     v.as_array().unwrap().clone()
 }
 
+/// Total variation of the command over consecutive engaged ticks, with each one-tick
+/// closure (`u = 0` between two commands of the same sign) bridged; and how many such
+/// closures there were.
+fn command_variation(log: &schema::Log) -> (f64, usize) {
+    let engaged: Vec<Vec<f64>> = log
+        .ticks()
+        .chunk_by(|(_, a), (_, b)| a.enabled == b.enabled)
+        .filter(|run| run[0].1.enabled)
+        .map(|run| run.iter().map(|(_, t)| t.u).collect())
+        .collect();
+    let (mut tv, mut closures) = (0.0, 0);
+    for mut u in engaged {
+        for k in 1..u.len().saturating_sub(1) {
+            if u[k] == 0.0 && u[k - 1] * u[k + 1] > 0.0 {
+                u[k] = 0.5 * (u[k - 1] + u[k + 1]);
+                closures += 1;
+            }
+        }
+        tv += u.windows(2).map(|w| (w[1] - w[0]).abs()).sum::<f64>();
+    }
+    (tv, closures)
+}
+
+/// The trial DBC's `SwingGyro` frame (`BO_ 288`).
+const GYRO_ID: u32 = 0x120;
+
+/// Mean age [s] of the gyro sample each engaged tick used: the tick's log time less the
+/// machine's stamp (socketcand carries it; same host clock) of the last gyro frame
+/// received before the tick.
+fn mean_gyro_age_s(log: &schema::Log) -> f64 {
+    let rx: Vec<(u64, u64)> = log
+        .can_rx()
+        .iter()
+        .filter(|(_, f)| f.id == GYRO_ID)
+        .map(|(t, f)| (*t, f.kernel_timestamp_ns))
+        .collect();
+    assert!(
+        rx.iter().all(|&(_, k)| k > 0),
+        "gyro frames without a stamp"
+    );
+    let ages: Vec<f64> = log
+        .ticks()
+        .iter()
+        .filter(|(_, tick)| tick.enabled)
+        .filter_map(|&(t, _)| {
+            let used = rx.partition_point(|&(r, _)| r <= t).checked_sub(1)?;
+            Some(t.saturating_sub(rx[used].1) as f64 * 1e-9)
+        })
+        .collect();
+    assert!(ages.len() > 1000, "{} engaged ticks", ages.len());
+    ages.iter().sum::<f64>() / ages.len() as f64
+}
+
 #[test]
 fn recorded_trial_over_socketcand_agrees_with_the_simulation() {
     let _serial = one_at_a_time();
@@ -127,36 +187,70 @@ fn recorded_trial_over_socketcand_agrees_with_the_simulation() {
         .find(|s| (s["p_d"].as_f64().unwrap() - std::f64::consts::FRAC_PI_2).abs() < 1e-4)
         .expect("a 90° segment");
 
-    let sim = dir.path().join("sim.mcap");
-    assert!(excavlog()
-        .args(["sim", "--td-hat", "0.3", "--out"])
-        .arg(&sim)
-        .status()
-        .unwrap()
-        .success());
-    let reference = &scores(&[sim])[0];
+    let log = schema::Log::open(&files[0]).unwrap();
+    let (tv, closures) = command_variation(&log);
+    let mut trial = trial.clone();
+    trial["u_tv_bridged"] = tv.into();
+    let trial = &trial;
+    let age = mean_gyro_age_s(&log);
+    assert!(
+        (0.0..0.02).contains(&age),
+        "mean gyro sample age {age} s: the recorder is not using fresh samples"
+    );
+    // The references: `sim` at the deadtime plus the measured age, and 1 ms either side
+    // (the command's way to the machine is not in the log, and the age jitters from tick
+    // to tick). Scores are not smooth in the delay (`u_tv` jumps by 13 % between 8.5 and
+    // 9 ms, where one tick's command falls into the valve's dead band), so the trial is
+    // held to its tolerance around the span of the three, not around one of them.
+    let references: Vec<serde_json::Value> = [-1e-3, 0.0, 1e-3]
+        .iter()
+        .map(|d| {
+            let sim = dir.path().join(format!("sim{d}.mcap"));
+            assert!(excavlog()
+                .args(["sim", "--td-hat", "0.3", "--plant-td"])
+                .arg(format!("{:.4}", 0.3 + (age + d).max(0.0)))
+                .arg("--out")
+                .arg(&sim)
+                .status()
+                .unwrap()
+                .success());
+            let mut score = scores(std::slice::from_ref(&sim))[0].clone();
+            let (tv, _) = command_variation(&schema::Log::open(&sim).unwrap());
+            score["u_tv_bridged"] = tv.into();
+            score
+        })
+        .collect();
     let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap();
-    let rel = |k: &str| (f(trial, k) - f(reference, k)).abs() / f(reference, k);
+    let span = |k: &str| {
+        let v = references.iter().map(|r| f(r, k));
+        (
+            v.clone().fold(f64::INFINITY, f64::min),
+            v.fold(f64::NEG_INFINITY, f64::max),
+        )
+    };
+    let within_rel = |k: &str, tol: f64| {
+        let (lo, hi) = span(k);
+        let x = f(trial, k);
+        assert!(
+            x >= lo * (1.0 - tol) && x <= hi * (1.0 + tol),
+            "{k} {x} outside {lo}..{hi} ± {tol} (references at deadtime 0.3 s + mean sample age {age} s ± 1 ms)"
+        );
+    };
+    within_rel("sigma_rms", 0.15);
+    // `u_tv` without one-tick closures of the valve: a command that dips into the valve
+    // model's dead band for a single tick adds 2|u| (about 0.15, 12 % of the total) and
+    // comes and goes with the tick-to-tick jitter of the age. Chattering is what this
+    // judges, so those closures are bridged (on both sides) and counted apart.
+    within_rel("u_tv_bridged", 0.10);
+    assert!(closures <= 3, "{closures} one-tick valve closures");
+    let (lo, hi) = span("t_reach");
     assert!(
-        rel("sigma_rms") < 0.15,
-        "sigma_rms {} vs {}",
-        f(trial, "sigma_rms"),
-        f(reference, "sigma_rms")
-    );
-    assert!(
-        (f(trial, "t_reach") - f(reference, "t_reach")).abs() <= 0.05,
-        "t_reach {}",
+        f(trial, "t_reach") >= lo - 0.05 && f(trial, "t_reach") <= hi + 0.05,
+        "t_reach {} outside {lo}..{hi} ± 0.05 s",
         f(trial, "t_reach")
-    );
-    assert!(
-        rel("u_tv") < 0.10,
-        "u_tv {} vs {}",
-        f(trial, "u_tv"),
-        f(reference, "u_tv")
     );
     assert!(f(trial, "final_error") < 0.5f64.to_radians());
     // The log has the CAN traffic both ways and the DBC and config attached.
-    let log = schema::Log::open(&files[0]).unwrap();
     assert!(log.can_rx().len() > 1000 && log.can_tx().len() > 1000);
     assert!(log.attachment("excavator.dbc").is_some() && log.attachment("trial.toml").is_some());
     assert_eq!(
