@@ -12,11 +12,27 @@ $IP -d link show > links.txt 2>&1
 
 # One trial: NAME, then the machine's extra arguments; INTERFACE_BOUNCE_AT (seconds after
 # the recorder starts, empty for none) takes vcan0 down for 0.5 s.
+# The witness must see every frame of the trial, from the first to the last, however slow
+# the guest: the recorder starts only once candump's socket is bound (its receiver is in
+# the kernel's list, /proc/net/can/rcvlist_all; from then on every frame on vcan0 is queued
+# to it), and candump is not killed at the end (that would drop what it had not read yet)
+# but ends by itself after WITNESS_QUIET_MS of silence, once it has read it all.
+WITNESS_QUIET_MS=5000
+witness_bound() {
+  grep -q ' vcan0 ' /proc/net/can/rcvlist_all 2>/dev/null
+}
+
 trial() {
   name=$1; shift
-  candump -D -L -x vcan0 > "$name.candump" 2> "$name.candump.err" &
+  if witness_bound; then echo "a receiver on vcan0 before $name's witness" >&2; exit 1; fi
+  candump -D -T "$WITNESS_QUIET_MS" -L -x vcan0 > "$name.candump" 2> "$name.candump.err" &
   witness=$!
-  sleep 0.3
+  i=0
+  until witness_bound; do
+    i=$((i + 1))
+    if [ "$i" -gt 600 ]; then echo "candump did not bind vcan0 in 30 s" >&2; exit 1; fi
+    sleep 0.05
+  done
   excavlog record --bus socketcan://vcan0 --duration 13 --config "$cfg" --out "$name" \
     > "$name.record.out" 2> "$name.record.err" &
   recorder=$!
@@ -34,8 +50,7 @@ trial() {
   fi
   wait $recorder; echo $? > "$name.record.rc"
   kill $machine 2>/dev/null; wait $machine; echo $? > "$name.machine.rc"
-  sleep 0.2
-  kill $witness; wait $witness
+  wait $witness; echo $? > "$name.candump.rc"
 }
 
 INTERFACE_BOUNCE_AT= trial clean

@@ -19,6 +19,7 @@ and python-can, mcap, mcap-protobuf-support (PyPI).
 """
 
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -39,7 +40,12 @@ SPOOL = 0x200
 # in measured runs (sigma_rms 0.022 vs 0.012, u_tv 3.1 vs 1.2); the bounds leave room for
 # that and still fail a trial that does not reach, slide or settle (a broken frame
 # conversion gives garbage velocities and a latched fault within one tick).
-SCORE_TOLERANCE = {"sigma_rms": 3.0, "u_tv": 4.0, "t_reach_s": 0.3, "final_error_rad": 0.5 * 3.14159 / 180}
+# `t_reach` is not compared: it is the first tick inside the 0.01 rad band, and sigma
+# crosses that band in about 14 ms, so one late tick there (TCG) skips it and `t_reach`
+# jumps by 0.5 s (seen in 2 of 9 runs: 2.10 and 2.03 against 1.59). The time sigma crosses
+# the switching surface, interpolated between ticks, is continuous in the timing: 1.594 to
+# 1.609 s after the engage in nine guest runs, against 1.597 s in `sim`.
+SCORE_TOLERANCE = {"sigma_rms": 3.0, "u_tv": 4.0, "t_cross_s": 0.05, "final_error_rad": 0.5 * 3.14159 / 180}
 
 
 def vcan_test_binary():
@@ -132,6 +138,9 @@ def outages(t):
 @pytest.mark.parametrize("name", ["clean", "faults"])
 def test_recorded_frames_equal_the_witness(guest, name):
     assert rc(guest, f"{name}.record") == 0, (guest / f"{name}.record.err").read_text()
+    # The witness was bound before the recorder started and ended by itself once the bus
+    # fell silent (guest-trial.sh), so it holds the whole trial.
+    assert rc(guest, f"{name}.candump") == 0, (guest / f"{name}.candump.err").read_text()
     t = topics(the_log(guest, name))
     w = witness(guest, name)
     # Sent: every frame the recorder logged as sent is on the bus, in order, the same
@@ -178,6 +187,17 @@ def scores(path):
     return json.loads(run("score", "--json", path).stdout)
 
 
+def surface_crossing(path, p_d=1.5708):
+    """Seconds from the first engaged tick of the `p_d` segment to where sigma first
+    crosses zero upward (the reaching phase's end), linearly interpolated between ticks."""
+    ticks = [p for _, p in topics(path)["/controller/tick"] if p.enabled and abs(p.p_d - p_d) < 1e-3]
+    assert ticks, f"no engaged tick at p_d = {p_d} in {path}"
+    for a, b in zip(ticks, ticks[1:]):
+        if math.isfinite(a.sigma) and math.isfinite(b.sigma) and a.sigma < 0 <= b.sigma:
+            return a.t + (b.t - a.t) * a.sigma / (a.sigma - b.sigma) - ticks[0].t
+    raise AssertionError(f"sigma never crosses the surface in {path}")
+
+
 def test_clean_trial_scores_agree_with_the_simulation(guest, tmp_path):
     log = the_log(guest, "clean")
     seg = next(s for s in scores(log) if abs(s["p_d"] - 1.5708) < 1e-3)
@@ -187,7 +207,9 @@ def test_clean_trial_scores_agree_with_the_simulation(guest, tmp_path):
     tol = SCORE_TOLERANCE
     assert seg["sigma_rms"] <= tol["sigma_rms"] * ref["sigma_rms"], (seg, ref)
     assert seg["u_tv"] <= tol["u_tv"] * ref["u_tv"], (seg, ref)
-    assert abs(seg["t_reach"] - ref["t_reach"]) <= tol["t_reach_s"], (seg, ref)
+    crossing, ref_crossing = surface_crossing(log), surface_crossing(ref_log)
+    assert abs(crossing - ref_crossing) <= tol["t_cross_s"], (crossing, ref_crossing)
+    assert seg["t_reach"] is not None
     assert seg["final_error"] <= tol["final_error_rad"], (seg, ref)
     assert seg["t_sliding"] is not None
     # The controller in the guest computed what this host computes from the same inputs.
