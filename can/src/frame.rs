@@ -158,6 +158,8 @@ pub struct Frame {
     timestamp_ns: Option<u64>,
     /// 0 for none (as in the log record): 8 bytes, not an `Option`'s 16.
     hw_timestamp_ns: u64,
+    /// The interface's confirmation of a frame this program sent (see [`Frame::is_echo`]).
+    echo: bool,
 }
 
 impl Frame {
@@ -186,6 +188,7 @@ impl Frame {
             data: buf,
             timestamp_ns: None,
             hw_timestamp_ns: 0,
+            echo: false,
         }
     }
 
@@ -401,6 +404,21 @@ impl Frame {
     pub fn with_hw_timestamp_ns(mut self, ts: Option<u64>) -> Self {
         self.hw_timestamp_ns = ts.unwrap_or(0);
         self
+    }
+
+    /// The same frame marked as (or not as) the echo of a frame this program sent.
+    #[must_use]
+    pub fn with_echo(mut self, echo: bool) -> Self {
+        self.echo = echo;
+        self
+    }
+
+    /// Whether this received frame is the interface handing back a frame this program
+    /// sent (SocketCAN `CAN_RAW_RECV_OWN_MSGS`, `MSG_CONFIRM`): the confirmation that it
+    /// went out, stamped when it did; not a frame from another node. Not compared by
+    /// equality, like the timestamps and the interface.
+    pub fn is_echo(&self) -> bool {
+        self.echo
     }
 
     /// The CAN adapter's own receive timestamp in nanoseconds, in the adapter's clock (not

@@ -77,6 +77,20 @@ pub enum BusError {
         /// `SIOCOUTQ`; 0 if the kernel does not say).
         queued_bytes: usize,
     },
+    /// Frames the bus took were never confirmed as sent ([`Bus::confirms_tx`]): no echo
+    /// came, or a later frame's came first. They did not reach the bus.
+    #[error(
+        "{lost} sent frame(s) never confirmed by the interface, the first (0x{id:X}) \
+         {waited_ms:.1} ms ago: it did not reach the bus"
+    )]
+    Unconfirmed {
+        /// Identifier of the first frame lost.
+        id: u32,
+        /// How many were lost.
+        lost: u64,
+        /// How long ago the first was sent [ms].
+        waited_ms: f64,
+    },
 }
 
 impl BusError {
@@ -121,6 +135,13 @@ pub trait Bus: Send {
     fn local_timestamps(&self) -> bool {
         false
     }
+    /// Whether every frame sent comes back from [`Bus::recv`] once it has gone out, as a
+    /// frame marked [`Frame::is_echo`] stamped with when it did (SocketCAN's
+    /// `CAN_RAW_RECV_OWN_MSGS`), in the order sent. A sent frame whose echo never comes
+    /// did not reach the bus. `false`: a send only says the backend took the frame.
+    fn confirms_tx(&self) -> bool {
+        false
+    }
     /// The interface this bus is (marked on the frames it receives, and logged with the
     /// frames sent on it); empty when it has no name of its own (the in-process hub).
     fn iface(&self) -> Iface {
@@ -143,6 +164,9 @@ impl<B: Bus + ?Sized> Bus for Box<B> {
     }
     fn local_timestamps(&self) -> bool {
         (**self).local_timestamps()
+    }
+    fn confirms_tx(&self) -> bool {
+        (**self).confirms_tx()
     }
     fn iface(&self) -> Iface {
         (**self).iface()
@@ -409,6 +433,9 @@ impl<B: Bus> Bus for AllowedIds<B> {
     }
     fn local_timestamps(&self) -> bool {
         self.inner.local_timestamps()
+    }
+    fn confirms_tx(&self) -> bool {
+        self.inner.confirms_tx()
     }
     fn iface(&self) -> Iface {
         self.inner.iface()

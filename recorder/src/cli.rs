@@ -228,6 +228,13 @@ fn print_summary(s: &RecordSummary) {
         s.deadline_misses,
         s.lateness_max * 1e3
     );
+    if s.frames_tx_unconfirmed > 0 {
+        println!(
+            "{} sent frames were never confirmed by the interface (logged on /can/tx with \
+             kernel_timestamp_ns 0)",
+            s.frames_tx_unconfirmed
+        );
+    }
     if s.bus_outages > 0 {
         println!(
             "the bus failed {} times (each logged on /fault, re-opened with back-off)",

@@ -55,6 +55,11 @@ pub trait Link {
     fn iface(&self) -> Iface {
         Iface::default()
     }
+    /// Whether the open bus hands back each sent frame once it went out
+    /// ([`Bus::confirms_tx`]); the loop then logs a sent frame when its echo comes.
+    fn confirms_tx(&self) -> bool {
+        false
+    }
     /// Drops the bus after an error (the loop goes on without it).
     fn close(&mut self) {}
     /// Opens the bus again after [`Link::close`].
@@ -187,6 +192,9 @@ impl<B: Bus + 'static> Link for RealLink<B> {
     fn is_open(&self) -> bool {
         self.bus.is_some()
     }
+    fn confirms_tx(&self) -> bool {
+        self.bus.as_ref().is_some_and(Bus::confirms_tx)
+    }
     fn close(&mut self) {
         self.bus = None;
     }
@@ -313,6 +321,8 @@ pub struct RecordSummary {
     pub lateness_max: f64,
     /// Times the bus failed and was dropped (then re-opened with back-off).
     pub bus_outages: u64,
+    /// Sent frames the bus never confirmed (on a bus that confirms, [`Link::confirms_tx`]).
+    pub frames_tx_unconfirmed: u64,
     /// Sum of the position error bounds of the gyro gaps [rad].
     pub position_error_bound: f64,
     /// The writer's report (files written).
@@ -441,6 +451,124 @@ struct Io<'a> {
     backoff: u64,
     down_since: u64,
     outages: u64,
+    /// Sent frames waiting for the interface's echo.
+    tx: TxConfirm,
+}
+
+/// How long a sent frame may wait for the interface's echo before it counts as lost: five
+/// periods of the trial machine. A frame is on a 500 kbit/s bus in well under 1 ms; on a
+/// bus where no node acknowledges, the echo never comes.
+const TX_CONFIRM_TIMEOUT_NS: u64 = 50_000_000;
+
+/// Sent frames waiting for their echo, at most (a tick sends two).
+const TX_PENDING_MAX: usize = 64;
+
+/// The sent frames of a bus that confirms them ([`Link::confirms_tx`]), waiting for their
+/// echoes. A frame is logged as sent when its echo comes, at the loop time read before the
+/// send and with the echo's kernel timestamp (when it went out); a frame whose echo never
+/// comes is logged with no timestamp (`kernel_timestamp_ns` 0: written, never confirmed).
+#[derive(Default)]
+struct TxConfirm {
+    /// (loop time read just before the send [ns], the frame sent), oldest first.
+    pending: std::collections::VecDeque<(u64, Frame)>,
+    /// Frames found lost since the loop last looked ([`TxConfirm::take_lost`]): passed
+    /// over by a later frame's echo, or waiting too long.
+    lost: u64,
+    /// The first of them.
+    first_lost: Option<(u64, Frame)>,
+    /// Frames logged unconfirmed in all.
+    unconfirmed: u64,
+}
+
+impl TxConfirm {
+    /// A frame handed to the bus at loop time `sent_ns`.
+    fn sent(&mut self, sent_ns: u64, f: Frame, queue: &LogQueue, log_base: u64) {
+        if self.pending.len() >= TX_PENDING_MAX {
+            if let Some(old) = self.pending.pop_front() {
+                self.lose(old, queue, log_base);
+            }
+        }
+        self.pending.push_back((sent_ns, f));
+    }
+
+    fn log_unconfirmed(&mut self, (t, f): (u64, Frame), queue: &LogQueue, log_base: u64) {
+        self.unconfirmed += 1;
+        queue.push(
+            log_base + t,
+            Record::Frame {
+                dir: Dir::Tx,
+                frame: f.with_timestamp_ns(None),
+            },
+        );
+    }
+
+    fn lose(&mut self, sent: (u64, Frame), queue: &LogQueue, log_base: u64) {
+        self.lost += 1;
+        self.first_lost.get_or_insert(sent);
+        self.log_unconfirmed(sent, queue, log_base);
+    }
+
+    /// The echo of a sent frame: the oldest pending frame equal to it is logged as sent,
+    /// stamped with the echo's time; the frames sent before it are lost (a bus hands
+    /// echoes back in the order sent). `false` when no pending frame is equal to it (an
+    /// echo of a frame sent before the bus was re-opened).
+    fn on_echo(&mut self, echo: &Frame, queue: &LogQueue, log_base: u64) -> bool {
+        let Some(i) = self.pending.iter().position(|(_, f)| f == echo) else {
+            return false;
+        };
+        for _ in 0..i {
+            if let Some(old) = self.pending.pop_front() {
+                self.lose(old, queue, log_base);
+            }
+        }
+        if let Some((t, f)) = self.pending.pop_front() {
+            queue.push(
+                log_base + t,
+                Record::Frame {
+                    dir: Dir::Tx,
+                    frame: f.with_timestamp_ns(echo.timestamp_ns()),
+                },
+            );
+        }
+        true
+    }
+
+    /// Frames still without an echo `TX_CONFIRM_TIMEOUT_NS` after they were sent are lost.
+    fn expire(&mut self, now_ns: u64, queue: &LogQueue, log_base: u64) {
+        while let Some(&(t, _)) = self.pending.front() {
+            if now_ns.saturating_sub(t) <= TX_CONFIRM_TIMEOUT_NS {
+                break;
+            }
+            if let Some(old) = self.pending.pop_front() {
+                self.lose(old, queue, log_base);
+            }
+        }
+    }
+
+    /// The loss found since the last call, as the bus error it is.
+    fn take_lost(&mut self, now_ns: u64) -> Option<BusError> {
+        if self.lost == 0 {
+            return None;
+        }
+        let (t, f) = self.first_lost.take()?;
+        let e = BusError::Unconfirmed {
+            id: f.id(),
+            lost: self.lost,
+            waited_ms: now_ns.saturating_sub(t) as f64 * 1e-6,
+        };
+        self.lost = 0;
+        Some(e)
+    }
+
+    /// The bus is gone: what still waits is logged unconfirmed (not a new fault: the
+    /// bus's failure is one already).
+    fn flush(&mut self, queue: &LogQueue, log_base: u64) {
+        while let Some(old) = self.pending.pop_front() {
+            self.log_unconfirmed(old, queue, log_base);
+        }
+        self.lost = 0;
+        self.first_lost = None;
+    }
 }
 
 impl Io<'_> {
@@ -469,6 +597,7 @@ impl Io<'_> {
                 }
             }
             link.close();
+            self.tx.flush(self.queue, link.log_time_ns(0));
             let now = link.now_ns();
             self.down_since = now;
             self.outages += 1;
@@ -477,12 +606,18 @@ impl Io<'_> {
         }
     }
 
-    /// Sends `f` and, when it went out, logs it as sent at the loop time read just before
-    /// the send (a frame cannot be on the bus before it was handed to the kernel).
-    fn try_send(&self, link: &mut dyn Link, f: &Frame) -> Result<(), BusError> {
+    /// Sends `f` and, when the bus took it, logs it as sent at the loop time read just
+    /// before the send (a frame cannot be on the bus before it was handed to the kernel);
+    /// on a bus that confirms its frames, once the echo comes (see [`TxConfirm`]).
+    fn try_send(&mut self, link: &mut dyn Link, f: &Frame) -> Result<(), BusError> {
         let sent_ns = link.now_ns();
         link.send(f)?;
         self.counters.frames_tx.fetch_add(1, Ordering::Relaxed);
+        if link.confirms_tx() {
+            let f = f.with_iface(link.iface());
+            self.tx.sent(sent_ns, f, self.queue, link.log_time_ns(0));
+            return Ok(());
+        }
         self.queue.push(
             link.log_time_ns(sent_ns),
             Record::Frame {
@@ -584,7 +719,19 @@ pub fn record(
     let sink = SinkConfig {
         dir: opts.out_dir.clone(),
         stem: cfg.trial_id.clone(),
-        meta: trial_metadata(trial, &identity, &opts.bus_name),
+        meta: {
+            let mut m = trial_metadata(trial, &identity, &opts.bus_name);
+            m.set(
+                "tx_confirmation",
+                if link.confirms_tx() {
+                    "echo: a /can/tx frame is logged when the interface handed it back, \
+                     kernel_timestamp_ns = when it went out (0: never confirmed)"
+                } else {
+                    "none: a /can/tx frame is logged when the bus took it"
+                },
+            );
+            m
+        },
         attachments: vec![
             (
                 "trial.toml".into(),
@@ -636,6 +783,7 @@ pub fn record(
         backoff: REOPEN_BACKOFF_NS.0,
         down_since: 0,
         outages: 0,
+        tx: TxConfirm::default(),
     };
     // The first tick comes one offset after the loop starts (real time: after the files
     // are open), so it has the frames of that interval.
@@ -664,7 +812,13 @@ pub fn record(
         let waited = {
             let (queue, counters, codecs) = (&queue, &counters, &codecs);
             let (safety, position, v, gaps) = (&mut safety, &mut position, &mut v, &mut gaps);
+            let tx = &mut io.tx;
             let mut on_frame = |f: Frame, rx: u64| {
+                if f.is_echo() {
+                    // Our own frame, confirmed: logged as sent, not as received.
+                    tx.on_echo(&f, queue, log_base);
+                    return;
+                }
                 counters.frames_rx.fetch_add(1, Ordering::Relaxed);
                 queue.push(
                     log_base + rx,
@@ -724,6 +878,11 @@ pub fn record(
         }
         if !link.is_open() {
             io.maybe_reopen(link, now, log_ns, t, tick);
+        }
+        // A sent frame the bus never confirmed did not reach the valve: a bus error.
+        io.tx.expire(now, &queue, log_base);
+        if let Some(e) = io.tx.take_lost(now) {
+            io.bus_error(link, &mut safety, &e, true);
         }
 
         // Decide, run the controller, decide again on its output.
@@ -911,6 +1070,50 @@ pub fn record(
     if let Ok(f) = codecs.status.encode(&st) {
         io.send(link, &mut safety, &f);
     }
+    // The echoes of the last frames (frames from others in that moment are logged too).
+    let log_base = link.log_time_ns(0);
+    let until = link.now_ns().saturating_add(TX_CONFIRM_TIMEOUT_NS);
+    while !io.tx.pending.is_empty() && link.is_open() && link.now_ns() < until {
+        let step = link.now_ns().saturating_add(1_000_000).min(until);
+        let tx = &mut io.tx;
+        let waited = link.wait_until(step, &mut |f, rx| {
+            if f.is_echo() {
+                tx.on_echo(&f, &queue, log_base);
+            } else {
+                counters.frames_rx.fetch_add(1, Ordering::Relaxed);
+                queue.push(
+                    log_base + rx,
+                    Record::Frame {
+                        dir: Dir::Rx,
+                        frame: f,
+                    },
+                );
+            }
+        });
+        if waited.is_err() {
+            break;
+        }
+    }
+    io.tx.flush(&queue, log_base);
+    if io.tx.unconfirmed > 0 {
+        let mut text = ShortText::new("");
+        let _ = write!(
+            text,
+            "{} sent frames were never confirmed by the interface (logged with no \
+             timestamp)",
+            io.tx.unconfirmed
+        );
+        queue.push(
+            link.log_time_ns(link.now_ns()),
+            Record::Note {
+                t: tick as f64 * period,
+                tick,
+                code: faults::BUS,
+                text,
+            },
+        );
+    }
+    summary.frames_tx_unconfirmed = io.tx.unconfirmed;
     summary.bus_outages = io.outages;
     summary.writer = writer.finish();
     summary.ticks = counters.ticks.load(Ordering::Relaxed);

@@ -393,7 +393,8 @@ impl SimMachine {
     /// Takes a frame from the bus as the valve ECU would: a valid spool command sets the
     /// valve input (0 when its enable bit is clear); anything else is ignored.
     pub fn receive(&mut self, f: &Frame) {
-        if !self.codecs.spool.matches(f) {
+        // An echo is one of the machine's own frames handed back, never a command.
+        if f.is_echo() || !self.codecs.spool.matches(f) {
             return;
         }
         match self.codecs.spool.decode(f) {

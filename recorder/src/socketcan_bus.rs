@@ -2,14 +2,19 @@
 //!
 //! One `CAN_RAW` socket with `CAN_RAW_FD_FRAMES` on, so it sends and receives
 //! classic and CAN FD frames; error frames are received (all error classes
-//! enabled) but never sent. Our own frames are not received back (the
-//! kernel's default).
+//! enabled) but never sent. With [`SocketCanConfig::confirm_tx`] (the default)
+//! `CAN_RAW_RECV_OWN_MSGS` is on: every frame this socket sent comes back once
+//! it has gone out (for a real adapter, when the controller reports the
+//! transmission done; for `vcan`, when the kernel looped it back to every
+//! listener), marked [`Frame::is_echo`] by the kernel's `MSG_CONFIRM` and
+//! stamped like a received frame. That is the proof a sent frame reached the
+//! bus, and when.
 //!
 //! Timestamps ([`TimestampMode`]): by default every received frame carries the
 //! kernel's receive time from `SO_TIMESTAMPNS` (wall clock, ns since the Unix
 //! epoch), delivered with the frame itself through `recvmsg` control messages
-//! (`socketcan::Socket::read_frame_with_timestamps`), so there is no second
-//! syscall and no race. `Hardware` additionally asks for
+//! (our own `recvmsg`, which also reads the message flags), so there is no
+//! second syscall and no race. `Hardware` additionally asks for
 //! `SO_TIMESTAMPING` raw hardware stamps and uses them when the driver gives
 //! them; these are in the adapter's own clock, not wall-clock time.
 //!
@@ -22,7 +27,7 @@
 //! (a bus fault for the caller) instead of blocking the control loop.
 
 use std::os::fd::AsRawFd;
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::Duration;
 
 use socketcan::{
     id::FdFlags, CanAnyFrame, CanDataFrame, CanErrorFrame, CanFdFrame, CanFdSocket, CanRemoteFrame,
@@ -52,6 +57,9 @@ pub struct SocketCanConfig {
     pub timestamps: TimestampMode,
     /// Receive error frames. Default `true`.
     pub error_frames: bool,
+    /// Receive this socket's own frames back once sent, as echoes
+    /// ([`Frame::is_echo`]; see [`Bus::confirms_tx`]). Default `true`.
+    pub confirm_tx: bool,
 }
 
 impl Default for SocketCanConfig {
@@ -59,6 +67,7 @@ impl Default for SocketCanConfig {
         SocketCanConfig {
             timestamps: TimestampMode::Kernel,
             error_frames: true,
+            confirm_tx: true,
         }
     }
 }
@@ -101,6 +110,10 @@ impl SocketCanBus {
             sock.set_error_filter_accept_all()
                 .map_err(|e| cfg_err("enabling error frames", e))?;
         }
+        if config.confirm_tx {
+            sock.set_recv_own_msgs(true)
+                .map_err(|e| cfg_err("enabling CAN_RAW_RECV_OWN_MSGS", e))?;
+        }
         match config.timestamps {
             TimestampMode::None => {}
             TimestampMode::Kernel => sock
@@ -139,39 +152,129 @@ impl SocketCanBus {
 
     fn read_one(&mut self) -> Result<Frame, BusError> {
         let io = |e| BusError::io(format!("reading socketcan://{}", self.iface), e);
-        let (any, ts) = match self.config.timestamps {
-            TimestampMode::None => (self.sock.read_frame().map_err(io)?, None),
-            TimestampMode::Kernel => {
-                let (f, t) = self.sock.read_frame_with_timestamps().map_err(io)?;
-                (f, t.socket.and_then(system_time_ns))
-            }
-            TimestampMode::Hardware => {
-                let (f, t) = self.sock.read_frame_with_timestamps().map_err(io)?;
-                let hw =
-                    t.hw.map(|d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
-                return Ok(from_socketcan(&f)?
-                    .with_timestamp_ns(t.socket.and_then(system_time_ns))
-                    .with_hw_timestamp_ns(hw)
-                    .with_iface(self.name));
-            }
+        let raw = recv_frame(self.sock.as_raw_fd()).map_err(io)?;
+        let hw = match self.config.timestamps {
+            TimestampMode::Hardware => raw.hw_ns,
+            _ => None,
         };
-        Ok(from_socketcan(&any)?
-            .with_timestamp_ns(ts)
+        Ok(from_socketcan(&raw.frame)?
+            .with_timestamp_ns(raw.kernel_ns)
+            .with_hw_timestamp_ns(hw)
+            .with_echo(raw.confirm)
             .with_iface(self.name))
     }
 }
 
-fn system_time_ns(t: SystemTime) -> Option<u64> {
-    t.duration_since(UNIX_EPOCH)
-        .ok()
-        .and_then(|d| u64::try_from(d.as_nanos()).ok())
+/// One frame as `recvmsg(2)` gave it.
+struct RawRecv {
+    frame: CanAnyFrame,
+    /// `SO_TIMESTAMPNS` (wall clock) [ns since the Unix epoch].
+    kernel_ns: Option<u64>,
+    /// `SO_TIMESTAMPING` raw hardware stamp (adapter clock) [ns].
+    hw_ns: Option<u64>,
+    /// `MSG_CONFIRM`: this socket's own frame, handed back once sent.
+    confirm: bool,
 }
+
+/// Reads one frame with `recvmsg(2)`: the frame, its timestamps from the control
+/// messages and the `MSG_CONFIRM` flag (which `socketcan`'s own reads do not expose).
+fn recv_frame(fd: std::os::fd::RawFd) -> std::io::Result<RawRecv> {
+    use std::io::{Error, ErrorKind};
+    // SAFETY: all-zero bytes are a valid `canfd_frame` (plain integers and bytes).
+    let mut buf: libc::canfd_frame = unsafe { std::mem::zeroed() };
+    let mut iov = libc::iovec {
+        iov_base: (&mut buf as *mut libc::canfd_frame).cast(),
+        iov_len: std::mem::size_of::<libc::canfd_frame>(),
+    };
+    // Room for SO_TIMESTAMPNS (one timespec) and SO_TIMESTAMPING (three), aligned.
+    #[repr(C, align(8))]
+    struct Ctrl([u8; 256]);
+    let mut ctrl = Ctrl([0; 256]);
+    // SAFETY: all-zero is a valid `msghdr` (null pointers, zero lengths).
+    let mut msg: libc::msghdr = unsafe { std::mem::zeroed() };
+    msg.msg_iov = &mut iov;
+    msg.msg_iovlen = 1;
+    msg.msg_control = ctrl.0.as_mut_ptr().cast();
+    msg.msg_controllen = ctrl.0.len() as _;
+    // SAFETY: `msg` points at `iov` (into `buf`) and `ctrl`, both live and writable for
+    // the lengths given; MSG_TRUNC only changes the returned length.
+    let n = unsafe { libc::recvmsg(fd, &mut msg, libc::MSG_TRUNC) };
+    if n < 0 {
+        return Err(Error::last_os_error());
+    }
+    let frame = match n as usize {
+        CAN_MTU => {
+            // SAFETY: the first CAN_MTU bytes of a `canfd_frame` lay out a `can_frame`
+            // (same id, length and data offsets); both are plain old data.
+            let classic: libc::can_frame =
+                unsafe { std::ptr::read_unaligned((&buf as *const libc::canfd_frame).cast()) };
+            CanAnyFrame::from(classic)
+        }
+        CANFD_MTU => CanAnyFrame::from(buf),
+        other => {
+            return Err(Error::new(
+                ErrorKind::InvalidData,
+                format!("a read of {other} bytes is neither a CAN ({CAN_MTU}) nor a CAN FD ({CANFD_MTU}) frame"),
+            ))
+        }
+    };
+    if msg.msg_flags & libc::MSG_CTRUNC != 0 {
+        return Err(Error::new(
+            ErrorKind::InvalidData,
+            "recvmsg control messages truncated (MSG_CTRUNC)",
+        ));
+    }
+    let ts_ns = |t: libc::timespec| -> Option<u64> {
+        let s = u64::try_from(t.tv_sec).ok()?;
+        let ns = u64::try_from(t.tv_nsec).ok()?;
+        s.checked_mul(1_000_000_000)?
+            .checked_add(ns)
+            .filter(|&v| v != 0)
+    };
+    let (mut kernel_ns, mut hw_ns) = (None, None);
+    // SAFETY: CMSG_* walk the control buffer the kernel filled, within
+    // `msg_controllen`; each payload is read unaligned and only when its length covers it.
+    unsafe {
+        let mut c = libc::CMSG_FIRSTHDR(&msg);
+        while !c.is_null() {
+            let len = (*c).cmsg_len as usize;
+            let data = libc::CMSG_DATA(c);
+            let one = libc::CMSG_LEN(std::mem::size_of::<libc::timespec>() as u32) as usize;
+            let three = libc::CMSG_LEN(3 * std::mem::size_of::<libc::timespec>() as u32) as usize;
+            match ((*c).cmsg_level, (*c).cmsg_type) {
+                (libc::SOL_SOCKET, libc::SO_TIMESTAMPNS) if len >= one => {
+                    kernel_ns = ts_ns(std::ptr::read_unaligned(data.cast::<libc::timespec>()));
+                }
+                (libc::SOL_SOCKET, libc::SO_TIMESTAMPING) if len >= three => {
+                    let t = std::ptr::read_unaligned(data.cast::<[libc::timespec; 3]>());
+                    hw_ns = ts_ns(t[2]);
+                }
+                _ => {}
+            }
+            c = libc::CMSG_NXTHDR(&msg, c);
+        }
+    }
+    Ok(RawRecv {
+        frame,
+        kernel_ns,
+        hw_ns,
+        confirm: msg.msg_flags & libc::MSG_CONFIRM != 0,
+    })
+}
+
+/// Bytes of a classic and of a CAN FD frame as the socket reads them.
+const CAN_MTU: usize = std::mem::size_of::<libc::can_frame>();
+/// See [`CAN_MTU`].
+const CANFD_MTU: usize = std::mem::size_of::<libc::canfd_frame>();
 
 impl Bus for SocketCanBus {
     /// The kernel's software timestamps (taken in both `Kernel` and `Hardware` modes)
     /// are this host's wall clock; the hardware ones ride along in their own field.
     fn local_timestamps(&self) -> bool {
         self.config.timestamps != TimestampMode::None
+    }
+    fn confirms_tx(&self) -> bool {
+        self.config.confirm_tx
     }
     fn send(&mut self, f: &Frame) -> Result<(), BusError> {
         if f.is_error() {

@@ -70,11 +70,43 @@ fn vcan0_classic_fd_and_timestamps() {
             .unwrap()
             .expect("frame on the vcan interface");
         assert_eq!(&got, f);
+        assert!(!got.is_echo(), "another socket's frame is no echo: {got:?}");
         let ts = got.timestamp_ns().expect("kernel timestamp");
         let now = recorder::hub::now_ns();
         assert!(now >= ts && now - ts < 5_000_000_000, "ts {ts} now {now}");
+        // The sender gets its own frame back, in order, marked as the confirmation,
+        // stamped when the kernel passed it on (the same moment the listener's copy was).
+        let echo = a
+            .recv(Duration::from_secs(2))
+            .unwrap()
+            .expect("the echo of a sent frame");
+        assert_eq!(&echo, f);
+        assert!(echo.is_echo(), "{echo:?}");
+        let ets = echo.timestamp_ns().expect("kernel timestamp on the echo");
+        assert!(ets.abs_diff(ts) <= 1_000_000, "echo {ets} vs listener {ts}");
     }
-    // Own frames do not come back.
+    assert!(a.confirms_tx());
+    assert!(a.recv(Duration::from_millis(50)).unwrap().is_none());
+}
+
+/// Without `confirm_tx`, nothing comes back.
+#[test]
+fn without_confirmation_own_frames_do_not_come_back() {
+    use recorder::socketcan_bus::SocketCanConfig;
+    let Some((_, mut b)) = open_pair() else {
+        return;
+    };
+    let cfg = SocketCanConfig {
+        confirm_tx: false,
+        ..SocketCanConfig::default()
+    };
+    let mut a = SocketCanBus::open_with(&iface(), cfg).unwrap();
+    while a.try_recv().unwrap().is_some() {}
+    while b.try_recv().unwrap().is_some() {}
+    let f = Frame::new(0x456, false, &[9]).unwrap();
+    a.send(&f).unwrap();
+    assert_eq!(b.recv(Duration::from_secs(2)).unwrap(), Some(f));
+    assert!(!a.confirms_tx());
     assert!(a.recv(Duration::from_millis(50)).unwrap().is_none());
 }
 

@@ -143,17 +143,40 @@ def test_recorded_frames_equal_the_witness(guest, name):
     assert rc(guest, f"{name}.candump") == 0, (guest / f"{name}.candump.err").read_text()
     t = topics(the_log(guest, name))
     w = witness(guest, name)
-    # Sent: every frame the recorder logged as sent is on the bus, in order, the same
-    # (IDs, data, flags); nothing it sent is missing from its log.
+    # Sent: the recorder logs a sent frame when the kernel hands it back (its own-message
+    # echo), with the echo's stamp; one never handed back is logged with stamp 0. Every
+    # frame the witness saw from the recorder is in its log, in order, the same (IDs,
+    # data, flags); every confirmed one is on the bus, stamped as the witness stamped it
+    # (the same skb, within 1 ms); unconfirmed ones come only around a bus outage.
+    spans = outages(t)
+
+    def near_outage(ns):
+        return any(a - 20e6 <= ns <= b + 20e6 for a, b in spans)
+
     w_tx = [m for m in w if m.arbitration_id in RECORDER_TX]
     rec_tx = t["/can/tx"]
-    assert [key_rec(f) for _, f in rec_tx] == [key_msg(m) for m in w_tx]
-    # The log's time of a sent frame is read just before the send; the witness's kernel
-    # stamp comes when the loopback reaches it, which TCG can defer by tens of ms. So a
-    # sent frame is never logged more than 1 ms after the witness saw it (log times are
-    # the monotonic clock mapped to the wall clock at the start, which drifts by tens of
-    # µs in a 13 s guest run), and usually within 1 ms before.
-    lag = sorted(m.timestamp - lt * 1e-9 for (lt, _), m in zip(rec_tx, w_tx))
+    j = 0
+    lag = []
+    for lt, f in rec_tx:
+        confirmed = f.kernel_timestamp_ns != 0
+        if j < len(w_tx) and key_rec(f) == key_msg(w_tx[j]):
+            if confirmed:
+                assert abs(f.kernel_timestamp_ns * 1e-9 - w_tx[j].timestamp) <= 1e-3, (f, w_tx[j])
+                lag.append(w_tx[j].timestamp - lt * 1e-9)
+            else:
+                assert near_outage(lt), f"sent frame on the bus but unconfirmed outside an outage: {f}"
+            j += 1
+        else:
+            assert not confirmed, f"a frame logged as confirmed is not on the bus: {f}"
+            assert near_outage(lt), f"a sent frame lost outside a bus outage: {f}"
+    assert j == len(w_tx), f"the witness saw a sent frame the log lacks: {w_tx[j]}"
+    if name == "clean":
+        assert all(f.kernel_timestamp_ns != 0 for _, f in rec_tx), "unconfirmed frames in the clean trial"
+    # The log time of a sent frame is the clock read just before the send, so never more
+    # than 1 ms after the bus had it (log times are the monotonic clock mapped to the
+    # wall clock at the start, which drifts by tens of µs in a 13 s guest run), and
+    # usually within 1 ms before.
+    lag.sort()
     assert lag[0] >= -1e-3, lag[:5]
     assert lag[len(lag) // 2] <= 1e-3, lag[len(lag) // 2]
     # Received: the recorder's frames are the witness's frames from the machine, in
@@ -164,7 +187,6 @@ def test_recorded_frames_equal_the_witness(guest, name):
     k0 = rec_rx[0][1].kernel_timestamp_ns * 1e-9
     k1 = rec_rx[-1][1].kernel_timestamp_ns * 1e-9
     w_rx = [m for m in w if m.arbitration_id not in RECORDER_TX and k0 - 1e-3 <= m.timestamp <= k1 + 1e-3]
-    spans = outages(t)
     i = 0
     missed = []
     for m in w_rx:
@@ -276,4 +298,4 @@ def test_the_recorders_socketcan_test_passes_on_an_fd_interface(guest):
     assert "vcan0: <NOARP,UP,LOWER_UP> mtu 16 " in links, links
     assert "vcan1: <NOARP,UP,LOWER_UP> mtu 72 " in links, links
     assert rc(guest, "vcan-test") == 0, (guest / "vcan-test.out").read_text()
-    assert "2 passed" in (guest / "vcan-test.out").read_text()
+    assert "3 passed" in (guest / "vcan-test.out").read_text()
