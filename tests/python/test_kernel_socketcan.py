@@ -114,8 +114,24 @@ def key_rec(f):
     return (f.id, f.extended, bytes(f.data), f.fd, f.rtr, f.error, f.brs, f.esi)
 
 
+def error_lines(guest, name):
+    """(timestamp, class bits, data) of the error frames in a candump file, read from the
+    text: python-can's reader keeps an error frame's class and data only for bus errors
+    (CAN_ERR_BUSERROR) and reads the others as data frames."""
+    out = []
+    for line in (guest / f"{name}.candump").read_text().splitlines():
+        ts, _iface, frame = line.split()[:3]
+        can_id, _, data = frame.partition("#")
+        if len(can_id) == 8 and int(can_id, 16) & 0x2000_0000:
+            out.append((float(ts.strip("()")), int(can_id, 16) & 0x1FFF_FFFF, bytes.fromhex(data)))
+    return out
+
+
 def witness(guest, name):
-    msgs = list(can.CanutilsLogReader(guest / f"{name}.candump"))
+    """The witness's frames as python-can reads them, error frames left out (see
+    `error_lines`)."""
+    errors = {round(ts, 6) for ts, _, _ in error_lines(guest, name)}
+    msgs = [m for m in can.CanutilsLogReader(guest / f"{name}.candump") if round(m.timestamp, 6) not in errors]
     assert msgs, f"candump saw nothing in {name}"
     return msgs
 
@@ -125,7 +141,8 @@ def outages(t):
     the note that the bus was re-opened."""
     spans, start = [], None
     for lt, f in t.get("/fault", []):
-        if f.code in (1 << 7, 1 << 9) and f.latched and start is None:
+        # (An error frame from the interface disarms too, but the bus stays up.)
+        if f.code in (1 << 7, 1 << 9) and f.latched and start is None and "error frame" not in f.cause:
             start = lt
         elif "re-opened" in f.cause and start is not None:
             spans.append((start, lt))
@@ -135,7 +152,7 @@ def outages(t):
     return spans
 
 
-@pytest.mark.parametrize("name", ["clean", "faults"])
+@pytest.mark.parametrize("name", ["clean", "faults", "fd"])
 def test_recorded_frames_equal_the_witness(guest, name):
     assert rc(guest, f"{name}.record") == 0, (guest / f"{name}.record.err").read_text()
     # The witness was bound before the recorder started and ended by itself once the bus
@@ -183,7 +200,7 @@ def test_recorded_frames_equal_the_witness(guest, name):
     # order and the same, each with the kernel receive timestamp within 1 ms of the
     # witness's (the same skb, stamped once); frames missing are only those that came
     # while the recorder's bus was down and being re-opened.
-    rec_rx = t["/can/rx"]
+    rec_rx = [(lt, f) for lt, f in t["/can/rx"] if not f.error]  # (errors: see the fd test)
     k0 = rec_rx[0][1].kernel_timestamp_ns * 1e-9
     k1 = rec_rx[-1][1].kernel_timestamp_ns * 1e-9
     w_rx = [m for m in w if m.arbitration_id not in RECORDER_TX and k0 - 1e-3 <= m.timestamp <= k1 + 1e-3]
@@ -198,11 +215,12 @@ def test_recorded_frames_equal_the_witness(guest, name):
     for m in missed:
         ns = m.timestamp * 1e9
         assert any(a - 20e6 <= ns <= b + 20e6 for a, b in spans), f"missed outside a bus outage: {m}"
-    if name == "clean":
+    if name in ("clean", "fd"):
         assert not missed and not spans
     assert all(f.hw_timestamp_ns == 0 for _, f in rec_rx), "vcan has no hardware timestamps"
     # Each frame names the interface it was received or sent on.
-    assert {f.bus for _, f in rec_rx} == {"vcan0"} and {f.bus for _, f in rec_tx} == {"vcan0"}
+    iface = "vcan1" if name == "fd" else "vcan0"
+    assert {f.bus for _, f in t["/can/rx"]} == {iface} and {f.bus for _, f in rec_tx} == {iface}
 
 
 def scores(path):
@@ -291,6 +309,35 @@ def test_the_interface_loss_was_survived_and_the_file_is_valid(guest):
     # The machine outlived the interface loss too.
     assert rc(guest, "faults.machine") in (0, 143), (guest / "faults.machine.err").read_text()
     assert "bus error" in (guest / "faults.machine.err").read_text()
+
+
+def test_fd_frames_and_an_error_frame_on_the_fd_interface(guest):
+    """The fd trial: machine and recorder on vcan1 (MTU 72), a third node sending CAN FD
+    frames (12, 16, 64 and 4 bytes; BRS, ESI; standard and extended) and then an error
+    frame (class CAN_ERR_CRTL), as `fd_node` in guest-trial.sh sends them."""
+    assert rc(guest, "fd.third") == 0, (guest / "fd.third.out").read_text()
+    t = topics(the_log(guest, "fd"))
+    fd = [f for _, f in t["/can/rx"] if f.fd]
+    assert [(f.id, f.extended, bytes(f.data), f.brs, f.esi) for f in fd] == [
+        (0x321, False, bytes.fromhex("112233445566778899AABBCC"), False, False),
+        (0x322, False, bytes.fromhex("00112233445566778899AABBCCDDEEFF"), True, False),
+        (0x1234_5678, True, bytes(range(64)), True, True),
+        (0x323, False, bytes.fromhex("DEADBEEF"), False, True),
+    ], fd
+    # The error frame: logged as received, with its class and data and the kernel's
+    # stamp (the witness's), and a latched bus fault: the valve closed on that tick.
+    errors = [(lt, f) for lt, f in t["/can/rx"] if f.error]
+    (w_ts, w_class, w_data), = error_lines(guest, "fd")
+    assert len(errors) == 1, errors
+    lt, e = errors[0]
+    assert (e.id, bytes(e.data)) == (w_class, w_data) == (0x4, bytes.fromhex("0004000000000000"))
+    assert abs(e.kernel_timestamp_ns * 1e-9 - w_ts) <= 1e-3
+    faults = [(flt, f) for flt, f in t["/fault"] if f.latched and "error frame" in f.cause]
+    assert faults and "0x4" in faults[0][1].cause, [f.cause for _, f in t["/fault"]]
+    ticks = {p.tick: p for _, p in t["/controller/tick"]}
+    assert ticks[faults[0][1].tick].u == 0.0 and ticks[faults[0][1].tick].overridden
+    # Engaged and commanding before it (the trial ran on the FD interface).
+    assert any(c[2] and c[0] < faults[0][0] for c in spool_commands(t))
 
 
 def test_the_recorders_socketcan_test_passes_on_an_fd_interface(guest):
