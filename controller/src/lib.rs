@@ -206,9 +206,59 @@ pub trait Controller: Send {
     fn reset(&mut self);
 }
 
+/// One tick, then the command that was really sent: `decide` gets the controller's
+/// output and returns what went to the valve (the output itself, or a safety override);
+/// when that differs (bit for bit) the controller is told ([`Controller::override_sent`]).
+/// The recorder's loop, `replay check` and closed-loop replay all run their ticks through
+/// this one function, so a replay makes the same calls in the same order as the recording
+/// and stays bit-exact by construction. Real-time safe when `decide` is.
+pub fn tick_then_override(
+    ctl: &mut dyn Controller,
+    input: &TickInput,
+    decide: impl FnOnce(&TickOutput) -> f64,
+) -> (TickOutput, f64) {
+    let out = ctl.tick(input);
+    let sent = decide(&out);
+    if sent.to_bits() != out.u.to_bits() {
+        ctl.override_sent(sent);
+    }
+    (out, sent)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tick_then_override_tells_the_controller_only_what_differs() {
+        let params = SmcParams::default();
+        let input = TickInput {
+            p: 0.0,
+            v: 0.0,
+            p_d: 1.0,
+        };
+        // Overridden to 0: the next tick's predictor sees 0, as `override_sent` directly.
+        let (mut a, mut b) = (Smc::new(params).unwrap(), Smc::new(params).unwrap());
+        let (out, sent) = tick_then_override(&mut a, &input, |_| 0.0);
+        assert!(out.u != 0.0 && sent == 0.0);
+        b.tick(&input);
+        b.override_sent(0.0);
+        for _ in 0..50 {
+            assert_eq!(
+                format!("{:?}", a.tick(&input)),
+                format!("{:?}", b.tick(&input))
+            );
+        }
+        // Not overridden: the same as a bare tick.
+        let (mut c, mut d) = (Smc::new(params).unwrap(), Smc::new(params).unwrap());
+        let (out, sent) = tick_then_override(&mut c, &input, |o| o.u);
+        assert_eq!(sent.to_bits(), out.u.to_bits());
+        d.tick(&input);
+        assert_eq!(
+            format!("{:?}", c.tick(&input)),
+            format!("{:?}", d.tick(&input))
+        );
+    }
 
     #[test]
     fn describe_faults() {

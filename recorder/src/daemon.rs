@@ -892,35 +892,33 @@ pub fn record(
             Some(sp) if verdict.engaged() => sp,
             _ => *p_hold.get_or_insert(p),
         };
-        let out = ctl.tick(&TickInput { p, v, p_d });
-        let cmd = safety.command(out.u, out.fault);
-        let verdict = safety.current();
-        // The heartbeat with the state and fault of this very tick, then the command frame
-        // (every tick: u = 0 and the enable bit clear unless engaged). A heartbeat that
-        // cannot be sent is a bus error: the command is then the closed one.
-        let st = RecorderStatus {
-            state: verdict.heartbeat_state(),
-            fault: verdict.code,
-            tick,
-            drops: counters.dropped(),
-        };
-        if let Ok(f) = codecs.status.encode(&st) {
-            io.send(link, &mut safety, &f);
-        }
-        let cmd = if safety.state() == safety::State::Engaged {
-            cmd
-        } else {
-            Command::CLOSED
-        };
-        // What the valve got: nothing sent is u = 0 (the predictor's U holds that).
-        let cmd = if io.send_command(link, &mut safety, cmd) {
-            cmd
-        } else {
-            Command::CLOSED
-        };
-        if cmd.u().to_bits() != out.u.to_bits() {
-            ctl.override_sent(cmd.u());
-        }
+        let mut cmd = Command::CLOSED;
+        let (out, _) = controller::tick_then_override(&mut ctl, &TickInput { p, v, p_d }, |out| {
+            let decided = safety.command(out.u, out.fault);
+            let verdict = safety.current();
+            // The heartbeat with the state and fault of this very tick, then the command
+            // frame (every tick: u = 0 and the enable bit clear unless engaged). A heartbeat
+            // that cannot be sent is a bus error: the command is then the closed one.
+            let st = RecorderStatus {
+                state: verdict.heartbeat_state(),
+                fault: verdict.code,
+                tick,
+                drops: counters.dropped(),
+            };
+            if let Ok(f) = codecs.status.encode(&st) {
+                io.send(link, &mut safety, &f);
+            }
+            let decided = if safety.state() == safety::State::Engaged {
+                decided
+            } else {
+                Command::CLOSED
+            };
+            // What the valve got: nothing sent is u = 0 (the predictor's U holds that).
+            if io.send_command(link, &mut safety, decided) {
+                cmd = decided;
+            }
+            cmd.u()
+        });
         let verdict = safety.current();
 
         for cause in safety.take_causes() {

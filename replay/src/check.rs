@@ -231,17 +231,23 @@ fn compare(rec: &Recording, ctl: &mut dyn Controller, tol: f64, at: &Cell<u64>) 
     let fault_idx = VARIABLES.len() - 1;
     for t in rec.ticks() {
         at.set(t.tick);
-        let out = ctl.tick(&TickInput {
+        let input = TickInput {
             p: t.p,
             v: t.v,
             p_d: t.p_d,
-        });
-        let sent = if t.overridden {
-            ctl.override_sent(t.u);
-            t.u
-        } else {
-            out.u
         };
+        let (out, sent) =
+            controller::tick_then_override(
+                ctl,
+                &input,
+                |out| {
+                    if t.overridden {
+                        t.u
+                    } else {
+                        out.u
+                    }
+                },
+            );
         for (i, (a, b)) in pairs(t, &out, sent).into_iter().enumerate() {
             if i == fault_idx && t.overridden {
                 continue;

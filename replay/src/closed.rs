@@ -101,13 +101,8 @@ fn run_loop(
             v,
             p_d: t.p_d - p0,
         };
-        let o = ctl.tick(&input);
-        let u_sent = if t.overridden {
-            ctl.override_sent(t.u);
-            t.u
-        } else {
-            o.u
-        };
+        let (o, u_sent) =
+            controller::tick_then_override(ctl, &input, |o| if t.overridden { t.u } else { o.u });
         out.push(TickRecord {
             tick: t.tick,
             t: t.t,

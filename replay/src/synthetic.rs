@@ -138,13 +138,14 @@ impl Trial {
             last_good = (p, v);
             let enabled = k >= self.enable_tick;
             let overridden = !enabled || fault_bits != 0;
-            let out = ctl.tick(&TickInput { p, v, p_d });
-            let u = if overridden {
-                ctl.override_sent(0.0);
-                0.0
-            } else {
-                out.u
-            };
+            let (out, u) =
+                controller::tick_then_override(&mut ctl, &TickInput { p, v, p_d }, |out| {
+                    if overridden {
+                        0.0
+                    } else {
+                        out.u
+                    }
+                });
             log.ticks.push(pb::Tick {
                 tick: k,
                 t,
