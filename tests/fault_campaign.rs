@@ -32,8 +32,8 @@ use campaign::rec::{
 };
 use campaign::{trial_config, wall_ns, Machine, Recorder};
 use controller::faults as fb;
-use recorder::machine::Injection;
 use recorder::roles::RoleFault;
+use recorder::sim_machine::Injection;
 
 const PERIOD_NS: u64 = 10_000_000;
 /// A fault must be acted on within this of its sender's stamp (see the module docs).

@@ -12,7 +12,7 @@ use std::net::TcpStream;
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use recorder::socketcand::{ClientConfig, SocketcandClient};
+use recorder::bus::socketcand::{ClientConfig, SocketcandClient};
 use recorder::{excavator_dbc, Bus, RoleCodecs, Roles};
 
 fn excavlog() -> Command {
@@ -128,7 +128,7 @@ fn a_non_loopback_address_needs_allow_remote() {
 
 /// `excavlog machine --bus URL ...` started against a socketcand server of this process.
 fn machine_on(
-    server: &recorder::socketcand::SocketcandServer,
+    server: &recorder::bus::socketcand::SocketcandServer,
     extra: &[&str],
 ) -> std::process::Child {
     let url = format!("socketcand://{}/can0", server.local_addr());
@@ -143,7 +143,7 @@ fn machine_on(
 
 #[test]
 fn on_a_bus_the_machine_sends_the_gyro_and_obeys_commands() {
-    let server = recorder::socketcand::SocketcandServer::bind("127.0.0.1:0").unwrap();
+    let server = recorder::bus::socketcand::SocketcandServer::bind("127.0.0.1:0").unwrap();
     let mut ep = server.endpoint();
     let child = machine_on(&server, &["--duration", "4"]);
     let codecs = RoleCodecs::new(&excavator_dbc().unwrap(), &Roles::default()).unwrap();
@@ -206,7 +206,7 @@ fn on_a_bus_the_machine_sends_the_gyro_and_obeys_commands() {
 
 #[test]
 fn on_a_bus_that_goes_away_the_machine_stops_with_a_clear_error() {
-    let server = recorder::socketcand::SocketcandServer::bind("127.0.0.1:0").unwrap();
+    let server = recorder::bus::socketcand::SocketcandServer::bind("127.0.0.1:0").unwrap();
     let mut ep = server.endpoint();
     let child = machine_on(&server, &["--duration", "20"]);
     // Wait until it stands on the bus, then take the bus away.

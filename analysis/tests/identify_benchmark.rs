@@ -17,7 +17,7 @@ use analysis::identify::{identify, DeadtimeOptions};
 use analysis::load::LoadedRun;
 use plant::rng::Rng;
 use plant::{Pose, Scenario, SetpointStep, Setting};
-use recorder::daemon::{record_virtual, RecordOptions};
+use recorder::control::{record_virtual, RecordOptions};
 use recorder::trial::LoadedTrial;
 use schema::RunKind;
 use std::path::{Path, PathBuf};

@@ -7,11 +7,11 @@
 //!   logged, in real time for a few seconds each.
 
 use criterion::{Criterion, Throughput};
-use recorder::daemon::{record, RealLink, RecordOptions};
+use recorder::bus::hub::{Hub, HubConfig};
+use recorder::control::{record, RealLink, RecordOptions};
 use recorder::frame::Frame;
-use recorder::hub::{Hub, HubConfig};
-use recorder::logging::{Counters, Dir, LogQueue, Record, SinkConfig, WriterHandle};
-use recorder::machine::{run_realtime, SimMachine};
+use recorder::log_writer::{Counters, Dir, LogQueue, Record, SinkConfig, WriterHandle};
+use recorder::sim_machine::{run_realtime, SimMachine};
 use recorder::trial::LoadedTrial;
 use schema::{RunKind, RunMetadata};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -85,7 +85,7 @@ fn loaded_loop(rate: u64, seconds: f64) -> (f64, f64, f64, f64, u64, u64) {
         stamp_missing: true,
     });
     let machine = SimMachine::new(
-        recorder::daemon::machine_config(&trial),
+        recorder::control::machine_config(&trial),
         &trial.dbc,
         &trial.roles,
     )

@@ -17,8 +17,8 @@
 use std::io::{BufRead, Write};
 use std::time::{Duration, Instant};
 
+use recorder::bus::socketcand::{ServerConfig, SocketcandServer};
 use recorder::integrity::RollingCounter;
-use recorder::socketcand::{ServerConfig, SocketcandServer};
 use recorder::{Bus, Frame, Hub, RoleCodecs, Roles};
 
 struct Args {

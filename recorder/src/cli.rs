@@ -1,13 +1,13 @@
 //! The recorder's commands: `excavlog record`, `excavlog machine`, `excavlog recover`,
 //! `excavlog import-candump` and `excavlog export-candump`.
 
+use crate::bus::hub::{Hub, HubConfig};
 use crate::bus::{guard, Bus, BusError, BusUrl};
 use crate::candump::Direction;
-use crate::daemon::{self, RealLink, RecordOptions, RecordSummary};
+use crate::control::{self, RealLink, RecordOptions, RecordSummary};
 use crate::dbc::{Dbc, LoadMode};
-use crate::hub::{Hub, HubConfig};
-use crate::logging::Counters;
-use crate::machine::{self, Injection, SimMachine};
+use crate::log_writer::Counters;
+use crate::sim_machine::{self, Injection, SimMachine};
 use crate::trial::LoadedTrial;
 use anyhow::{anyhow, bail, Context, Result};
 use clap::Args;
@@ -345,11 +345,11 @@ fn record_on(
             if a.duration.is_none() {
                 bail!("--fast needs --duration (virtual time never meets a signal)");
             }
-            daemon::record_virtual_until(trial, opts, &STOP)
+            control::record_virtual_until(trial, opts, &STOP)
                 .map_err(|e| anyhow!(e))?
                 .0
         } else {
-            let machine = SimMachine::new(daemon::machine_config(trial), &trial.dbc, &trial.roles)
+            let machine = SimMachine::new(control::machine_config(trial), &trial.dbc, &trial.roles)
                 .map_err(|e| anyhow!(e))?;
             let hub = Hub::new(HubConfig::default());
             let mut machine_ep = hub.endpoint();
@@ -358,10 +358,10 @@ fn record_on(
             let ms = machine_stop.clone();
             let th = std::thread::Builder::new()
                 .name("excavlog-sim-machine".into())
-                .spawn(move || machine::run_realtime(machine, &mut machine_ep, &ms, None))
+                .spawn(move || sim_machine::run_realtime(machine, &mut machine_ep, &ms, None))
                 .context("starting the simulated machine")?;
             let mut link = RealLink::new(guard(rec_ep, &allowed, a.listen_only));
-            let r = daemon::record(trial, &mut link, opts, &STOP, counters.clone());
+            let r = control::record(trial, &mut link, opts, &STOP, counters.clone());
             machine_stop.store(true, Ordering::SeqCst);
             let _ = th.join();
             r.map_err(|e| anyhow!(e))?
@@ -378,10 +378,10 @@ fn record_on(
             .open_guarded(&allowed, listen_only)
             .with_context(|| format!("cannot open the bus {url}"))?;
         let reopen_url = url.clone();
-        let reopen: daemon::Reopen<Box<dyn Bus>> =
+        let reopen: control::Reopen<Box<dyn Bus>> =
             Box::new(move || reopen_url.open_guarded(&allowed, listen_only));
         let mut link = RealLink::with_reopen(bus, reopen);
-        daemon::record(trial, &mut link, opts, &STOP, counters.clone()).map_err(|e| anyhow!(e))?
+        control::record(trial, &mut link, opts, &STOP, counters.clone()).map_err(|e| anyhow!(e))?
     })
 }
 
@@ -416,7 +416,7 @@ fn machine_on_bus(
         }
         Ok(())
     };
-    let m = machine::run_realtime_with(m, bus.as_mut(), stop, duration, &mut on_error)
+    let m = sim_machine::run_realtime_with(m, bus.as_mut(), stop, duration, &mut on_error)
         .map_err(|e| anyhow!("{e}"))?;
     Ok((m, errors))
 }
@@ -425,7 +425,9 @@ fn machine_on_bus(
 pub fn run_machine(a: MachineArgs) -> Result<ExitCode> {
     // Before anything else: a machine on a non-loopback address takes commands from anyone.
     if a.bus.is_none() {
-        if let Some(w) = machine::check_listen(&a.listen, a.allow_remote).map_err(|e| anyhow!(e))? {
+        if let Some(w) =
+            sim_machine::check_listen(&a.listen, a.allow_remote).map_err(|e| anyhow!(e))?
+        {
             eprintln!("warning: {w}");
         }
     }
@@ -433,7 +435,7 @@ pub fn run_machine(a: MachineArgs) -> Result<ExitCode> {
         crate::trial::check_cli_duration("--duration", d).map_err(|e| anyhow!(e))?;
     }
     let trial = load_trial(&a.config)?;
-    let mut cfg = daemon::machine_config(&trial);
+    let mut cfg = control::machine_config(&trial);
     let s = &mut cfg.scenario;
     if let Some(p) = a.pose {
         s.pose = p;
@@ -485,7 +487,7 @@ pub fn run_machine(a: MachineArgs) -> Result<ExitCode> {
     let duration = a.duration.map(Duration::from_secs_f64);
     let (m, bus_errors) = match &a.bus {
         None => {
-            let m = machine::serve(m, &a.listen, stop, duration, |addr| {
+            let m = sim_machine::serve(m, &a.listen, stop, duration, |addr| {
                 println!("simulated machine listening on {addr} (socketcand, channel can0)");
                 let _ = std::io::stdout().flush();
             })

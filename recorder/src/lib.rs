@@ -1,43 +1,39 @@
-//! The recorder daemon's CAN layer: everything between the excavator's bus
-//! and the control loop.
+//! The recorder daemon: everything between the excavator's bus and the log, laid out as
+//! the data flows.
 //!
 //! - [`frame`], [`dbc`], [`integrity`], [`candump`]: re-exported from the `can`
 //!   crate (the one frame type, DBC codec, CRC/counters and candump format of
-//!   the workspace).
-//! - [`bus`]: the [`Bus`] trait, [`BusError`], `scheme://` addresses
-//!   ([`BusUrl`]) and the send allow-list [`AllowedIds`].
-//! - Backends: [`socketcan_bus`] (Linux SocketCAN), [`socketcand`] (TCP
-//!   client *and* a server that behaves as a bus), [`hub`] (in-process bus
-//!   for the simulated machine).
-//! - The trial machine's DBC is `dbc/excavator.dbc` ([`EXCAVATOR_DBC`]).
+//!   the workspace). The trial machine's DBC is `dbc/excavator.dbc` ([`EXCAVATOR_DBC`]).
+//! - [`bus`]: the [`Bus`] trait, [`BusError`], `scheme://` addresses ([`BusUrl`]), the
+//!   send allow-list [`AllowedIds`], and the backends: [`bus::socketcan`] (Linux
+//!   SocketCAN), [`bus::socketcand`] (TCP client *and* a server that behaves as a bus),
+//!   [`bus::hub`] (in-process bus for the simulated machine).
 //! - [`roles`]: which DBC signals are the gyro, spool command, operator and
 //!   heartbeat, configurable from TOML, resolved into allocation-free codecs.
-//! - [`machine`]: the simulated machine (the reference plant behind CAN frames).
-//! - [`trial`]: the trial configuration; the safety state machine is the `safety` crate
-//!   (SPEC §8.1), run by
-//!   [`daemon`]: the real-time control loop; [`logging`]: the queue and writer thread;
-//!   [`rt`]: clocks, absolute-deadline sleep, SCHED_FIFO, mlockall.
+//! - [`trial`]: the trial configuration.
+//! - [`control`]: the real-time control loop (frames in, the safety state machine of the
+//!   `safety` crate, SPEC §8.1, the controller, frames out, records to the log), the links
+//!   it runs on (real time, virtual time) and [`control::rt`] (clocks, absolute-deadline
+//!   sleep, SCHED_FIFO, mlockall).
+//! - [`log_writer`]: the bounded queue from the loop and the MCAP writer thread.
+//! - [`sim_machine`]: the simulated machine (the reference plant behind CAN frames).
+//! - [`cli`]: the `record`, `machine`, `recover` and candump commands.
 
 pub mod bus;
 pub mod cli;
-pub mod daemon;
-pub mod hub;
-pub mod logging;
-pub mod machine;
+pub mod control;
+pub mod log_writer;
 pub mod roles;
-pub mod rt;
-#[cfg(target_os = "linux")]
-pub mod socketcan_bus;
-pub mod socketcand;
+pub mod sim_machine;
 mod sys;
 pub mod trial;
 
 pub use can::{candump, dbc, frame, integrity};
 
+pub use bus::hub::{Hub, HubEndpoint};
 pub use bus::{AllowedIds, Bus, BusError, BusUrl};
 pub use dbc::{CodecError, Dbc, DbcError, MessageDef, SignalDef};
 pub use frame::{Frame, FrameError};
-pub use hub::{Hub, HubEndpoint};
 pub use roles::{RoleCodecs, Roles};
 
 /// The trial machine's DBC (`recorder/dbc/excavator.dbc`), built in.
@@ -53,8 +49,8 @@ fn _assert_send() {
     fn is_send<T: Send>() {}
     is_send::<Frame>();
     is_send::<HubEndpoint>();
-    is_send::<socketcand::SocketcandClient>();
+    is_send::<bus::socketcand::SocketcandClient>();
     is_send::<Box<dyn Bus>>();
     #[cfg(target_os = "linux")]
-    is_send::<socketcan_bus::SocketCanBus>();
+    is_send::<bus::socketcan::SocketCanBus>();
 }

@@ -3,8 +3,8 @@
 //! replay and for the simulated machine), logging, real-time and safety settings.
 
 use crate::dbc::Dbc;
-use crate::machine::Injection;
 use crate::roles::Roles;
+use crate::sim_machine::Injection;
 use controller::{registry, Smc, SmcParams};
 use plant::Scenario;
 use serde::{Deserialize, Serialize};

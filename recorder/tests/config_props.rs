@@ -8,7 +8,7 @@
 
 use proptest::prelude::*;
 use proptest::test_runner::TestRunner;
-use recorder::daemon::{self, RecordOptions};
+use recorder::control::{self, RecordOptions};
 use recorder::trial::{limits, LoadedTrial};
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -301,7 +301,7 @@ fn check(c: &Case) -> Result<(), TestCaseError> {
     let (tx, rx) = mpsc::channel();
     let t2 = trial.clone();
     let th = std::thread::spawn(move || {
-        let r = daemon::record_virtual(&t2, &opts).map(|(s, _)| s);
+        let r = control::record_virtual(&t2, &opts).map(|(s, _)| s);
         let _ = tx.send(r);
     });
     let r = match rx.recv_timeout(Duration::from_secs(60)) {
@@ -434,10 +434,10 @@ fn known_bad_configs_are_refused_with_the_field_named() {
 /// The largest queue the ranges allow is bounded memory: it is allocated up front.
 #[test]
 fn largest_queue_is_bounded_memory() {
-    let bytes = std::mem::size_of::<recorder::logging::Stamped>() * limits::QUEUE.1;
+    let bytes = std::mem::size_of::<recorder::log_writer::Stamped>() * limits::QUEUE.1;
     eprintln!(
         "a record is {} bytes: the largest queue takes {} MB",
-        std::mem::size_of::<recorder::logging::Stamped>(),
+        std::mem::size_of::<recorder::log_writer::Stamped>(),
         bytes / 1_000_000
     );
     assert!(bytes <= 512 << 20, "{bytes} bytes");

@@ -9,8 +9,8 @@
 
 use proptest::prelude::*;
 use recorder::bus::BusError;
-use recorder::daemon::{record, Link, RecordOptions};
-use recorder::logging::Counters;
+use recorder::control::{record, Link, RecordOptions};
+use recorder::log_writer::Counters;
 use recorder::roles::OperatorInput;
 use recorder::trial::LoadedTrial;
 use recorder::{Frame, RoleCodecs, Roles};

@@ -4,7 +4,7 @@
 
 #![allow(clippy::unwrap_used)] // test helpers: a panic is how a test fails
 
-use recorder::daemon::{record_virtual, RecordOptions};
+use recorder::control::{record_virtual, RecordOptions};
 use recorder::trial::LoadedTrial;
 use runlog::LogRun;
 
@@ -48,7 +48,7 @@ fn virtual_trial_matches_the_simulation() {
 /// Records the example trial with one injected fault; returns the log.
 fn record_with(injection: &str, duration: f64) -> (schema::Log, tempfile::TempDir) {
     let mut trial = LoadedTrial::example().unwrap();
-    trial.injections = vec![recorder::machine::Injection::parse(injection).unwrap()];
+    trial.injections = vec![recorder::sim_machine::Injection::parse(injection).unwrap()];
     let dir = tempfile::tempdir().unwrap();
     let (summary, _) = record_virtual(&trial, &opts(dir.path(), duration)).unwrap();
     let log = schema::Log::open(&summary.writer.files[0]).unwrap();
@@ -318,7 +318,8 @@ fn a_gyro_dropout_is_integrated_and_its_error_bound_logged() {
     // 0.5 s without gyro frames while the swing moves fast (SPEC §8.1: each sample is
     // integrated over its own interval; the gap is a fault, logged with gap × max |v|).
     let mut trial = LoadedTrial::example().unwrap();
-    trial.injections = vec![recorder::machine::Injection::parse("gyro-dropout@1.2:0.5").unwrap()];
+    trial.injections =
+        vec![recorder::sim_machine::Injection::parse("gyro-dropout@1.2:0.5").unwrap()];
     let dir = tempfile::tempdir().unwrap();
     let (s, machine) = record_virtual(&trial, &opts(dir.path(), 4.0)).unwrap();
     let log = schema::Log::open(&s.writer.files[0]).unwrap();

@@ -7,7 +7,7 @@
 
 #![allow(clippy::unwrap_used)] // test helpers: a panic is how a test fails
 
-use recorder::logging::{Counters, LogQueue, Record, SinkConfig, TickRec, WriterHandle};
+use recorder::log_writer::{Counters, LogQueue, Record, SinkConfig, TickRec, WriterHandle};
 use schema::{RunKind, RunMetadata};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -41,7 +41,7 @@ fn record(
     t0_ns: u64,
     ticks: u64,
     before_first: impl FnOnce(),
-) -> recorder::logging::WriterReport {
+) -> recorder::log_writer::WriterReport {
     let counters = Arc::new(Counters::default());
     let q = LogQueue::new(1 << 16, counters.clone());
     let w = WriterHandle::start(&q, cfg).unwrap();

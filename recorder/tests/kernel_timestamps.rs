@@ -4,7 +4,7 @@
 
 #![allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
 
-use recorder::daemon::{arrival, Link, RealLink};
+use recorder::control::{arrival, Link, RealLink};
 use recorder::{Bus, BusError, Frame};
 use std::collections::VecDeque;
 use std::time::Duration;
@@ -21,7 +21,7 @@ impl Bus for Queued {
         Ok(())
     }
     fn recv(&mut self, _: Duration) -> Result<Option<Frame>, BusError> {
-        let now = recorder::rt::realtime_ns();
+        let now = recorder::control::rt::realtime_ns();
         Ok(self
             .frames
             .pop_front()

@@ -8,7 +8,7 @@ use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::time::{Duration, Instant};
 
-use recorder::socketcand::{ClientConfig, ServerConfig, SocketcandClient, SocketcandServer};
+use recorder::bus::socketcand::{ClientConfig, ServerConfig, SocketcandClient, SocketcandServer};
 use recorder::{Bus, BusError, BusUrl, Frame, Hub};
 
 const T: Duration = Duration::from_secs(5);

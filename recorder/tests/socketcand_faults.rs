@@ -12,8 +12,8 @@ use std::sync::mpsc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use recorder::socketcand::proto::{self, Message, Segmenter, MAX_SEGMENT};
-use recorder::socketcand::{
+use recorder::bus::socketcand::proto::{self, Message, Segmenter, MAX_SEGMENT};
+use recorder::bus::socketcand::{
     ClientConfig, ServerConfig, SocketcandClient, SocketcandServer, TX_BUFFER_BYTES,
 };
 use recorder::{Bus, BusError, BusUrl, Frame, Hub};

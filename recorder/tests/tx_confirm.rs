@@ -11,10 +11,10 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 use recorder::bus::BusError;
-use recorder::daemon::{machine_config, record, Link, RecordOptions, RecordSummary, VirtualLink};
+use recorder::control::{machine_config, record, Link, RecordOptions, RecordSummary, VirtualLink};
 use recorder::frame::Frame;
-use recorder::logging::Counters;
-use recorder::machine::SimMachine;
+use recorder::log_writer::Counters;
+use recorder::sim_machine::SimMachine;
 use recorder::trial::LoadedTrial;
 
 /// Echo delay after the send [ns] (a frame's time on a 500 kbit/s bus, about).
@@ -119,7 +119,7 @@ fn run(withhold: Withhold, seconds: f64) -> (RecordSummary, schema::Log, tempfil
         duration: Some(seconds),
         bus_name: "sim (virtual, echoing)".into(),
         fail_after_bytes: None,
-        first_deadline_ns: recorder::daemon::VIRTUAL_TICK_OFFSET_NS,
+        first_deadline_ns: recorder::control::VIRTUAL_TICK_OFFSET_NS,
     };
     let summary = record(
         &trial,

@@ -10,7 +10,7 @@
 use std::io::Write as _;
 use std::time::Duration;
 
-use recorder::socketcan_bus::SocketCanBus;
+use recorder::bus::socketcan::SocketCanBus;
 use recorder::{Bus, BusError, Frame};
 
 /// The interface under test.
@@ -72,7 +72,7 @@ fn vcan0_classic_fd_and_timestamps() {
         assert_eq!(&got, f);
         assert!(!got.is_echo(), "another socket's frame is no echo: {got:?}");
         let ts = got.timestamp_ns().expect("kernel timestamp");
-        let now = recorder::hub::now_ns();
+        let now = recorder::bus::hub::now_ns();
         assert!(now >= ts && now - ts < 5_000_000_000, "ts {ts} now {now}");
         // The sender gets its own frame back, in order, marked as the confirmation,
         // stamped when the kernel passed it on (the same moment the listener's copy was).
@@ -92,7 +92,7 @@ fn vcan0_classic_fd_and_timestamps() {
 /// Without `confirm_tx`, nothing comes back.
 #[test]
 fn without_confirmation_own_frames_do_not_come_back() {
-    use recorder::socketcan_bus::SocketCanConfig;
+    use recorder::bus::socketcan::SocketCanConfig;
     let Some((_, mut b)) = open_pair() else {
         return;
     };
@@ -115,7 +115,7 @@ fn without_confirmation_own_frames_do_not_come_back() {
 /// no hardware clock, so the hardware timestamp stays absent.
 #[test]
 fn hardware_mode_keeps_the_kernel_timestamp() {
-    use recorder::socketcan_bus::{SocketCanConfig, TimestampMode};
+    use recorder::bus::socketcan::{SocketCanConfig, TimestampMode};
     let Some((mut a, _)) = open_pair() else {
         return;
     };

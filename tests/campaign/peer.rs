@@ -11,9 +11,9 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use recorder::bus::socketcand::proto::{self, LineBuf, Message, Segmenter};
 use recorder::integrity::crc8_j1850;
 use recorder::roles::OperatorInput;
-use recorder::socketcand::proto::{self, LineBuf, Message, Segmenter};
 use recorder::{Frame, RoleCodecs};
 
 use super::{rec::codecs, wall_ns};

@@ -72,7 +72,7 @@ pub fn lock_memory() -> Result<(), String> {
 
 /// Wall-clock nanoseconds since the Unix epoch.
 pub fn realtime_ns() -> u64 {
-    crate::hub::now_ns()
+    crate::bus::hub::now_ns()
 }
 
 #[cfg(test)]

@@ -815,7 +815,7 @@ impl WriterHandle {
                     }
                     if !any {
                         let now = if w.cfg.wall_clock {
-                            w.last_log_ns.max(crate::rt::realtime_ns())
+                            w.last_log_ns.max(crate::control::rt::realtime_ns())
                         } else {
                             w.last_log_ns
                         };

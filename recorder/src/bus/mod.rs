@@ -3,9 +3,9 @@
 //!
 //! | address | backend |
 //! |---|---|
-//! | `socketcan://IFACE` | Linux SocketCAN raw socket ([`crate::socketcan_bus`]) |
-//! | `socketcand://HOST:PORT/CHANNEL` | TCP client of a socketcand server ([`crate::socketcand::SocketcandClient`]) |
-//! | `sim://NAME` | in-process bus ([`crate::hub::Hub`]); built in process, not by [`BusUrl::open`] |
+//! | `socketcan://IFACE` | Linux SocketCAN raw socket ([`crate::bus::socketcan`]) |
+//! | `socketcand://HOST:PORT/CHANNEL` | TCP client of a socketcand server ([`crate::bus::socketcand::SocketcandClient`]) |
+//! | `sim://NAME` | in-process bus ([`crate::bus::hub::Hub`]); built in process, not by [`BusUrl::open`] |
 //!
 //! The recorder's real-time loop owns one `Box<dyn Bus>`; it calls
 //! [`Bus::try_recv`] / [`Bus::recv`] and [`Bus::send`] from a single thread.
@@ -15,10 +15,17 @@
 //! bus) hands out only the wrapped bus. Sends never block: a backend whose
 //! outgoing queue is full fails the send with [`BusError::TxOverflow`].
 
-use std::fmt;
 use std::time::Duration;
 
 use crate::frame::{Frame, FrameError, Iface};
+
+pub mod hub;
+#[cfg(target_os = "linux")]
+pub mod socketcan;
+pub mod socketcand;
+mod url;
+
+pub use url::BusUrl;
 
 /// Errors of a bus backend. Each variant says what failed and where.
 #[derive(Debug, thiserror::Error)]
@@ -173,191 +180,11 @@ impl<B: Bus + ?Sized> Bus for Box<B> {
     }
 }
 
-/// A parsed bus address (see the module table).
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum BusUrl {
-    /// `socketcan://IFACE`, or `socketcan://IFACE?timestamps=hardware` to also log the
-    /// adapter's hardware receive timestamps where the interface has them.
-    SocketCan {
-        /// Interface name, e.g. `can0`, `vcan0`.
-        iface: String,
-        /// Ask for hardware receive timestamps (`SO_TIMESTAMPING`) beside the kernel's.
-        hardware_timestamps: bool,
-    },
-    /// `socketcand://HOST:PORT/CHANNEL`
-    Socketcand {
-        /// Host name or address.
-        host: String,
-        /// TCP port.
-        port: u16,
-        /// The server-side channel (interface) to open, e.g. `can0`.
-        channel: String,
-    },
-    /// `sim://NAME`: the in-process simulated machine's bus.
-    Sim {
-        /// A name for logs; the hub itself is passed in process.
-        name: String,
-    },
-}
-
-impl BusUrl {
-    /// Parses `socketcan://IFACE`, `socketcand://HOST:PORT/CHANNEL` or `sim://NAME`.
-    pub fn parse(url: &str) -> Result<Self, BusError> {
-        let bad = |reason: &str| BusError::InvalidUrl {
-            url: url.to_string(),
-            reason: reason.to_string(),
-        };
-        let (scheme, rest) = url.split_once("://").ok_or_else(|| {
-            bad("expected socketcan://IFACE, socketcand://HOST:PORT/CHANNEL or sim://NAME")
-        })?;
-        match scheme {
-            "socketcan" => {
-                let (iface, query) = match rest.split_once('?') {
-                    Some((i, q)) => (i, Some(q)),
-                    None => (rest, None),
-                };
-                if iface.is_empty() || iface.contains('/') || iface.len() > 15 {
-                    return Err(bad(
-                        "expected socketcan://IFACE with an interface name of 1 to 15 characters",
-                    ));
-                }
-                let hardware_timestamps = match query {
-                    None | Some("timestamps=kernel") => false,
-                    Some("timestamps=hardware") => true,
-                    Some(_) => return Err(bad(
-                        "the only option is ?timestamps=kernel (default) or ?timestamps=hardware",
-                    )),
-                };
-                Ok(BusUrl::SocketCan {
-                    iface: iface.to_string(),
-                    hardware_timestamps,
-                })
-            }
-            "socketcand" => {
-                let (hostport, channel) = rest
-                    .split_once('/')
-                    .ok_or_else(|| bad("expected socketcand://HOST:PORT/CHANNEL"))?;
-                if channel.is_empty() || channel.contains(['/', ' ', '<', '>']) {
-                    return Err(bad("the channel must be a plain interface name, e.g. can0"));
-                }
-                let (host, port) = hostport
-                    .rsplit_once(':')
-                    .ok_or_else(|| bad("missing :PORT, expected socketcand://HOST:PORT/CHANNEL"))?;
-                let host = host.trim_start_matches('[').trim_end_matches(']');
-                if host.is_empty() {
-                    return Err(bad("missing host"));
-                }
-                let port = port
-                    .parse::<u16>()
-                    .map_err(|_| bad("the port must be a number from 0 to 65535"))?;
-                Ok(BusUrl::Socketcand {
-                    host: host.to_string(),
-                    port,
-                    channel: channel.to_string(),
-                })
-            }
-            "sim" => Ok(BusUrl::Sim {
-                name: rest.to_string(),
-            }),
-            _ => Err(bad(
-                "unknown scheme; expected socketcan://, socketcand:// or sim://",
-            )),
-        }
-    }
-
-    /// Opens the backend. `sim://` buses live in process: create them with
-    /// [`crate::hub::Hub::endpoint`], this returns [`BusError::Unsupported`].
-    pub fn open(&self) -> Result<Box<dyn Bus>, BusError> {
-        match self {
-            BusUrl::SocketCan {
-                iface,
-                hardware_timestamps,
-            } => open_socketcan(iface, *hardware_timestamps),
-            BusUrl::Socketcand {
-                host,
-                port,
-                channel,
-            } => {
-                let c = crate::socketcand::SocketcandClient::connect(
-                    (host.as_str(), *port),
-                    channel,
-                    crate::socketcand::ClientConfig::default(),
-                )?;
-                Ok(Box::new(c))
-            }
-            BusUrl::Sim { name } => Err(BusError::Unsupported(format!(
-                "sim://{name} is an in-process bus: create it with Hub::endpoint()"
-            ))),
-        }
-    }
-
-    /// Opens the backend and wraps it with [`guard`] before returning it, so
-    /// no caller ever holds the unguarded bus: sends of identifiers not in
-    /// `allowed` fail with [`BusError::NotAllowed`], and with `listen_only`
-    /// every send fails with [`BusError::ListenOnly`] without reaching the
-    /// transport.
-    pub fn open_guarded(
-        &self,
-        allowed: &[(u32, bool)],
-        listen_only: bool,
-    ) -> Result<Box<dyn Bus>, BusError> {
-        Ok(Box::new(guard(self.open()?, allowed, listen_only)))
-    }
-}
-
-/// Wraps any bus (an opened backend, an in-process [`crate::hub::HubEndpoint`])
+/// Wraps any bus (an opened backend, an in-process [`crate::bus::hub::HubEndpoint`])
 /// in [`AllowedIds`]: only `(identifier, extended)` pairs in `allowed` may be
 /// sent, and with `listen_only` nothing is (SPEC §8).
 pub fn guard<B: Bus>(bus: B, allowed: &[(u32, bool)], listen_only: bool) -> AllowedIds<B> {
     AllowedIds::new(bus, allowed.iter().copied()).with_listen_only(listen_only)
-}
-
-impl fmt::Display for BusUrl {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            BusUrl::SocketCan {
-                iface,
-                hardware_timestamps: false,
-            } => write!(f, "socketcan://{iface}"),
-            BusUrl::SocketCan {
-                iface,
-                hardware_timestamps: true,
-            } => write!(f, "socketcan://{iface}?timestamps=hardware"),
-            BusUrl::Socketcand {
-                host,
-                port,
-                channel,
-            } => {
-                if host.contains(':') {
-                    write!(f, "socketcand://[{host}]:{port}/{channel}")
-                } else {
-                    write!(f, "socketcand://{host}:{port}/{channel}")
-                }
-            }
-            BusUrl::Sim { name } => write!(f, "sim://{name}"),
-        }
-    }
-}
-
-#[cfg(target_os = "linux")]
-fn open_socketcan(iface: &str, hardware_timestamps: bool) -> Result<Box<dyn Bus>, BusError> {
-    use crate::socketcan_bus::{SocketCanBus, SocketCanConfig, TimestampMode};
-    let config = SocketCanConfig {
-        timestamps: if hardware_timestamps {
-            TimestampMode::Hardware
-        } else {
-            TimestampMode::Kernel
-        },
-        ..SocketCanConfig::default()
-    };
-    Ok(Box::new(SocketCanBus::open_with(iface, config)?))
-}
-
-#[cfg(not(target_os = "linux"))]
-fn open_socketcan(iface: &str, _hardware_timestamps: bool) -> Result<Box<dyn Bus>, BusError> {
-    Err(BusError::Unsupported(format!(
-        "socketcan://{iface}: SocketCAN exists only on Linux"
-    )))
 }
 
 /// Wraps a bus so that [`Bus::send`] refuses identifiers not in the allow list
@@ -447,66 +274,6 @@ impl<B: Bus> Bus for AllowedIds<B> {
 mod tests {
     use super::*;
 
-    #[test]
-    fn parse_urls() {
-        assert_eq!(
-            BusUrl::parse("socketcan://vcan0").unwrap(),
-            BusUrl::SocketCan {
-                iface: "vcan0".into(),
-                hardware_timestamps: false,
-            }
-        );
-        let hw = BusUrl::parse("socketcan://can1?timestamps=hardware").unwrap();
-        assert_eq!(
-            hw,
-            BusUrl::SocketCan {
-                iface: "can1".into(),
-                hardware_timestamps: true,
-            }
-        );
-        assert_eq!(hw.to_string(), "socketcan://can1?timestamps=hardware");
-        assert_eq!(BusUrl::parse(&hw.to_string()).unwrap(), hw);
-        for bad in [
-            "socketcan://can0?",
-            "socketcan://can0?timestamps=gps",
-            "socketcan://?timestamps=hardware",
-        ] {
-            assert!(BusUrl::parse(bad).is_err(), "{bad}");
-        }
-        let u = BusUrl::parse("socketcand://127.0.0.1:29536/can0").unwrap();
-        assert_eq!(
-            u,
-            BusUrl::Socketcand {
-                host: "127.0.0.1".into(),
-                port: 29536,
-                channel: "can0".into()
-            }
-        );
-        assert_eq!(u.to_string(), "socketcand://127.0.0.1:29536/can0");
-        let v6 = BusUrl::parse("socketcand://[::1]:5/can1").unwrap();
-        assert_eq!(v6.to_string(), "socketcand://[::1]:5/can1");
-        assert!(matches!(
-            BusUrl::parse("sim://machine").unwrap(),
-            BusUrl::Sim { .. }
-        ));
-        for bad in [
-            "can0",
-            "socketcan://",
-            "socketcand://host/can0",
-            "socketcand://host:99999/can0",
-            "socketcand://host:1/",
-            "socketcand://:1/can0",
-            "foo://x",
-        ] {
-            let e = BusUrl::parse(bad).unwrap_err();
-            assert!(e.to_string().contains(bad), "{e}");
-        }
-        assert!(matches!(
-            BusUrl::parse("sim://x").unwrap().open(),
-            Err(BusError::Unsupported(_))
-        ));
-    }
-
     struct Sink(Vec<Frame>);
     impl Bus for Sink {
         fn send(&mut self, f: &Frame) -> Result<(), BusError> {
@@ -570,7 +337,7 @@ mod tests {
 
     #[test]
     fn guard_works_on_the_hub_and_boxed() {
-        let hub = crate::hub::Hub::default();
+        let hub = crate::bus::hub::Hub::default();
         let mut other = hub.endpoint();
         let mut g: Box<dyn Bus> = Box::new(guard(hub.endpoint(), &[(0x10, false)], false));
         g.send(&Frame::new(0x10, false, &[1]).unwrap()).unwrap();
@@ -587,15 +354,5 @@ mod tests {
             Err(BusError::ListenOnly)
         ));
         assert_eq!(other.try_recv().unwrap(), None);
-    }
-
-    #[test]
-    fn open_guarded_reports_open_errors() {
-        assert!(matches!(
-            BusUrl::parse("sim://x")
-                .unwrap()
-                .open_guarded(&[(1, false)], false),
-            Err(BusError::Unsupported(_))
-        ));
     }
 }

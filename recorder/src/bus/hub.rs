@@ -3,7 +3,7 @@
 //! A [`Hub`] is a cloneable handle to one bus. Each [`Hub::endpoint`] is a
 //! [`Bus`]: every frame an endpoint sends reaches every *other* endpoint (not
 //! itself), in send order per sender, like nodes on a wire. The simulated
-//! machine, the recorder and a [`crate::socketcand::SocketcandServer`] can all
+//! machine, the recorder and a [`crate::bus::socketcand::SocketcandServer`] can all
 //! sit on the same hub.
 //!
 //! Each endpoint has a bounded receive queue. A sender never blocks: when a

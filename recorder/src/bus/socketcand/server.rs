@@ -30,8 +30,8 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use super::proto::{self, LineBuf, Message, Segmenter};
+use crate::bus::hub::{now_ns, Hub, HubEndpoint, HubSender};
 use crate::bus::{Bus, BusError};
-use crate::hub::{now_ns, Hub, HubEndpoint, HubSender};
 
 /// Settings of a [`SocketcandServer`].
 #[derive(Debug, Clone)]

@@ -7,17 +7,24 @@
 //! ([`RealLink`]), or the simulated machine in virtual time ([`VirtualLink`],
 //! deterministic and as fast as the CPU allows).
 
-use crate::bus::{Bus, BusError};
-use crate::frame::{Frame, Iface};
+mod io;
+mod link;
+pub mod rt;
+mod tx_confirm;
+
+pub use link::{arrival, Link, RealLink, Reopen, VirtualLink};
+
+use crate::frame::Frame;
 use crate::integrity::RollingCounter;
-use crate::logging::{
+use crate::log_writer::{
     Counters, Dir, LogQueue, Record, SinkConfig, StatusRec, TickRec, WriterHandle, WriterReport,
 };
-use crate::machine::SimMachine;
 use crate::roles::{RecorderStatus, RoleCodecs};
+use crate::sim_machine::SimMachine;
 use crate::trial::LoadedTrial;
 use controller::faults;
 use controller::{Controller, TickInput};
+use io::{Io, REOPEN_BACKOFF_NS};
 use safety::{
     BusFaultKind, Command, Config as SafetyConfig, Event, FrameFault, Gap, GyroUse, Position,
     Safety, ShortText,
@@ -27,262 +34,7 @@ use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use std::time::Duration;
-
-/// How the loop meets the machine: time, frames in, frames out, and the bus's own life
-/// (it can fail, be closed and re-opened).
-pub trait Link {
-    /// Now [ns] on the loop's monotonic clock (0 at the link's start).
-    fn now_ns(&self) -> u64;
-    /// Log time [ns] of a loop time (wall clock in real time; the loop time in virtual
-    /// time).
-    fn log_time_ns(&self, loop_ns: u64) -> u64;
-    /// Receives frames until `deadline_ns`, handing each to `on_frame` with its receive
-    /// time, and returns at the deadline (absolute: lateness does not accumulate). A bus
-    /// error returns at once; a closed bus just waits.
-    fn wait_until(
-        &mut self,
-        deadline_ns: u64,
-        on_frame: &mut dyn FnMut(Frame, u64),
-    ) -> Result<(), BusError>;
-    /// Sends a frame (an error when the bus is closed).
-    fn send(&mut self, f: &Frame) -> Result<(), BusError>;
-    /// Whether the bus is open.
-    fn is_open(&self) -> bool {
-        true
-    }
-    /// The bus's interface (empty when closed or unnamed), logged with each sent frame.
-    fn iface(&self) -> Iface {
-        Iface::default()
-    }
-    /// Whether the open bus hands back each sent frame once it went out
-    /// ([`Bus::confirms_tx`]); the loop then logs a sent frame when its echo comes.
-    fn confirms_tx(&self) -> bool {
-        false
-    }
-    /// Drops the bus after an error (the loop goes on without it).
-    fn close(&mut self) {}
-    /// Opens the bus again after [`Link::close`].
-    /// `Ok(true)` when it is open again, `Ok(false)` while an attempt is still under way
-    /// (never blocks the caller).
-    fn reopen(&mut self) -> Result<bool, BusError> {
-        Ok(true)
-    }
-}
-
-/// Most frames taken at a deadline before the tick runs (about a period of a saturated
-/// 1 Mbit/s bus, 8 periods of the trial machine's traffic).
-const MAX_DRAIN: usize = 256;
-
-/// Opens a bus again after an error.
-pub type Reopen<B> = Box<dyn FnMut() -> Result<B, BusError> + Send>;
-
-/// Where a re-open thread hands back the opener and its result.
-type ReopenResult<B> = std::sync::mpsc::Receiver<(Reopen<B>, Result<B, BusError>)>;
-
-/// A bus in real time: `clock_nanosleep` to absolute deadlines, frames read while waiting
-/// and stamped with `CLOCK_MONOTONIC` on receipt (or the kernel's receive time, when the
-/// backend gives one).
-pub struct RealLink<B: Bus> {
-    bus: Option<B>,
-    reopen: Option<Reopen<B>>,
-    /// A re-open attempt running on its own thread (a connect and handshake can take
-    /// seconds; the control thread never waits for it).
-    pending: Option<ReopenResult<B>>,
-    start_mono: u64,
-    start_wall: u64,
-}
-
-impl<B: Bus> RealLink<B> {
-    /// Starts the link's clock now; the bus cannot be re-opened after an error.
-    pub fn new(bus: B) -> Self {
-        Self {
-            bus: Some(bus),
-            reopen: None,
-            pending: None,
-            start_mono: crate::rt::monotonic_ns(),
-            start_wall: crate::rt::realtime_ns(),
-        }
-    }
-
-    /// Like [`RealLink::new`], with a way to re-open the bus after an error.
-    pub fn with_reopen(bus: B, reopen: Reopen<B>) -> Self {
-        Self {
-            reopen: Some(reopen),
-            ..Self::new(bus)
-        }
-    }
-}
-
-/// When a frame read at loop time `read_ns` arrived, on the loop clock: `read_ns` less
-/// its age by its kernel timestamp `kernel_wall_ns` against the wall clock read now
-/// (`wall_now_ns`). Ages are measured against the wall clock of the moment, so slewing
-/// and steps of that clock since the start do not accumulate. A timestamp in the future
-/// (a clock step) counts as age 0, so a frame is never dated later than it was read;
-/// a backward step makes frames look older, which only ever makes a freshness check
-/// stricter.
-pub fn arrival(read_ns: u64, kernel_wall_ns: Option<u64>, wall_now_ns: u64) -> u64 {
-    match kernel_wall_ns {
-        Some(k) => read_ns.saturating_sub(wall_now_ns.saturating_sub(k)),
-        None => read_ns,
-    }
-}
-
-impl<B: Bus + 'static> Link for RealLink<B> {
-    fn iface(&self) -> Iface {
-        self.bus.as_ref().map(Bus::iface).unwrap_or_default()
-    }
-    fn now_ns(&self) -> u64 {
-        crate::rt::monotonic_ns() - self.start_mono
-    }
-    fn log_time_ns(&self, loop_ns: u64) -> u64 {
-        self.start_wall + loop_ns
-    }
-    fn wait_until(
-        &mut self,
-        deadline_ns: u64,
-        on_frame: &mut dyn FnMut(Frame, u64),
-    ) -> Result<(), BusError> {
-        let Some(bus) = self.bus.as_mut() else {
-            crate::rt::sleep_until(self.start_mono + deadline_ns);
-            return Ok(());
-        };
-        // Read frames until shortly before the deadline, then sleep to it exactly.
-        const MARGIN_NS: u64 = 300_000;
-        let now = |s: u64| crate::rt::monotonic_ns() - s;
-        let local = bus.local_timestamps();
-        let start_mono = self.start_mono;
-        // A frame's receive time on the loop clock: when it was read, less how long it
-        // waited in the kernel's queue by its own kernel timestamp (see `arrival`).
-        let stamp = |f: &Frame| {
-            let read = now(start_mono);
-            if local {
-                arrival(read, f.timestamp_ns(), crate::rt::realtime_ns())
-            } else {
-                read
-            }
-        };
-        loop {
-            let t = now(self.start_mono);
-            if t + MARGIN_NS >= deadline_ns {
-                break;
-            }
-            let wait = Duration::from_nanos(deadline_ns - t - MARGIN_NS);
-            if let Some(f) = bus.recv(wait)? {
-                let t = stamp(&f);
-                on_frame(f, t);
-            }
-        }
-        crate::rt::sleep_until(self.start_mono + deadline_ns);
-        // What came in the last moments, bounded: a flood must not hold the tick (what is
-        // left waits for the next period).
-        for _ in 0..MAX_DRAIN {
-            let Some(f) = bus.try_recv()? else { break };
-            let t = stamp(&f);
-            on_frame(f, t);
-        }
-        Ok(())
-    }
-    fn send(&mut self, f: &Frame) -> Result<(), BusError> {
-        match self.bus.as_mut() {
-            Some(b) => b.send(f),
-            None => Err(BusError::Closed("the bus is down".into())),
-        }
-    }
-    fn is_open(&self) -> bool {
-        self.bus.is_some()
-    }
-    fn confirms_tx(&self) -> bool {
-        self.bus.as_ref().is_some_and(Bus::confirms_tx)
-    }
-    fn close(&mut self) {
-        self.bus = None;
-    }
-    fn reopen(&mut self) -> Result<bool, BusError> {
-        use std::sync::mpsc::TryRecvError;
-        if let Some(rx) = &self.pending {
-            return match rx.try_recv() {
-                Err(TryRecvError::Empty) => Ok(false),
-                Err(TryRecvError::Disconnected) => {
-                    self.pending = None;
-                    Err(BusError::Closed("the re-open thread died".into()))
-                }
-                Ok((open, result)) => {
-                    self.pending = None;
-                    self.reopen = Some(open);
-                    self.bus = Some(result?);
-                    Ok(true)
-                }
-            };
-        }
-        let Some(mut open) = self.reopen.take() else {
-            return Err(BusError::Unsupported("this bus cannot be re-opened".into()));
-        };
-        let (tx, rx) = std::sync::mpsc::channel();
-        std::thread::Builder::new()
-            .name("excavlog-bus-reopen".into())
-            .spawn(move || {
-                let r = open();
-                let _ = tx.send((open, r));
-            })
-            .map_err(|e| BusError::io("starting the bus re-open thread", e))?;
-        self.pending = Some(rx);
-        Ok(false)
-    }
-}
-
-/// The simulated machine in virtual time: waiting to a deadline integrates the machine to
-/// it; sending a frame hands it to the machine at the current time. Deterministic. The
-/// allow-list is applied as on a real bus.
-pub struct VirtualLink {
-    machine: SimMachine,
-    now: u64,
-    allowed: Vec<(u32, bool)>,
-}
-
-impl VirtualLink {
-    /// A link to `machine` at time 0 that may send the identifiers in `allowed`.
-    pub fn new(machine: SimMachine, allowed: Vec<(u32, bool)>) -> Self {
-        Self {
-            machine,
-            now: 0,
-            allowed,
-        }
-    }
-    /// The machine (for tests: its true state).
-    pub fn machine(&self) -> &SimMachine {
-        &self.machine
-    }
-}
-
-impl Link for VirtualLink {
-    fn now_ns(&self) -> u64 {
-        self.now
-    }
-    fn log_time_ns(&self, loop_ns: u64) -> u64 {
-        loop_ns
-    }
-    fn wait_until(
-        &mut self,
-        deadline_ns: u64,
-        on_frame: &mut dyn FnMut(Frame, u64),
-    ) -> Result<(), BusError> {
-        self.machine.advance_to(deadline_ns);
-        self.now = self.now.max(deadline_ns);
-        while let Some(f) = self.machine.pop_frame() {
-            let t = f.timestamp_ns().unwrap_or(self.now);
-            on_frame(f, t);
-        }
-        Ok(())
-    }
-    fn send(&mut self, f: &Frame) -> Result<(), BusError> {
-        if !self.allowed.contains(&(f.id(), f.is_extended())) {
-            return Err(BusError::NotAllowed { id: f.id() });
-        }
-        self.machine.receive(f);
-        Ok(())
-    }
-}
+use tx_confirm::{TxConfirm, TX_CONFIRM_TIMEOUT_NS};
 
 /// Options of one recording.
 #[derive(Debug, Clone)]
@@ -397,20 +149,6 @@ fn dbc_range(s: &crate::dbc::SignalDef) -> (f64, f64) {
     }
 }
 
-/// The bus error's kind for the safety state machine.
-fn bus_fault_kind(e: &BusError, sending: bool) -> BusFaultKind {
-    match e {
-        BusError::TxOverflow { .. } => BusFaultKind::Overflow,
-        BusError::Closed(_) => BusFaultKind::Closed,
-        BusError::Protocol { .. } | BusError::Frame(_) => BusFaultKind::Malformed,
-        _ if sending => BusFaultKind::Send,
-        _ => BusFaultKind::Receive,
-    }
-}
-
-/// First wait before re-opening a failed bus, and the longest (doubling in between).
-const REOPEN_BACKOFF_NS: (u64, u64) = (100_000_000, 2_000_000_000);
-
 /// Checks, before anything is sent, that the allow-list lets the recorder send its
 /// command and its heartbeat (unless listen-only).
 pub fn check_allow_list(trial: &LoadedTrial, codecs: &RoleCodecs) -> Result<(), String> {
@@ -434,261 +172,6 @@ pub fn check_allow_list(trial: &LoadedTrial, codecs: &RoleCodecs) -> Result<(), 
         }
     }
     Ok(())
-}
-
-/// The loop's side of a tick's bus traffic: sends, and what happens on a bus error.
-struct Io<'a> {
-    queue: &'a LogQueue,
-    status: &'a crate::roles::StatusCodec,
-    /// The tick being run (for the heartbeat sent on a bus error).
-    tick: u64,
-    spool: &'a crate::roles::SpoolCodec,
-    spool_counter: RollingCounter,
-    counters: &'a Counters,
-    listen_only: bool,
-    /// When to try re-opening a failed bus [loop ns], and the current back-off.
-    reopen_at: Option<u64>,
-    backoff: u64,
-    down_since: u64,
-    outages: u64,
-    /// Sent frames waiting for the interface's echo.
-    tx: TxConfirm,
-}
-
-/// How long a sent frame may wait for the interface's echo before it counts as lost: five
-/// periods of the trial machine. A frame is on a 500 kbit/s bus in well under 1 ms; on a
-/// bus where no node acknowledges, the echo never comes.
-const TX_CONFIRM_TIMEOUT_NS: u64 = 50_000_000;
-
-/// Sent frames waiting for their echo, at most (a tick sends two).
-const TX_PENDING_MAX: usize = 64;
-
-/// The sent frames of a bus that confirms them ([`Link::confirms_tx`]), waiting for their
-/// echoes. A frame is logged as sent when its echo comes, at the loop time read before the
-/// send and with the echo's kernel timestamp (when it went out); a frame whose echo never
-/// comes is logged with no timestamp (`kernel_timestamp_ns` 0: written, never confirmed).
-#[derive(Default)]
-struct TxConfirm {
-    /// (loop time read just before the send [ns], the frame sent), oldest first.
-    pending: std::collections::VecDeque<(u64, Frame)>,
-    /// Frames found lost since the loop last looked ([`TxConfirm::take_lost`]): passed
-    /// over by a later frame's echo, or waiting too long.
-    lost: u64,
-    /// The first of them.
-    first_lost: Option<(u64, Frame)>,
-    /// Frames logged unconfirmed in all.
-    unconfirmed: u64,
-}
-
-impl TxConfirm {
-    /// A frame handed to the bus at loop time `sent_ns`.
-    fn sent(&mut self, sent_ns: u64, f: Frame, queue: &LogQueue, log_base: u64) {
-        if self.pending.len() >= TX_PENDING_MAX {
-            if let Some(old) = self.pending.pop_front() {
-                self.lose(old, queue, log_base);
-            }
-        }
-        self.pending.push_back((sent_ns, f));
-    }
-
-    fn log_unconfirmed(&mut self, (t, f): (u64, Frame), queue: &LogQueue, log_base: u64) {
-        self.unconfirmed += 1;
-        queue.push(
-            log_base + t,
-            Record::Frame {
-                dir: Dir::Tx,
-                frame: f.with_timestamp_ns(None),
-            },
-        );
-    }
-
-    fn lose(&mut self, sent: (u64, Frame), queue: &LogQueue, log_base: u64) {
-        self.lost += 1;
-        self.first_lost.get_or_insert(sent);
-        self.log_unconfirmed(sent, queue, log_base);
-    }
-
-    /// The echo of a sent frame: the oldest pending frame equal to it is logged as sent,
-    /// stamped with the echo's time; the frames sent before it are lost (a bus hands
-    /// echoes back in the order sent). `false` when no pending frame is equal to it (an
-    /// echo of a frame sent before the bus was re-opened).
-    fn on_echo(&mut self, echo: &Frame, queue: &LogQueue, log_base: u64) -> bool {
-        let Some(i) = self.pending.iter().position(|(_, f)| f == echo) else {
-            return false;
-        };
-        for _ in 0..i {
-            if let Some(old) = self.pending.pop_front() {
-                self.lose(old, queue, log_base);
-            }
-        }
-        if let Some((t, f)) = self.pending.pop_front() {
-            queue.push(
-                log_base + t,
-                Record::Frame {
-                    dir: Dir::Tx,
-                    frame: f.with_timestamp_ns(echo.timestamp_ns()),
-                },
-            );
-        }
-        true
-    }
-
-    /// Frames still without an echo `TX_CONFIRM_TIMEOUT_NS` after they were sent are lost.
-    fn expire(&mut self, now_ns: u64, queue: &LogQueue, log_base: u64) {
-        while let Some(&(t, _)) = self.pending.front() {
-            if now_ns.saturating_sub(t) <= TX_CONFIRM_TIMEOUT_NS {
-                break;
-            }
-            if let Some(old) = self.pending.pop_front() {
-                self.lose(old, queue, log_base);
-            }
-        }
-    }
-
-    /// The loss found since the last call, as the bus error it is.
-    fn take_lost(&mut self, now_ns: u64) -> Option<BusError> {
-        if self.lost == 0 {
-            return None;
-        }
-        let (t, f) = self.first_lost.take()?;
-        let e = BusError::Unconfirmed {
-            id: f.id(),
-            lost: self.lost,
-            waited_ms: now_ns.saturating_sub(t) as f64 * 1e-6,
-        };
-        self.lost = 0;
-        Some(e)
-    }
-
-    /// The bus is gone: what still waits is logged unconfirmed (not a new fault: the
-    /// bus's failure is one already).
-    fn flush(&mut self, queue: &LogQueue, log_base: u64) {
-        while let Some(old) = self.pending.pop_front() {
-            self.log_unconfirmed(old, queue, log_base);
-        }
-        self.lost = 0;
-        self.first_lost = None;
-    }
-}
-
-impl Io<'_> {
-    /// A bus error: a fault, one try to close the valves, the bus dropped, a re-open
-    /// scheduled.
-    fn bus_error(&mut self, link: &mut dyn Link, safety: &mut Safety, e: &BusError, sending: bool) {
-        safety.on_bus_error(bus_fault_kind(e, sending), &e.to_string());
-        if link.is_open() {
-            if !self.listen_only {
-                if let Ok(closed) = self
-                    .spool
-                    .encode(0.0, false, self.spool_counter.next_value())
-                {
-                    if self.try_send(link, &closed).is_ok() {
-                        // And the heartbeat: disarmed with the fault, on this tick.
-                        let st = RecorderStatus {
-                            state: 3,
-                            fault: safety.current().code,
-                            tick: self.tick,
-                            drops: self.counters.dropped(),
-                        };
-                        if let Ok(hb) = self.status.encode(&st) {
-                            let _ = self.try_send(link, &hb);
-                        }
-                    }
-                }
-            }
-            link.close();
-            self.tx.flush(self.queue, link.log_time_ns(0));
-            let now = link.now_ns();
-            self.down_since = now;
-            self.outages += 1;
-            self.counters.bus_outages.fetch_add(1, Ordering::Relaxed);
-            self.reopen_at = Some(now + self.backoff);
-        }
-    }
-
-    /// Sends `f` and, when the bus took it, logs it as sent at the loop time read just
-    /// before the send (a frame cannot be on the bus before it was handed to the kernel);
-    /// on a bus that confirms its frames, once the echo comes (see [`TxConfirm`]).
-    fn try_send(&mut self, link: &mut dyn Link, f: &Frame) -> Result<(), BusError> {
-        let sent_ns = link.now_ns();
-        link.send(f)?;
-        self.counters.frames_tx.fetch_add(1, Ordering::Relaxed);
-        if link.confirms_tx() {
-            let f = f.with_iface(link.iface());
-            self.tx.sent(sent_ns, f, self.queue, link.log_time_ns(0));
-            return Ok(());
-        }
-        self.queue.push(
-            link.log_time_ns(sent_ns),
-            Record::Frame {
-                dir: Dir::Tx,
-                frame: f.with_iface(link.iface()),
-            },
-        );
-        Ok(())
-    }
-
-    /// Sends `f`; whether it went out (nothing goes out when listen-only or the bus is
-    /// down; a failure is a bus error).
-    fn send(&mut self, link: &mut dyn Link, safety: &mut Safety, f: &Frame) -> bool {
-        if self.listen_only || !link.is_open() {
-            return false;
-        }
-        match self.try_send(link, f) {
-            Ok(()) => true,
-            Err(e) => {
-                self.bus_error(link, safety, &e, true);
-                false
-            }
-        }
-    }
-
-    /// Sends the spool command of this tick.
-    fn send_command(&mut self, link: &mut dyn Link, safety: &mut Safety, cmd: Command) -> bool {
-        match self
-            .spool
-            .encode(cmd.u(), cmd.enable(), self.spool_counter.next_value())
-        {
-            Ok(f) => self.send(link, safety, &f),
-            Err(_) => false,
-        }
-    }
-
-    /// Tries to re-open a failed bus when its back-off has passed; a note on success.
-    fn maybe_reopen(&mut self, link: &mut dyn Link, now: u64, log_ns: u64, t: f64, tick: u64) {
-        let Some(at) = self.reopen_at else { return };
-        if now < at {
-            return;
-        }
-        match link.reopen() {
-            // Under way on its own thread: look again next tick.
-            Ok(false) => self.reopen_at = Some(now + 1),
-            Ok(true) => {
-                self.reopen_at = None;
-                self.backoff = REOPEN_BACKOFF_NS.0;
-                let mut text = ShortText::new("");
-                let _ = write!(
-                    text,
-                    "bus re-opened after {:.3} s down; disarmed until the operator re-arms and \
-                     re-engages",
-                    (now - self.down_since) as f64 * 1e-9
-                );
-                self.queue.push(
-                    log_ns,
-                    Record::Note {
-                        t,
-                        tick,
-                        code: faults::BUS,
-                        text,
-                    },
-                );
-            }
-            Err(_) => {
-                self.backoff = (self.backoff * 2).min(REOPEN_BACKOFF_NS.1);
-                self.reopen_at = Some(now + self.backoff);
-            }
-        }
-    }
 }
 
 /// Runs a recording on `link` until `stop` is set or the duration passes. The loop only
@@ -756,10 +239,10 @@ pub fn record(
     // Real-time settings: a clear warning now (not at the end) when not permitted.
     let mut rt_results = Vec::new();
     if cfg.rt.mlockall {
-        rt_results.push(crate::rt::lock_memory());
+        rt_results.push(crate::control::rt::lock_memory());
     }
     if cfg.rt.fifo_priority > 0 {
-        rt_results.push(crate::rt::set_fifo(cfg.rt.fifo_priority));
+        rt_results.push(crate::control::rt::set_fifo(cfg.rt.fifo_priority));
     }
     for w in rt_results.into_iter().filter_map(Result::err) {
         eprintln!("warning: {w}");
@@ -1126,12 +609,12 @@ pub fn record(
 }
 
 /// The simulated machine a trial configuration describes (`[model]` and `[sim]`).
-pub fn machine_config(trial: &LoadedTrial) -> crate::machine::MachineConfig {
-    crate::machine::MachineConfig {
+pub fn machine_config(trial: &LoadedTrial) -> crate::sim_machine::MachineConfig {
+    crate::sim_machine::MachineConfig {
         scenario: trial.config.model.clone(),
         enable_at: trial.config.sim.enable_at,
         injections: trial.injections.clone(),
-        ..crate::machine::MachineConfig::default()
+        ..crate::sim_machine::MachineConfig::default()
     }
 }
 
@@ -1163,5 +646,5 @@ pub fn record_virtual_until(
         ..opts.clone()
     };
     let summary = record(trial, &mut link, &opts, stop, Arc::new(Counters::default()))?;
-    Ok((summary, link.machine))
+    Ok((summary, link.into_machine()))
 }

@@ -10,12 +10,12 @@
 //! The same machine runs in virtual time (in-process, deterministic, as fast as the CPU
 //! allows) or in real time behind a socketcand server ([`serve`]).
 
+use crate::bus::socketcand::SocketcandServer;
 use crate::bus::{Bus, BusError};
 use crate::dbc::Dbc;
 use crate::frame::Frame;
 use crate::integrity::RollingCounter;
 use crate::roles::{OperatorInput, RoleCodecs, Roles};
-use crate::socketcand::SocketcandServer;
 use plant::{PaperSwing, Scenario, SwingState};
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -450,7 +450,7 @@ pub fn run_realtime_with(
     on_error: &mut OnBusError<'_>,
 ) -> Result<SimMachine, BusError> {
     let start = std::time::Instant::now();
-    let epoch = crate::hub::now_ns();
+    let epoch = crate::bus::hub::now_ns();
     loop {
         if stop.load(Ordering::Relaxed) {
             break;

@@ -1,0 +1,123 @@
+//! Sent frames on a bus that confirms them ([`super::Link::confirms_tx`]): each waits for
+//! its echo, is logged when the echo comes (stamped with it), and counts as lost when the
+//! echo does not come in time or a later frame's echo passes it.
+
+use crate::bus::BusError;
+use crate::frame::Frame;
+use crate::log_writer::{Dir, LogQueue, Record};
+
+/// How long a sent frame may wait for the interface's echo before it counts as lost: five
+/// periods of the trial machine. A frame is on a 500 kbit/s bus in well under 1 ms; on a
+/// bus where no node acknowledges, the echo never comes.
+pub(super) const TX_CONFIRM_TIMEOUT_NS: u64 = 50_000_000;
+
+/// Sent frames waiting for their echo, at most (a tick sends two).
+pub(super) const TX_PENDING_MAX: usize = 64;
+
+/// The sent frames of a bus that confirms them ([`Link::confirms_tx`]), waiting for their
+/// echoes. A frame is logged as sent when its echo comes, at the loop time read before the
+/// send and with the echo's kernel timestamp (when it went out); a frame whose echo never
+/// comes is logged with no timestamp (`kernel_timestamp_ns` 0: written, never confirmed).
+#[derive(Default)]
+pub(super) struct TxConfirm {
+    /// (loop time read just before the send [ns], the frame sent), oldest first.
+    pub(super) pending: std::collections::VecDeque<(u64, Frame)>,
+    /// Frames found lost since the loop last looked ([`TxConfirm::take_lost`]): passed
+    /// over by a later frame's echo, or waiting too long.
+    pub(super) lost: u64,
+    /// The first of them.
+    pub(super) first_lost: Option<(u64, Frame)>,
+    /// Frames logged unconfirmed in all.
+    pub(super) unconfirmed: u64,
+}
+
+impl TxConfirm {
+    /// A frame handed to the bus at loop time `sent_ns`.
+    pub(super) fn sent(&mut self, sent_ns: u64, f: Frame, queue: &LogQueue, log_base: u64) {
+        if self.pending.len() >= TX_PENDING_MAX {
+            if let Some(old) = self.pending.pop_front() {
+                self.lose(old, queue, log_base);
+            }
+        }
+        self.pending.push_back((sent_ns, f));
+    }
+
+    fn log_unconfirmed(&mut self, (t, f): (u64, Frame), queue: &LogQueue, log_base: u64) {
+        self.unconfirmed += 1;
+        queue.push(
+            log_base + t,
+            Record::Frame {
+                dir: Dir::Tx,
+                frame: f.with_timestamp_ns(None),
+            },
+        );
+    }
+
+    fn lose(&mut self, sent: (u64, Frame), queue: &LogQueue, log_base: u64) {
+        self.lost += 1;
+        self.first_lost.get_or_insert(sent);
+        self.log_unconfirmed(sent, queue, log_base);
+    }
+
+    /// The echo of a sent frame: the oldest pending frame equal to it is logged as sent,
+    /// stamped with the echo's time; the frames sent before it are lost (a bus hands
+    /// echoes back in the order sent). `false` when no pending frame is equal to it (an
+    /// echo of a frame sent before the bus was re-opened).
+    pub(super) fn on_echo(&mut self, echo: &Frame, queue: &LogQueue, log_base: u64) -> bool {
+        let Some(i) = self.pending.iter().position(|(_, f)| f == echo) else {
+            return false;
+        };
+        for _ in 0..i {
+            if let Some(old) = self.pending.pop_front() {
+                self.lose(old, queue, log_base);
+            }
+        }
+        if let Some((t, f)) = self.pending.pop_front() {
+            queue.push(
+                log_base + t,
+                Record::Frame {
+                    dir: Dir::Tx,
+                    frame: f.with_timestamp_ns(echo.timestamp_ns()),
+                },
+            );
+        }
+        true
+    }
+
+    /// Frames still without an echo `TX_CONFIRM_TIMEOUT_NS` after they were sent are lost.
+    pub(super) fn expire(&mut self, now_ns: u64, queue: &LogQueue, log_base: u64) {
+        while let Some(&(t, _)) = self.pending.front() {
+            if now_ns.saturating_sub(t) <= TX_CONFIRM_TIMEOUT_NS {
+                break;
+            }
+            if let Some(old) = self.pending.pop_front() {
+                self.lose(old, queue, log_base);
+            }
+        }
+    }
+
+    /// The loss found since the last call, as the bus error it is.
+    pub(super) fn take_lost(&mut self, now_ns: u64) -> Option<BusError> {
+        if self.lost == 0 {
+            return None;
+        }
+        let (t, f) = self.first_lost.take()?;
+        let e = BusError::Unconfirmed {
+            id: f.id(),
+            lost: self.lost,
+            waited_ms: now_ns.saturating_sub(t) as f64 * 1e-6,
+        };
+        self.lost = 0;
+        Some(e)
+    }
+
+    /// The bus is gone: what still waits is logged unconfirmed (not a new fault: the
+    /// bus's failure is one already).
+    pub(super) fn flush(&mut self, queue: &LogQueue, log_base: u64) {
+        while let Some(old) = self.pending.pop_front() {
+            self.log_unconfirmed(old, queue, log_base);
+        }
+        self.lost = 0;
+        self.first_lost = None;
+    }
+}
