@@ -174,6 +174,355 @@ pub fn check_allow_list(trial: &LoadedTrial, codecs: &RoleCodecs) -> Result<(), 
     Ok(())
 }
 
+/// The control loop between ticks: the controller, the safety state machine and the
+/// integrated position, what the last frames said, and the loop's own counters. The
+/// recording is [`ControlLoop::on_frame`] for each frame that comes in while waiting for a
+/// deadline, then [`ControlLoop::tick`] at the deadline (decide, run the controller,
+/// send), which ends with [`ControlLoop::log`] (the tick's records to the queue).
+struct ControlLoop<'a> {
+    ctl: controller::Smc,
+    codecs: &'a RoleCodecs,
+    queue: &'a LogQueue,
+    counters: &'a Counters,
+    safety: Safety,
+    position: Position,
+    yaw_sig: crate::dbc::SignalDef,
+    /// The yaw rate's raw "not available" value.
+    na_raw: i128,
+    io: Io<'a>,
+    period: f64,
+    period_ns: u64,
+    /// The last gyro sample's yaw rate [rad/s] (NaN before the first).
+    v: f64,
+    /// The set-point held while not engaged: the position when control was given up.
+    p_hold: Option<f64>,
+    last_p_d: Option<f64>,
+    tick: u64,
+    lat_max: u64,
+    /// Gyro gaps found since the last tick (logged with it).
+    gaps: [Option<Gap>; 4],
+    lost_logged: u64,
+}
+
+/// What a tick computed, for its records.
+struct TickDone {
+    t: f64,
+    log_ns: u64,
+    p: f64,
+    p_d: f64,
+    out: controller::TickOutput,
+    cmd: Command,
+    lateness: u64,
+}
+
+impl ControlLoop<'_> {
+    /// A frame that came in at loop time `rx` (`log_base`: the log time of loop time 0):
+    /// logged, then handed to the safety layer by its role; an echo of our own frame
+    /// confirms a sent one instead.
+    fn on_frame(&mut self, f: Frame, rx: u64, log_base: u64) {
+        let Self {
+            codecs,
+            queue,
+            counters,
+            safety,
+            position,
+            yaw_sig,
+            na_raw,
+            io,
+            v,
+            gaps,
+            ..
+        } = self;
+        let (yaw_sig, na_raw) = (&*yaw_sig, *na_raw);
+        if f.is_echo() {
+            // Our own frame, confirmed: logged as sent, not as received.
+            io.tx.on_echo(&f, queue, log_base);
+            return;
+        }
+        counters.frames_rx.fetch_add(1, Ordering::Relaxed);
+        queue.push(
+            log_base + rx,
+            Record::Frame {
+                dir: Dir::Rx,
+                frame: f,
+            },
+        );
+        if f.is_error() {
+            // An error frame is the interface reporting a bus error (bus-off,
+            // a failed transmission...): SPEC §8.1, any bus error disarms.
+            let mut text = ShortText::new("");
+            let _ = write!(text, "error frame, class 0x{:X}", f.id());
+            safety.on_bus_error(BusFaultKind::Receive, text.as_str());
+        } else if codecs.gyro.matches(&f) {
+            let na = f.data().len() >= yaw_sig.min_len() && yaw_sig.raw_value(f.data()) == na_raw;
+            let decoded = if na {
+                Err(FrameFault::NotAvailable)
+            } else {
+                codecs.gyro.decode(&f).map(Into::into).map_err(Into::into)
+            };
+            if let GyroUse::Sample(rate) = safety.on_gyro(rx, decoded) {
+                *v = rate;
+                if let Some(g) = position.on_sample(rx, rate) {
+                    if let Some(slot) = gaps.iter_mut().find(|s| s.is_none()) {
+                        *slot = Some(g);
+                    }
+                }
+            }
+        } else if codecs.operator.matches(&f) {
+            safety.on_operator(
+                rx,
+                codecs
+                    .operator
+                    .decode(&f)
+                    .map(Into::into)
+                    .map_err(Into::into),
+            );
+        }
+    }
+
+    /// The tick at `deadline`: the lateness, a re-open or a lost sent frame, the safety
+    /// verdict, the controller's tick and the frames sent, then [`ControlLoop::log`].
+    /// Returns the loop time the tick ran at.
+    fn tick(&mut self, link: &mut dyn Link, deadline: u64) -> u64 {
+        let Self {
+            ctl,
+            codecs,
+            queue,
+            counters,
+            safety,
+            position,
+            io,
+            period,
+            period_ns,
+            v,
+            p_hold,
+            lat_max,
+            ..
+        } = self;
+        let tick = self.tick;
+        let t = tick as f64 * *period;
+        let now = link.now_ns();
+        let log_ns = link.log_time_ns(now);
+        let lateness = now.saturating_sub(deadline);
+        *lat_max = (*lat_max).max(lateness);
+        counters.lateness_last_ns.store(lateness, Ordering::Relaxed);
+        counters.lateness_max_ns.store(*lat_max, Ordering::Relaxed);
+        if lateness >= *period_ns {
+            counters.deadline_misses.fetch_add(1, Ordering::Relaxed);
+        }
+        if !link.is_open() {
+            io.maybe_reopen(link, now, log_ns, t, tick);
+        }
+        // A sent frame the bus never confirmed did not reach the valve: a bus error.
+        io.tx.expire(now, queue, link.log_time_ns(0));
+        if let Some(e) = io.tx.take_lost(now) {
+            io.bus_error(link, safety, &e, true);
+        }
+
+        // Decide, run the controller, decide again on its output.
+        let verdict = safety.evaluate(now);
+        let p = position.p();
+        let p_d = match verdict.set_point {
+            Some(sp) if verdict.engaged() => sp,
+            _ => *p_hold.get_or_insert(p),
+        };
+        let mut cmd = Command::CLOSED;
+        let (out, _) = controller::tick_then_override(ctl, &TickInput { p, v: *v, p_d }, |out| {
+            let decided = safety.command(out.u, out.fault);
+            let verdict = safety.current();
+            // The heartbeat with the state and fault of this very tick, then the command
+            // frame (every tick: u = 0 and the enable bit clear unless engaged). A heartbeat
+            // that cannot be sent is a bus error: the command is then the closed one.
+            let st = RecorderStatus {
+                state: verdict.heartbeat_state(),
+                fault: verdict.code,
+                tick,
+                drops: counters.dropped(),
+            };
+            if let Ok(f) = codecs.status.encode(&st) {
+                io.send(link, safety, &f);
+            }
+            let decided = if safety.state() == safety::State::Engaged {
+                decided
+            } else {
+                Command::CLOSED
+            };
+            // What the valve got: nothing sent is u = 0 (the predictor's U holds that).
+            if io.send_command(link, safety, decided) {
+                cmd = decided;
+            }
+            cmd.u()
+        });
+        self.log(TickDone {
+            t,
+            log_ns,
+            p,
+            p_d,
+            out,
+            cmd,
+            lateness,
+        });
+        self.tick += 1;
+        now
+    }
+
+    /// The tick's records: faults and events, notes, the set-point when it changed, the
+    /// tick itself and (every 10th) a status sample.
+    fn log(&mut self, d: TickDone) {
+        let TickDone {
+            t,
+            log_ns,
+            p,
+            p_d,
+            out,
+            cmd,
+            lateness,
+        } = d;
+        let tick = self.tick;
+        let Self {
+            queue,
+            counters,
+            safety,
+            v,
+            p_hold,
+            last_p_d,
+            lat_max,
+            gaps,
+            lost_logged,
+            ..
+        } = self;
+        let verdict = safety.current();
+        for cause in safety.take_causes() {
+            counters.faults.fetch_add(1, Ordering::Relaxed);
+            queue.push(log_ns, Record::Fault { t, tick, cause });
+        }
+        if safety.lost_causes() > *lost_logged {
+            let mut text = ShortText::new("");
+            let _ = write!(
+                text,
+                "{} faults or events in one tick were not logged one by one",
+                safety.lost_causes() - *lost_logged
+            );
+            *lost_logged = safety.lost_causes();
+            queue.push(
+                log_ns,
+                Record::Note {
+                    t,
+                    tick,
+                    code: verdict.fault,
+                    text,
+                },
+            );
+        }
+        for ev in safety.take_events() {
+            match ev {
+                Event::Engaged => *p_hold = None,
+                Event::Disarmed(_) => *p_hold = Some(p),
+                _ => {}
+            }
+            queue.push(
+                log_ns,
+                Record::Operator {
+                    t,
+                    // Engaged after this event (not at the end of the tick: several
+                    // events can come in one tick).
+                    enable: matches!(ev, Event::Engaged),
+                    p_d,
+                    what: ev.what(),
+                },
+            );
+        }
+        for g in gaps.iter_mut().filter_map(Option::take) {
+            let mut text = ShortText::new("");
+            let _ = write!(
+                text,
+                "gyro gap of {:.3} s integrated; position error bound {:.4} rad",
+                g.seconds(),
+                g.error_bound
+            );
+            queue.push(
+                log_ns,
+                Record::Note {
+                    t,
+                    tick,
+                    code: faults::STALE_SENSOR,
+                    text,
+                },
+            );
+        }
+        if last_p_d.map(f64::to_bits) != Some(p_d.to_bits()) {
+            queue.push(
+                log_ns,
+                Record::Setpoint {
+                    t,
+                    p_d,
+                    source: if verdict.engaged() {
+                        "operator"
+                    } else {
+                        "hold"
+                    },
+                },
+            );
+            *last_p_d = Some(p_d);
+        }
+
+        let fault = verdict.fault | out.fault;
+        counters.state.store(
+            u64::from(safety.current().heartbeat_state()),
+            Ordering::Relaxed,
+        );
+        counters
+            .queue_depth
+            .store(queue.depth() as u64, Ordering::Relaxed);
+
+        queue.push(
+            log_ns,
+            Record::Tick(TickRec {
+                tick,
+                t,
+                p,
+                v: *v,
+                p_d,
+                u: cmd.u(),
+                u_ctrl: out.u,
+                enabled: cmd.enable(),
+                // The safety layer is in charge unless engaged (and clamps even then).
+                overridden: !cmd.enable() || cmd.u().to_bits() != out.u.to_bits(),
+                p_hat: out.p_hat,
+                v_hat: out.v_hat,
+                v_f: out.v_f,
+                v_s: out.v_s,
+                f_star: out.f_star,
+                f_lo: out.f_lo,
+                f_hi: out.f_hi,
+                f: out.f,
+                sigma: out.sigma,
+                sigma_hat: out.sigma_hat,
+                fault,
+                lateness: lateness as f64 * 1e-9,
+            }),
+        );
+        counters.ticks.fetch_add(1, Ordering::Relaxed);
+        if tick.is_multiple_of(10) {
+            queue.push(
+                log_ns,
+                Record::Status(StatusRec {
+                    t,
+                    ticks: tick + 1,
+                    frames_rx: counters.frames_rx.load(Ordering::Relaxed),
+                    frames_tx: counters.frames_tx.load(Ordering::Relaxed),
+                    queue_depth: queue.depth() as u32,
+                    dropped: counters.dropped(),
+                    deadline_misses: counters.deadline_misses.load(Ordering::Relaxed),
+                    lateness_last: lateness as f64 * 1e-9,
+                    lateness_max: *lat_max as f64 * 1e-9,
+                    faults: counters.faults.load(Ordering::Relaxed),
+                }),
+            );
+        }
+    }
+}
+
 /// Runs a recording on `link` until `stop` is set or the duration passes. The loop only
 /// publishes [`Counters`]; whoever wants a status line draws it from them on another
 /// thread.
@@ -185,7 +534,7 @@ pub fn record(
     counters: Arc<Counters>,
 ) -> Result<RecordSummary, String> {
     let cfg = &trial.config;
-    let mut ctl = trial.build_controller().map_err(|e| e.to_string())?;
+    let ctl = trial.build_controller().map_err(|e| e.to_string())?;
     let identity = ctl.identity().clone();
     let codecs = RoleCodecs::new(&trial.dbc, &trial.roles).map_err(|e| e.to_string())?;
     if !opts.listen_only {
@@ -250,11 +599,9 @@ pub fn record(
     }
 
     let safety_cfg = safety_config(trial, &codecs, period_ns, opts.listen_only);
-    let mut safety = Safety::new(safety_cfg);
-    let mut position = Position::new(0.0, safety_cfg.gyro_stale_ns);
     let yaw_sig = codecs.gyro.yaw_rate_signal().clone();
     let na_raw = -(1i128 << (yaw_sig.size() - 1));
-    let mut io = Io {
+    let io = Io {
         queue: &queue,
         status: &codecs.status,
         tick: 0,
@@ -268,271 +615,46 @@ pub fn record(
         outages: 0,
         tx: TxConfirm::default(),
     };
+    let mut lp = ControlLoop {
+        ctl,
+        codecs: &codecs,
+        queue: &queue,
+        counters: &counters,
+        safety: Safety::new(safety_cfg),
+        position: Position::new(0.0, safety_cfg.gyro_stale_ns),
+        yaw_sig,
+        na_raw,
+        io,
+        period,
+        period_ns,
+        v: f64::NAN,
+        p_hold: None,
+        last_p_d: None,
+        tick: 0,
+        lat_max: 0,
+        gaps: [None; 4],
+        lost_logged: 0,
+    };
     // The first tick comes one offset after the loop starts (real time: after the files
     // are open), so it has the frames of that interval.
     let start_ns = link.now_ns().saturating_add(opts.first_deadline_ns);
     let end_ns = opts
         .duration
         .map(|d| start_ns.saturating_add((d * 1e9).min(u64::MAX as f64) as u64));
-
     let mut deadline = start_ns;
-    let mut v = f64::NAN;
-    let mut p_hold: Option<f64> = None;
-    let mut last_p_d: Option<f64> = None;
-    let mut tick: u64 = 0;
-    let mut lat_max = 0u64;
-    let mut gaps: [Option<Gap>; 4] = [None; 4];
-    let mut lost_logged = 0u64;
-
     loop {
         if stop.load(Ordering::Relaxed) || end_ns.is_some_and(|e| deadline > e) {
             break;
         }
-        let t = tick as f64 * period;
-        io.tick = tick;
+        lp.io.tick = lp.tick;
         // The frames of this period.
         let log_base = link.log_time_ns(0);
-        let waited = {
-            let (queue, counters, codecs) = (&queue, &counters, &codecs);
-            let (safety, position, v, gaps) = (&mut safety, &mut position, &mut v, &mut gaps);
-            let tx = &mut io.tx;
-            let mut on_frame = |f: Frame, rx: u64| {
-                if f.is_echo() {
-                    // Our own frame, confirmed: logged as sent, not as received.
-                    tx.on_echo(&f, queue, log_base);
-                    return;
-                }
-                counters.frames_rx.fetch_add(1, Ordering::Relaxed);
-                queue.push(
-                    log_base + rx,
-                    Record::Frame {
-                        dir: Dir::Rx,
-                        frame: f,
-                    },
-                );
-                if f.is_error() {
-                    // An error frame is the interface reporting a bus error (bus-off,
-                    // a failed transmission...): SPEC §8.1, any bus error disarms.
-                    let mut text = ShortText::new("");
-                    let _ = write!(text, "error frame, class 0x{:X}", f.id());
-                    safety.on_bus_error(BusFaultKind::Receive, text.as_str());
-                } else if codecs.gyro.matches(&f) {
-                    let na = f.data().len() >= yaw_sig.min_len()
-                        && yaw_sig.raw_value(f.data()) == na_raw;
-                    let decoded = if na {
-                        Err(FrameFault::NotAvailable)
-                    } else {
-                        codecs.gyro.decode(&f).map(Into::into).map_err(Into::into)
-                    };
-                    if let GyroUse::Sample(rate) = safety.on_gyro(rx, decoded) {
-                        *v = rate;
-                        if let Some(g) = position.on_sample(rx, rate) {
-                            if let Some(slot) = gaps.iter_mut().find(|s| s.is_none()) {
-                                *slot = Some(g);
-                            }
-                        }
-                    }
-                } else if codecs.operator.matches(&f) {
-                    safety.on_operator(
-                        rx,
-                        codecs
-                            .operator
-                            .decode(&f)
-                            .map(Into::into)
-                            .map_err(Into::into),
-                    );
-                }
-            };
-            link.wait_until(deadline, &mut on_frame)
-        };
-        if let Err(e) = waited {
-            io.bus_error(link, &mut safety, &e, false);
+        if let Err(e) = link.wait_until(deadline, &mut |f, rx| lp.on_frame(f, rx, log_base)) {
+            lp.io.bus_error(link, &mut lp.safety, &e, false);
             // Sleep out the rest of the period without the bus.
             let _ = link.wait_until(deadline, &mut |_, _| {});
         }
-        let now = link.now_ns();
-        let log_ns = link.log_time_ns(now);
-        let lateness = now.saturating_sub(deadline);
-        lat_max = lat_max.max(lateness);
-        counters.lateness_last_ns.store(lateness, Ordering::Relaxed);
-        counters.lateness_max_ns.store(lat_max, Ordering::Relaxed);
-        if lateness >= period_ns {
-            counters.deadline_misses.fetch_add(1, Ordering::Relaxed);
-        }
-        if !link.is_open() {
-            io.maybe_reopen(link, now, log_ns, t, tick);
-        }
-        // A sent frame the bus never confirmed did not reach the valve: a bus error.
-        io.tx.expire(now, &queue, log_base);
-        if let Some(e) = io.tx.take_lost(now) {
-            io.bus_error(link, &mut safety, &e, true);
-        }
-
-        // Decide, run the controller, decide again on its output.
-        let verdict = safety.evaluate(now);
-        let p = position.p();
-        let p_d = match verdict.set_point {
-            Some(sp) if verdict.engaged() => sp,
-            _ => *p_hold.get_or_insert(p),
-        };
-        let mut cmd = Command::CLOSED;
-        let (out, _) = controller::tick_then_override(&mut ctl, &TickInput { p, v, p_d }, |out| {
-            let decided = safety.command(out.u, out.fault);
-            let verdict = safety.current();
-            // The heartbeat with the state and fault of this very tick, then the command
-            // frame (every tick: u = 0 and the enable bit clear unless engaged). A heartbeat
-            // that cannot be sent is a bus error: the command is then the closed one.
-            let st = RecorderStatus {
-                state: verdict.heartbeat_state(),
-                fault: verdict.code,
-                tick,
-                drops: counters.dropped(),
-            };
-            if let Ok(f) = codecs.status.encode(&st) {
-                io.send(link, &mut safety, &f);
-            }
-            let decided = if safety.state() == safety::State::Engaged {
-                decided
-            } else {
-                Command::CLOSED
-            };
-            // What the valve got: nothing sent is u = 0 (the predictor's U holds that).
-            if io.send_command(link, &mut safety, decided) {
-                cmd = decided;
-            }
-            cmd.u()
-        });
-        let verdict = safety.current();
-
-        for cause in safety.take_causes() {
-            counters.faults.fetch_add(1, Ordering::Relaxed);
-            queue.push(log_ns, Record::Fault { t, tick, cause });
-        }
-        if safety.lost_causes() > lost_logged {
-            let mut text = ShortText::new("");
-            let _ = write!(
-                text,
-                "{} faults or events in one tick were not logged one by one",
-                safety.lost_causes() - lost_logged
-            );
-            lost_logged = safety.lost_causes();
-            queue.push(
-                log_ns,
-                Record::Note {
-                    t,
-                    tick,
-                    code: verdict.fault,
-                    text,
-                },
-            );
-        }
-        for ev in safety.take_events() {
-            match ev {
-                Event::Engaged => p_hold = None,
-                Event::Disarmed(_) => p_hold = Some(p),
-                _ => {}
-            }
-            queue.push(
-                log_ns,
-                Record::Operator {
-                    t,
-                    // Engaged after this event (not at the end of the tick: several
-                    // events can come in one tick).
-                    enable: matches!(ev, Event::Engaged),
-                    p_d,
-                    what: ev.what(),
-                },
-            );
-        }
-        for g in gaps.iter_mut().filter_map(Option::take) {
-            let mut text = ShortText::new("");
-            let _ = write!(
-                text,
-                "gyro gap of {:.3} s integrated; position error bound {:.4} rad",
-                g.seconds(),
-                g.error_bound
-            );
-            queue.push(
-                log_ns,
-                Record::Note {
-                    t,
-                    tick,
-                    code: faults::STALE_SENSOR,
-                    text,
-                },
-            );
-        }
-        if last_p_d.map(f64::to_bits) != Some(p_d.to_bits()) {
-            queue.push(
-                log_ns,
-                Record::Setpoint {
-                    t,
-                    p_d,
-                    source: if verdict.engaged() {
-                        "operator"
-                    } else {
-                        "hold"
-                    },
-                },
-            );
-            last_p_d = Some(p_d);
-        }
-
-        let fault = verdict.fault | out.fault;
-        counters.state.store(
-            u64::from(safety.current().heartbeat_state()),
-            Ordering::Relaxed,
-        );
-        counters
-            .queue_depth
-            .store(queue.depth() as u64, Ordering::Relaxed);
-
-        queue.push(
-            log_ns,
-            Record::Tick(TickRec {
-                tick,
-                t,
-                p,
-                v,
-                p_d,
-                u: cmd.u(),
-                u_ctrl: out.u,
-                enabled: cmd.enable(),
-                // The safety layer is in charge unless engaged (and clamps even then).
-                overridden: !cmd.enable() || cmd.u().to_bits() != out.u.to_bits(),
-                p_hat: out.p_hat,
-                v_hat: out.v_hat,
-                v_f: out.v_f,
-                v_s: out.v_s,
-                f_star: out.f_star,
-                f_lo: out.f_lo,
-                f_hi: out.f_hi,
-                f: out.f,
-                sigma: out.sigma,
-                sigma_hat: out.sigma_hat,
-                fault,
-                lateness: lateness as f64 * 1e-9,
-            }),
-        );
-        counters.ticks.fetch_add(1, Ordering::Relaxed);
-        if tick.is_multiple_of(10) {
-            queue.push(
-                log_ns,
-                Record::Status(StatusRec {
-                    t,
-                    ticks: tick + 1,
-                    frames_rx: counters.frames_rx.load(Ordering::Relaxed),
-                    frames_tx: counters.frames_tx.load(Ordering::Relaxed),
-                    queue_depth: queue.depth() as u32,
-                    dropped: counters.dropped(),
-                    deadline_misses: counters.deadline_misses.load(Ordering::Relaxed),
-                    lateness_last: lateness as f64 * 1e-9,
-                    lateness_max: lat_max as f64 * 1e-9,
-                    faults: counters.faults.load(Ordering::Relaxed),
-                }),
-            );
-        }
-        tick += 1;
+        let now = lp.tick(link, deadline);
         deadline = deadline.saturating_add(period_ns);
         // More than one period behind: skip to the next deadline instead of bursting.
         if now > deadline.saturating_add(period_ns) {
@@ -540,6 +662,14 @@ pub fn record(
             deadline = deadline.saturating_add(behind.saturating_mul(period_ns));
         }
     }
+    let ControlLoop {
+        mut safety,
+        mut io,
+        tick,
+        lat_max,
+        position,
+        ..
+    } = lp;
     // Leave the valves closed, and say so.
     io.send_command(link, &mut safety, Command::CLOSED);
     let st = RecorderStatus {
