@@ -32,7 +32,8 @@ pub mod faults {
     pub const LATCHED: u32 = 1 << 6;
     /// Sending a frame failed (send error, or the outgoing buffer overflowed).
     pub const TX: u32 = 1 << 7;
-    /// The real-time loop missed its deadline (logged, not a safety fault).
+    /// The real-time loop ran a tick later than the operator timeout (the valve went that
+    /// long without a fresh command): a latched fault. Shorter misses are only counted.
     pub const DEADLINE: u32 = 1 << 8;
     /// A bus error other than a send: receive failure, interface down, connection lost,
     /// malformed input.

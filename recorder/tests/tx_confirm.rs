@@ -28,6 +28,9 @@ enum Withhold {
     From(u64),
     /// The echo of the n-th frame sent (0-based).
     Nth(u64),
+    /// None, but from this time on [ns] another node sends a copy of the recorder's next
+    /// frame (a second commander on the bus).
+    Foreign(u64),
 }
 
 /// The virtual machine's link, plus an echo of every frame sent, handed back on the next
@@ -38,6 +41,8 @@ struct EchoLink {
     withhold: Withhold,
     sent: u64,
     open: bool,
+    /// Another node's frames, delivered as received (not echoes).
+    foreign: Vec<(u64, Frame)>,
 }
 
 impl Link for EchoLink {
@@ -66,6 +71,9 @@ impl Link for EchoLink {
                 on_frame(f.with_echo(true).with_timestamp_ns(Some(t)), t);
             }
         }
+        for (t, f) in std::mem::take(&mut self.foreign) {
+            on_frame(f.with_timestamp_ns(Some(t)), t);
+        }
         Ok(())
     }
     fn send(&mut self, f: &Frame) -> Result<(), BusError> {
@@ -80,6 +88,13 @@ impl Link for EchoLink {
             Withhold::None => false,
             Withhold::From(t) => now >= t,
             Withhold::Nth(k) => n == k,
+            Withhold::Foreign(t) => {
+                if now >= t && self.foreign.is_empty() && n % 2 == 1 {
+                    self.foreign.push((now + 2 * ECHO_NS, *f));
+                    self.withhold = Withhold::None;
+                }
+                false
+            }
         };
         if !withheld {
             self.echoes.push_back((now + ECHO_NS, *f));
@@ -111,6 +126,7 @@ fn run(withhold: Withhold, seconds: f64) -> (RecordSummary, schema::Log, tempfil
         withhold,
         sent: 0,
         open: true,
+        foreign: Vec::new(),
     };
     let dir = tempfile::tempdir().unwrap();
     let opts = RecordOptions {
@@ -219,4 +235,28 @@ fn an_echo_passed_over_by_a_later_one_is_a_loss_on_that_tick() {
         "{t} vs {sent_at}"
     );
     assert_eq!(log.can_tx().len() as u64, summary.frames_tx);
+}
+
+#[test]
+fn another_node_sending_the_recorders_own_ids_is_a_latched_fault() {
+    let at = 2_000_000_000;
+    let (_, log, _dir) = run(Withhold::Foreign(at), 3.0);
+    let fault = log
+        .faults()
+        .iter()
+        .find(|(_, f)| f.latched && f.cause.contains("two commanders"))
+        .unwrap_or_else(|| panic!("{:?}", log.faults()));
+    assert!(fault.0 > at && fault.0 <= at + 20_000_000, "{}", fault.0);
+    let (lt, _) = fault;
+    assert!(log
+        .ticks()
+        .iter()
+        .filter(|(t, _)| t >= lt)
+        .all(|(_, t)| t.u == 0.0 && !t.enabled));
+    // The copy is logged as received, the original as sent (confirmed by its echo).
+    assert!(log
+        .can_rx()
+        .iter()
+        .any(|(_, f)| f.id == 0x200 || f.id == 0x7A0));
+    assert!(log.can_tx().iter().all(|(_, f)| f.kernel_timestamp_ns != 0));
 }

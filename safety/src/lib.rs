@@ -243,6 +243,13 @@ pub enum Cause {
         /// The error's own message (truncated).
         detail: ShortText,
     },
+    /// The loop itself ran a tick this late, longer than the operator timeout: for that
+    /// long nobody was in control of the valve (the process was stopped, swapped out or
+    /// starved), however fresh the frames that waited for it look.
+    TickOverrun {
+        /// How late the tick ran [ns].
+        late_ns: u64,
+    },
 }
 
 impl Cause {
@@ -268,6 +275,7 @@ impl Cause {
                 ..
             } => faults::TX,
             Cause::Bus { .. } => faults::BUS,
+            Cause::TickOverrun { .. } => faults::DEADLINE,
         }
     }
 
@@ -289,6 +297,7 @@ impl Cause {
             Cause::Bus { .. } => 9,
             Cause::OperatorStale { .. } => 12,
             Cause::Controller { .. } => 13,
+            Cause::TickOverrun { .. } => 10,
         }
     }
 
@@ -325,6 +334,11 @@ impl std::fmt::Display for Cause {
                 faults::describe(*fault)
             ),
             Cause::Bus { kind, detail } => write!(f, "bus {}: {detail}", kind.name()),
+            Cause::TickOverrun { late_ns } => write!(
+                f,
+                "control loop stalled: the tick ran {:.1} ms late",
+                ms(*late_ns)
+            ),
         }
     }
 }
@@ -663,6 +677,15 @@ impl Safety {
                     }
                 }
             }
+        }
+    }
+
+    /// The tick about to be decided runs `late_ns` after its deadline. Later than the
+    /// operator timeout is a fault (latched, like a lost operator frame): the valve had no
+    /// fresh command for that long, and the engaged state must not resume by itself.
+    pub fn on_tick_late(&mut self, late_ns: u64) {
+        if late_ns > self.cfg.operator_timeout_ns {
+            self.fault(Cause::TickOverrun { late_ns });
         }
     }
 

@@ -450,6 +450,14 @@ impl Model {
         }
     }
 
+    /// The recorder's rule where SPEC §8.1 is silent (README, "Safety"): a tick that runs
+    /// later than the operator timeout raises a cause, as a stale operator frame would.
+    fn on_tick_late(&mut self, late_ns: u64) {
+        if late_ns > self.cfg.operator_timeout_ns {
+            self.raise(Cause::TickOverrun { late_ns });
+        }
+    }
+
     fn on_bus_error(&mut self, kind: BusFaultKind, detail: &str) {
         self.raise(Cause::Bus {
             kind,
@@ -1110,6 +1118,7 @@ fn cause_kind(c: &Cause) -> String {
         Cause::DeadManReleased => "cause DeadManReleased".into(),
         Cause::Controller { .. } => "cause Controller".into(),
         Cause::Bus { kind, .. } => format!("cause Bus({kind:?})"),
+        Cause::TickOverrun { .. } => "cause TickOverrun".into(),
     }
 }
 
@@ -1134,6 +1143,8 @@ fn required_kinds() -> Vec<String> {
         "cause EnableCleared",
         "cause DeadManReleased",
         "cause Controller",
+        "cause TickOverrun",
+        "tick late by exactly the operator timeout",
         "transition disarmed -> armed",
         "transition armed -> engaged",
         "transition armed -> disarmed",
@@ -1178,6 +1189,20 @@ fn check(cond: bool, what: impl FnOnce() -> String) -> Result<(), TestCaseError>
         Ok(())
     } else {
         Err(TestCaseError::fail(what()))
+    }
+}
+
+/// How late tick `tick` of the scenario with `seed` runs [ns]: mostly 0; about one tick in
+/// 1500 by exactly `timeout`, one in 1500 by more (up to 4 timeouts).
+fn tick_lateness(seed: u64, tick: u64, timeout: u64) -> u64 {
+    let mut h = seed ^ tick.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    h ^= h >> 31;
+    h = h.wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    h ^= h >> 29;
+    match h % 1500 {
+        0 => timeout,
+        1 => timeout + 1 + (h >> 16) % (3 * timeout.max(1)),
+        _ => 0,
     }
 }
 
@@ -1250,6 +1275,14 @@ fn run_ticks(
                 }
             }
         }
+        // Now and then the tick itself runs late (the process stopped or starved): by
+        // exactly the operator timeout (allowed), or by more (a cause).
+        let late = tick_lateness(sc.seed, tick, sc.cfg.operator_timeout_ns);
+        if late == sc.cfg.operator_timeout_ns {
+            bump("tick late by exactly the operator timeout");
+        }
+        imp.on_tick_late(late);
+        model.on_tick_late(late);
         let got = imp.evaluate(now);
         let want = model.evaluate(now);
         check(verdict_eq(&got, &want), || {

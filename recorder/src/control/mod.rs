@@ -253,6 +253,21 @@ impl ControlLoop<'_> {
             let mut text = ShortText::new("");
             let _ = write!(text, "error frame, class 0x{:X}", f.id());
             safety.on_bus_error(BusFaultKind::Receive, text.as_str());
+        } else if !io.listen_only && (codecs.spool.matches(&f) || codecs.status.matches(&f)) {
+            // Another node sends what only the recorder may send (its own come back as
+            // echoes, or not at all): a second commander of the same valve.
+            let mut text = ShortText::new("");
+            let _ = write!(
+                text,
+                "another node sends 0x{:X}, the recorder's own {}: two commanders on one bus",
+                f.id(),
+                if codecs.spool.matches(&f) {
+                    "spool command"
+                } else {
+                    "heartbeat"
+                }
+            );
+            safety.on_bus_error(BusFaultKind::Malformed, text.as_str());
         } else if codecs.gyro.matches(&f) {
             let na = f.data().len() >= yaw_sig.min_len() && yaw_sig.raw_value(f.data()) == na_raw;
             let decoded = if na {
@@ -319,7 +334,9 @@ impl ControlLoop<'_> {
             io.bus_error(link, safety, &e, true);
         }
 
-        // Decide, run the controller, decide again on its output.
+        // Decide, run the controller, decide again on its output. A loop that was away
+        // longer than the operator timeout does not resume control by itself.
+        safety.on_tick_late(lateness);
         let verdict = safety.evaluate(now);
         let p = position.p();
         let p_d = match verdict.set_point {

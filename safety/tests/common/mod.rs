@@ -23,6 +23,7 @@ pub fn model_bit(c: &Cause) -> u32 {
             BusFaultKind::Send | BusFaultKind::Overflow => faults::TX,
             BusFaultKind::Receive | BusFaultKind::Closed | BusFaultKind::Malformed => faults::BUS,
         },
+        Cause::TickOverrun { .. } => faults::DEADLINE,
     }
 }
 
@@ -42,5 +43,7 @@ pub fn model_code(c: &Cause) -> u8 {
         Cause::Bus { .. } => 9,
         Cause::OperatorStale { .. } => 12,
         Cause::Controller { .. } => 13,
+        // "TickOverrun".
+        Cause::TickOverrun { .. } => 10,
     }
 }
