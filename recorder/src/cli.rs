@@ -228,6 +228,13 @@ fn print_summary(s: &RecordSummary) {
         s.deadline_misses,
         s.lateness_max * 1e3
     );
+    if s.frames_rx_dropped > 0 {
+        println!(
+            "{} received frames were dropped by the kernel before the recorder read them \
+             (each loss is a fault on /fault)",
+            s.frames_rx_dropped
+        );
+    }
     if s.frames_tx_unconfirmed > 0 {
         println!(
             "{} sent frames were never confirmed by the interface (logged on /can/tx with \
@@ -399,8 +406,11 @@ fn machine_on_bus(
     if matches!(parsed, BusUrl::Sim { .. }) {
         bail!("--bus {url}: the simulated machine stands on a real bus (socketcan:// or socketcand://), not on sim://");
     }
-    // The bus error names the interface and the OS error: no second context.
-    let mut bus = parsed.open().map_err(|e| anyhow!("{e}"))?;
+    // The bus error names the interface and the OS error: no second context. An
+    // interface deleted and created again (a USB adapter replugged) is opened again.
+    let opener = parsed.clone();
+    let mut bus =
+        crate::bus::Reopening::new(Box::new(move || opener.open())).map_err(|e| anyhow!("{e}"))?;
     println!("simulated machine on {url}");
     let _ = std::io::stdout().flush();
     let mut errors = 0u64;
@@ -416,8 +426,14 @@ fn machine_on_bus(
         }
         Ok(())
     };
-    let m = sim_machine::run_realtime_with(m, bus.as_mut(), stop, duration, &mut on_error)
+    let m = sim_machine::run_realtime_with(m, &mut bus, stop, duration, &mut on_error)
         .map_err(|e| anyhow!("{e}"))?;
+    if bus.reopened > 0 {
+        eprintln!(
+            "the bus {url} was opened again {} times (its interface came back)",
+            bus.reopened
+        );
+    }
     Ok((m, errors))
 }
 

@@ -174,6 +174,8 @@ pub struct Counters {
     pub queue_depth: AtomicU64,
     /// Times the bus failed and was dropped.
     pub bus_outages: AtomicU64,
+    /// Received frames the bus lost before the loop read them (kernel receive queue full).
+    pub rx_dropped: AtomicU64,
 }
 
 impl Counters {

@@ -28,6 +28,9 @@ enum Withhold {
     From(u64),
     /// The echo of the n-th frame sent (0-based).
     Nth(u64),
+    /// The echo of the n-th frame sent, dropped by the kernel with our receive queue full
+    /// (the drop count says so).
+    DroppedEcho(u64),
     /// None, but from this time on [ns] another node sends a copy of the recorder's next
     /// frame (a second commander on the bus).
     Foreign(u64),
@@ -43,6 +46,8 @@ struct EchoLink {
     open: bool,
     /// Another node's frames, delivered as received (not echoes).
     foreign: Vec<(u64, Frame)>,
+    /// Frames "the kernel" dropped so far.
+    dropped: u64,
 }
 
 impl Link for EchoLink {
@@ -88,6 +93,12 @@ impl Link for EchoLink {
             Withhold::None => false,
             Withhold::From(t) => now >= t,
             Withhold::Nth(k) => n == k,
+            Withhold::DroppedEcho(k) => {
+                if n == k {
+                    self.dropped += 1;
+                }
+                n == k
+            }
             Withhold::Foreign(t) => {
                 if now >= t && self.foreign.is_empty() && n % 2 == 1 {
                     self.foreign.push((now + 2 * ECHO_NS, *f));
@@ -106,6 +117,9 @@ impl Link for EchoLink {
     }
     fn confirms_tx(&self) -> bool {
         self.open
+    }
+    fn rx_dropped(&self) -> u64 {
+        self.dropped
     }
     fn close(&mut self) {
         self.open = false;
@@ -127,6 +141,7 @@ fn run(withhold: Withhold, seconds: f64) -> (RecordSummary, schema::Log, tempfil
         sent: 0,
         open: true,
         foreign: Vec::new(),
+        dropped: 0,
     };
     let dir = tempfile::tempdir().unwrap();
     let opts = RecordOptions {
@@ -259,4 +274,35 @@ fn another_node_sending_the_recorders_own_ids_is_a_latched_fault() {
         .iter()
         .any(|(_, f)| f.id == 0x200 || f.id == 0x7A0));
     assert!(log.can_tx().iter().all(|(_, f)| f.kernel_timestamp_ns != 0));
+}
+
+#[test]
+fn an_echo_the_kernel_dropped_is_a_receive_fault_not_a_lost_frame() {
+    let (summary, log, _dir) = run(Withhold::DroppedEcho(200), 3.0);
+    let causes: Vec<_> = log
+        .faults()
+        .iter()
+        .filter(|(_, f)| f.latched)
+        .map(|(_, f)| f.cause.clone())
+        .collect();
+    assert!(
+        causes
+            .iter()
+            .any(|c| c.contains("the kernel dropped 1 received frames")),
+        "{causes:?}"
+    );
+    assert!(
+        !causes.iter().any(|c| c.contains("never confirmed")),
+        "{causes:?}"
+    );
+    assert_eq!(summary.frames_rx_dropped, 1);
+    // The frame is logged, unconfirmed (its echo is unknown, not proof of a loss).
+    assert_eq!(
+        log.can_tx()
+            .iter()
+            .filter(|(_, f)| f.kernel_timestamp_ns == 0)
+            .count(),
+        1
+    );
+    assert_eq!(log.can_tx().len() as u64, summary.frames_tx);
 }

@@ -141,3 +141,65 @@ fn hardware_mode_keeps_the_kernel_timestamp() {
     );
     assert!(b.local_timestamps());
 }
+
+/// A receiver that does not read while a burst comes loses frames in the kernel; it is
+/// told how many (`SO_RXQ_OVFL`): what it reads plus what was dropped is what was sent.
+#[test]
+fn a_full_receive_queue_is_counted_not_silent() {
+    let Some((mut a, mut b)) = open_pair() else {
+        return;
+    };
+    while b.try_recv().unwrap().is_some() {}
+    let start = b.rx_dropped();
+    let f = Frame::new(0x555, false, &[1, 2, 3, 4, 5, 6, 7, 8]).unwrap();
+    let mut sent = 0u64;
+    for _ in 0..200_000 {
+        match a.send(&f) {
+            Ok(()) => sent += 1,
+            Err(BusError::TxOverflow { .. }) => {}
+            Err(e) => panic!("{e}"),
+        }
+    }
+    let mut read = 0u64;
+    while let Some(got) = b.recv(Duration::from_millis(200)).unwrap() {
+        if got == f {
+            read += 1;
+        }
+    }
+    // The kernel reports the count with the next frame queued after a drop (a full queue
+    // takes none until it is read): one more.
+    a.send(&f).unwrap();
+    sent += 1;
+    while let Some(got) = b.recv(Duration::from_millis(200)).unwrap() {
+        if got == f {
+            read += 1;
+        }
+    }
+    let dropped = b.rx_dropped() - start;
+    assert!(dropped > 0, "sent {sent}, read {read}: no drop reported");
+    // (Frames can also be dropped before any socket, in the device's backlog.)
+    assert!(
+        read + dropped <= sent,
+        "read {read} + dropped {dropped} > sent {sent}"
+    );
+    assert!(
+        read + dropped >= sent / 2,
+        "read {read} + dropped {dropped} of {sent}"
+    );
+}
+
+/// A classic 8-byte frame's raw DLC (9..15) is kept as the kernel delivered it.
+#[test]
+fn a_raw_dlc_is_kept() {
+    let Some((mut a, mut b)) = open_pair() else {
+        return;
+    };
+    while b.try_recv().unwrap().is_some() {}
+    let f = Frame::new(0x123, false, &[0x11; 8])
+        .unwrap()
+        .with_raw_dlc(14)
+        .unwrap();
+    a.send(&f).unwrap();
+    let got = b.recv(Duration::from_secs(2)).unwrap().expect("frame");
+    assert_eq!(got.len8_dlc(), Some(14), "{got:?}");
+}

@@ -52,9 +52,17 @@ trial() {
   if [ -n "${INTERFACE_BOUNCE_AT:-}" ]; then
     sleep "$INTERFACE_BOUNCE_AT"
     date +%s > "$name.down_at"
-    $IP link set "$iface" down
-    sleep 0.5
-    $IP link set "$iface" up
+    if [ -n "${INTERFACE_DELETE:-}" ]; then
+      # Deleted and created again (a USB adapter unplugged and replugged): every socket
+      # on it is unbound for good and must be opened again.
+      $IP link del "$iface"
+      sleep 0.5
+      $IP link add "$iface" type vcan && $IP link set "$iface" up
+    else
+      $IP link set "$iface" down
+      sleep 0.5
+      $IP link set "$iface" up
+    fi
     date +%s > "$name.up_at"
   fi
   wait $recorder; echo $? > "$name.record.rc"
@@ -82,6 +90,10 @@ INTERFACE_BOUNCE_AT=9.5 THIRD_NODE= trial faults vcan0 13 \
   --inject gyro-dropout@7:0.3 --inject enable-off@8:0.3 \
   --inject enable-off@11:0.3
 INTERFACE_BOUNCE_AT= THIRD_NODE=fd_node trial fd vcan1 4
+# vcan2 deleted and created again 2 s in: recorder and machine both come back (the witness
+# is bound to the first vcan2 only, so it is not compared).
+$IP link add vcan2 type vcan && $IP link set vcan2 up
+INTERFACE_BOUNCE_AT=2 INTERFACE_DELETE=1 THIRD_NODE= trial relink vcan2 6
 
 # The recorder's own SocketCAN test (classic, extended, remote, FD, kernel timestamps),
 # on the FD interface.

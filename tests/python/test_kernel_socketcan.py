@@ -340,9 +340,24 @@ def test_fd_frames_and_an_error_frame_on_the_fd_interface(guest):
     assert any(c[2] and c[0] < faults[0][0] for c in spool_commands(t))
 
 
+def test_an_interface_deleted_and_created_again_is_opened_again(guest):
+    """The relink trial: vcan2 deleted and created again 2 s after the recorder started
+    (a USB adapter replugged). Both the recorder and the machine open it again, so the
+    gyro comes back to the recorder and the recorder's commands to the machine."""
+    assert rc(guest, "relink.record") == 0, (guest / "relink.record.err").read_text()
+    t = topics(the_log(guest, "relink"))
+    up = (float((guest / "relink.up_at").read_text()) + 1) * 1e9
+    gyro_after = [lt for lt, f in t["/can/rx"] if f.id == 0x120 and lt > up]
+    assert len(gyro_after) > 100, "the machine's gyro did not come back"
+    assert any("re-opened" in f.cause for _, f in t["/fault"]), [f.cause for _, f in t["/fault"]]
+    err = (guest / "relink.machine.err").read_text()
+    assert "opened again" in err, err
+    assert run("replay", "check", the_log(guest, "relink"), check=False).returncode == 0
+
+
 def test_the_recorders_socketcan_test_passes_on_an_fd_interface(guest):
     links = (guest / "links.txt").read_text()
     assert "vcan0: <NOARP,UP,LOWER_UP> mtu 16 " in links, links
     assert "vcan1: <NOARP,UP,LOWER_UP> mtu 72 " in links, links
     assert rc(guest, "vcan-test") == 0, (guest / "vcan-test.out").read_text()
-    assert "3 passed" in (guest / "vcan-test.out").read_text()
+    assert "5 passed" in (guest / "vcan-test.out").read_text()

@@ -149,6 +149,12 @@ pub trait Bus: Send {
     fn confirms_tx(&self) -> bool {
         false
     }
+    /// Received frames the backend lost before they could be read, since it was opened
+    /// (SocketCAN: the kernel's count of frames dropped because the socket's receive
+    /// queue was full, `SO_RXQ_OVFL`). 0 for backends that cannot lose them silently.
+    fn rx_dropped(&self) -> u64 {
+        0
+    }
     /// The interface this bus is (marked on the frames it receives, and logged with the
     /// frames sent on it); empty when it has no name of its own (the in-process hub).
     fn iface(&self) -> Iface {
@@ -175,6 +181,9 @@ impl<B: Bus + ?Sized> Bus for Box<B> {
     fn confirms_tx(&self) -> bool {
         (**self).confirms_tx()
     }
+    fn rx_dropped(&self) -> u64 {
+        (**self).rx_dropped()
+    }
     fn iface(&self) -> Iface {
         (**self).iface()
     }
@@ -185,6 +194,109 @@ impl<B: Bus + ?Sized> Bus for Box<B> {
 /// sent, and with `listen_only` nothing is (SPEC §8).
 pub fn guard<B: Bus>(bus: B, allowed: &[(u32, bool)], listen_only: bool) -> AllowedIds<B> {
     AllowedIds::new(bus, allowed.iter().copied()).with_listen_only(listen_only)
+}
+
+/// Opens a bus (again).
+pub type Opener = Box<dyn FnMut() -> Result<Box<dyn Bus>, BusError> + Send>;
+
+/// A bus that comes back when its interface does: when the device is gone (`ENODEV`,
+/// `ENXIO`: a SocketCAN interface deleted, a USB adapter unplugged, which unbinds the
+/// socket for good) it drops the socket and opens the bus again, at most every
+/// [`Reopening::RETRY`], until it is back. Meanwhile sends fail (as the interface's own
+/// would) and receives wait out their timeout. Other errors pass through unchanged.
+pub struct Reopening {
+    inner: Option<Box<dyn Bus>>,
+    open: Opener,
+    next_try: std::time::Instant,
+    /// Times the bus was opened again.
+    pub reopened: u64,
+}
+
+impl Reopening {
+    /// Least time between two attempts to open the bus again.
+    pub const RETRY: Duration = Duration::from_millis(200);
+
+    /// Opens the bus with `open` (an error now is the caller's: the bus must exist at
+    /// start).
+    pub fn new(mut open: Opener) -> Result<Self, BusError> {
+        let inner = open()?;
+        Ok(Self {
+            inner: Some(inner),
+            open,
+            next_try: std::time::Instant::now(),
+            reopened: 0,
+        })
+    }
+
+    fn gone(e: &BusError) -> bool {
+        matches!(e, BusError::Io { source, .. }
+            if matches!(source.raw_os_error(), Some(libc::ENODEV | libc::ENXIO)))
+    }
+
+    /// The bus, opened again if it is gone and an attempt is due.
+    fn bus(&mut self) -> Option<&mut Box<dyn Bus>> {
+        if self.inner.is_none() && std::time::Instant::now() >= self.next_try {
+            self.next_try = std::time::Instant::now() + Self::RETRY;
+            if let Ok(b) = (self.open)() {
+                self.inner = Some(b);
+                self.reopened += 1;
+            }
+        }
+        self.inner.as_mut()
+    }
+
+    fn check<T>(&mut self, r: Result<T, BusError>) -> Result<T, BusError> {
+        if let Err(e) = &r {
+            if Self::gone(e) {
+                self.inner = None;
+                self.next_try = std::time::Instant::now() + Self::RETRY;
+            }
+        }
+        r
+    }
+}
+
+impl Bus for Reopening {
+    fn send(&mut self, f: &Frame) -> Result<(), BusError> {
+        let Some(b) = self.bus() else {
+            return Err(BusError::io(
+                "the interface is gone (being opened again)",
+                std::io::Error::from_raw_os_error(libc::ENODEV),
+            ));
+        };
+        let r = b.send(f);
+        self.check(r)
+    }
+    fn recv(&mut self, timeout: Duration) -> Result<Option<Frame>, BusError> {
+        let Some(b) = self.bus() else {
+            std::thread::sleep(timeout.min(Self::RETRY));
+            return Ok(None);
+        };
+        let r = b.recv(timeout);
+        self.check(r)
+    }
+    fn try_recv(&mut self) -> Result<Option<Frame>, BusError> {
+        let Some(b) = self.bus() else {
+            return Ok(None);
+        };
+        let r = b.try_recv();
+        self.check(r)
+    }
+    fn tx_queued(&self) -> usize {
+        self.inner.as_ref().map_or(0, |b| b.tx_queued())
+    }
+    fn local_timestamps(&self) -> bool {
+        self.inner.as_ref().is_some_and(|b| b.local_timestamps())
+    }
+    fn confirms_tx(&self) -> bool {
+        self.inner.as_ref().is_some_and(|b| b.confirms_tx())
+    }
+    fn rx_dropped(&self) -> u64 {
+        self.inner.as_ref().map_or(0, |b| b.rx_dropped())
+    }
+    fn iface(&self) -> Iface {
+        self.inner.as_ref().map(|b| b.iface()).unwrap_or_default()
+    }
 }
 
 /// Wraps a bus so that [`Bus::send`] refuses identifiers not in the allow list
@@ -263,6 +375,9 @@ impl<B: Bus> Bus for AllowedIds<B> {
     }
     fn confirms_tx(&self) -> bool {
         self.inner.confirms_tx()
+    }
+    fn rx_dropped(&self) -> u64 {
+        self.inner.rx_dropped()
     }
     fn iface(&self) -> Iface {
         self.inner.iface()
@@ -354,5 +469,54 @@ mod tests {
             Err(BusError::ListenOnly)
         ));
         assert_eq!(other.try_recv().unwrap(), None);
+    }
+    #[test]
+    fn reopening_comes_back_when_the_device_does() {
+        use std::sync::atomic::{AtomicU32, Ordering};
+        use std::sync::Arc;
+        /// Fails every send with ENODEV after `ok` sends.
+        struct Flaky(u32);
+        impl Bus for Flaky {
+            fn send(&mut self, _: &Frame) -> Result<(), BusError> {
+                if self.0 == 0 {
+                    return Err(BusError::io(
+                        "x",
+                        std::io::Error::from_raw_os_error(libc::ENODEV),
+                    ));
+                }
+                self.0 -= 1;
+                Ok(())
+            }
+            fn recv(&mut self, _: Duration) -> Result<Option<Frame>, BusError> {
+                Ok(None)
+            }
+        }
+        let opens = Arc::new(AtomicU32::new(0));
+        let o = opens.clone();
+        let mut bus = Reopening::new(Box::new(move || {
+            // The second open fails (the interface not back yet), the third works.
+            match o.fetch_add(1, Ordering::SeqCst) {
+                1 => Err(BusError::Closed("not yet".into())),
+                _ => Ok(Box::new(Flaky(2)) as Box<dyn Bus>),
+            }
+        }))
+        .unwrap();
+        let f = Frame::new(1, false, &[]).unwrap();
+        assert!(bus.send(&f).is_ok() && bus.send(&f).is_ok());
+        assert!(bus.send(&f).is_err(), "the device is gone");
+        // No attempt before RETRY; then one that fails, then one that works.
+        assert!(bus.send(&f).is_err());
+        assert_eq!(opens.load(Ordering::SeqCst), 1);
+        std::thread::sleep(Reopening::RETRY);
+        assert!(bus.send(&f).is_err());
+        assert_eq!(opens.load(Ordering::SeqCst), 2);
+        std::thread::sleep(Reopening::RETRY);
+        assert!(bus.send(&f).is_ok(), "back");
+        assert_eq!((opens.load(Ordering::SeqCst), bus.reopened), (3, 1));
+        // Other errors pass through without dropping the bus.
+        let mut other =
+            Reopening::new(Box::new(|| Ok(Box::new(Flaky(0)) as Box<dyn Bus>))).unwrap();
+        let _ = other.send(&f);
+        assert_eq!(other.reopened, 0);
     }
 }

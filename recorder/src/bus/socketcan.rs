@@ -79,6 +79,8 @@ pub struct SocketCanBus {
     name: Iface,
     iface: String,
     config: SocketCanConfig,
+    /// The kernel's count of frames dropped on this socket (`SO_RXQ_OVFL`), as last seen.
+    dropped: u32,
 }
 
 fn open_err(iface: &str, e: std::io::Error) -> BusError {
@@ -136,12 +138,20 @@ impl SocketCanBus {
         }
         sock.set_nonblocking(true)
             .map_err(|e| cfg_err("making the socket non-blocking", e))?;
+        let fd = sock.as_raw_fd();
+        // The kernel counts frames it drops because our receive queue is full and says so
+        // with every frame read: a loss is then known, never silent.
+        set_int_opt(fd, libc::SO_RXQ_OVFL, 1).map_err(|e| cfg_err("enabling SO_RXQ_OVFL", e))?;
+        // Room for bursts while the loop sleeps to a deadline (the kernel caps it at
+        // `net.core.rmem_max`; best effort).
+        let _ = set_int_opt(fd, libc::SO_RCVBUF, RCVBUF_BYTES);
         Ok(SocketCanBus {
             sock,
             // Linux interface names fit a frame's (IFNAMSIZ).
             name: Iface::new(iface).unwrap_or_default(),
             iface: iface.to_string(),
             config,
+            dropped: 0,
         })
     }
 
@@ -153,6 +163,9 @@ impl SocketCanBus {
     fn read_one(&mut self) -> Result<Frame, BusError> {
         let io = |e| BusError::io(format!("reading socketcan://{}", self.iface), e);
         let raw = recv_frame(self.sock.as_raw_fd()).map_err(io)?;
+        if let Some(d) = raw.dropped {
+            self.dropped = d;
+        }
         let hw = match self.config.timestamps {
             TimestampMode::Hardware => raw.hw_ns,
             _ => None,
@@ -174,6 +187,30 @@ struct RawRecv {
     hw_ns: Option<u64>,
     /// `MSG_CONFIRM`: this socket's own frame, handed back once sent.
     confirm: bool,
+    /// `SO_RXQ_OVFL`: frames the kernel dropped on this socket so far (wrapping u32).
+    dropped: Option<u32>,
+}
+
+/// Receive buffer asked for [bytes]: about 30 000 classic frames, 2.5 s of a saturated
+/// 1 Mbit/s bus.
+const RCVBUF_BYTES: libc::c_int = 4 << 20;
+
+fn set_int_opt(fd: std::os::fd::RawFd, opt: libc::c_int, v: libc::c_int) -> std::io::Result<()> {
+    // SAFETY: setsockopt reads one c_int through the valid pointer for the given length.
+    let r = unsafe {
+        libc::setsockopt(
+            fd,
+            libc::SOL_SOCKET,
+            opt,
+            (&v as *const libc::c_int).cast(),
+            std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+        )
+    };
+    if r == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
 }
 
 /// Reads one frame with `recvmsg(2)`: the frame, its timestamps from the control
@@ -231,7 +268,7 @@ fn recv_frame(fd: std::os::fd::RawFd) -> std::io::Result<RawRecv> {
             .checked_add(ns)
             .filter(|&v| v != 0)
     };
-    let (mut kernel_ns, mut hw_ns) = (None, None);
+    let (mut kernel_ns, mut hw_ns, mut dropped) = (None, None, None);
     // SAFETY: CMSG_* walk the control buffer the kernel filled, within
     // `msg_controllen`; each payload is read unaligned and only when its length covers it.
     unsafe {
@@ -244,6 +281,11 @@ fn recv_frame(fd: std::os::fd::RawFd) -> std::io::Result<RawRecv> {
             match ((*c).cmsg_level, (*c).cmsg_type) {
                 (libc::SOL_SOCKET, libc::SO_TIMESTAMPNS) if len >= one => {
                     kernel_ns = ts_ns(std::ptr::read_unaligned(data.cast::<libc::timespec>()));
+                }
+                (libc::SOL_SOCKET, libc::SO_RXQ_OVFL)
+                    if len >= libc::CMSG_LEN(std::mem::size_of::<u32>() as u32) as usize =>
+                {
+                    dropped = Some(std::ptr::read_unaligned(data.cast::<u32>()));
                 }
                 (libc::SOL_SOCKET, libc::SO_TIMESTAMPING) if len >= three => {
                     let t = std::ptr::read_unaligned(data.cast::<[libc::timespec; 3]>());
@@ -259,6 +301,7 @@ fn recv_frame(fd: std::os::fd::RawFd) -> std::io::Result<RawRecv> {
         kernel_ns,
         hw_ns,
         confirm: msg.msg_flags & libc::MSG_CONFIRM != 0,
+        dropped,
     })
 }
 
@@ -275,6 +318,9 @@ impl Bus for SocketCanBus {
     }
     fn confirms_tx(&self) -> bool {
         self.config.confirm_tx
+    }
+    fn rx_dropped(&self) -> u64 {
+        u64::from(self.dropped)
     }
     fn send(&mut self, f: &Frame) -> Result<(), BusError> {
         if f.is_error() {
@@ -383,6 +429,21 @@ pub fn to_socketcan(f: &Frame) -> Result<CanAnyFrame, FrameError> {
             .map(CanAnyFrame::Fd)
             .ok_or_else(|| kind_err("CAN FD"));
     }
+    if let Some(dlc) = f.len8_dlc() {
+        // A classic 8-byte frame with a raw DLC 9..15: the kernel's `len8_dlc`.
+        // SAFETY: all-zero bytes are a valid `can_frame` (plain integers and bytes).
+        let mut raw: libc::can_frame = unsafe { std::mem::zeroed() };
+        raw.can_id = f.id()
+            | if f.is_extended() {
+                libc::CAN_EFF_FLAG
+            } else {
+                0
+            };
+        raw.can_dlc = 8;
+        raw.len8_dlc = dlc;
+        raw.data.copy_from_slice(f.data());
+        return Ok(CanAnyFrame::from(raw));
+    }
     CanDataFrame::new(id, f.data())
         .map(CanAnyFrame::Normal)
         .ok_or_else(|| kind_err("classic"))
@@ -393,7 +454,14 @@ pub fn from_socketcan(f: &CanAnyFrame) -> Result<Frame, FrameError> {
     match f {
         CanAnyFrame::Normal(d) => {
             let (id, ext) = raw_id(d.id());
-            Frame::new(id, ext, d.data())
+            let frame = Frame::new(id, ext, d.data())?;
+            let raw: &libc::can_frame = d.as_ref();
+            if (9..=15).contains(&raw.len8_dlc) && frame.len() == 8 {
+                // The raw DLC 9..15 of a classic 8-byte frame, as the kernel gave it.
+                frame.with_raw_dlc(raw.len8_dlc)
+            } else {
+                Ok(frame)
+            }
         }
         CanAnyFrame::Remote(r) => {
             let (id, ext) = raw_id(r.id());
@@ -425,6 +493,18 @@ mod tests {
         round_trip(Frame::new(0x7FF, false, &[]).unwrap());
         round_trip(Frame::new(0x1FFF_FFFF, true, &[1; 8]).unwrap());
         round_trip(Frame::new(0x5, true, &[9]).unwrap());
+        round_trip(
+            Frame::new(0x123, false, &[0x11; 8])
+                .unwrap()
+                .with_raw_dlc(14)
+                .unwrap(),
+        );
+        round_trip(
+            Frame::new(0x1234, true, &[0x22; 8])
+                .unwrap()
+                .with_raw_dlc(9)
+                .unwrap(),
+        );
         let s = to_socketcan(&Frame::new(0x120, false, &[1, 2]).unwrap()).unwrap();
         assert!(matches!(s, CanAnyFrame::Normal(_)));
         assert_eq!(s.id_word(), 0x120);

@@ -38,6 +38,11 @@ pub trait Link {
     fn confirms_tx(&self) -> bool {
         false
     }
+    /// Received frames the open bus lost before they were read, since it was opened
+    /// ([`Bus::rx_dropped`]).
+    fn rx_dropped(&self) -> u64 {
+        0
+    }
     /// Drops the bus after an error (the loop goes on without it).
     fn close(&mut self) {}
     /// Opens the bus again after [`Link::close`].
@@ -172,6 +177,9 @@ impl<B: Bus + 'static> Link for RealLink<B> {
     }
     fn confirms_tx(&self) -> bool {
         self.bus.as_ref().is_some_and(Bus::confirms_tx)
+    }
+    fn rx_dropped(&self) -> u64 {
+        self.bus.as_ref().map_or(0, Bus::rx_dropped)
     }
     fn close(&mut self) {
         self.bus = None;

@@ -75,6 +75,8 @@ pub struct RecordSummary {
     pub bus_outages: u64,
     /// Sent frames the bus never confirmed (on a bus that confirms, [`Link::confirms_tx`]).
     pub frames_tx_unconfirmed: u64,
+    /// Received frames the bus lost before they were read ([`Link::rx_dropped`]).
+    pub frames_rx_dropped: u64,
     /// Sum of the position error bounds of the gyro gaps [rad].
     pub position_error_bound: f64,
     /// The writer's report (files written).
@@ -202,6 +204,8 @@ struct ControlLoop<'a> {
     /// Gyro gaps found since the last tick (logged with it).
     gaps: [Option<Gap>; 4],
     lost_logged: u64,
+    /// The open bus's count of frames it dropped ([`Link::rx_dropped`]), as last seen.
+    rx_dropped_seen: u64,
 }
 
 /// What a tick computed, for its records.
@@ -312,6 +316,7 @@ impl ControlLoop<'_> {
             v,
             p_hold,
             lat_max,
+            rx_dropped_seen,
             ..
         } = self;
         let tick = self.tick;
@@ -328,6 +333,22 @@ impl ControlLoop<'_> {
         if !link.is_open() {
             io.maybe_reopen(link, now, log_ns, t, tick);
         }
+        // Frames the kernel dropped because our receive queue was full: a receive failure
+        // (gyro or operator frames may be among them), and the echoes of frames sent may
+        // be among them too.
+        let dropped = link.rx_dropped();
+        if dropped > *rx_dropped_seen {
+            let n = dropped - *rx_dropped_seen;
+            counters.rx_dropped.fetch_add(n, Ordering::Relaxed);
+            io.tx.echoes_may_be_lost();
+            let mut text = ShortText::new("");
+            let _ = write!(
+                text,
+                "the kernel dropped {n} received frames: the socket's receive queue was full"
+            );
+            safety.on_bus_error(BusFaultKind::Receive, text.as_str());
+        }
+        *rx_dropped_seen = dropped;
         // A sent frame the bus never confirmed did not reach the valve: a bus error.
         io.tx.expire(now, queue, link.log_time_ns(0));
         if let Some(e) = io.tx.take_lost(now) {
@@ -651,6 +672,7 @@ pub fn record(
         lat_max: 0,
         gaps: [None; 4],
         lost_logged: 0,
+        rx_dropped_seen: 0,
     };
     // The first tick comes one offset after the loop starts (real time: after the files
     // are open), so it has the frames of that interval.
@@ -742,6 +764,7 @@ pub fn record(
         );
     }
     summary.frames_tx_unconfirmed = io.tx.unconfirmed;
+    summary.frames_rx_dropped = counters.rx_dropped.load(Ordering::Relaxed);
     summary.bus_outages = io.outages;
     summary.writer = writer.finish();
     summary.ticks = counters.ticks.load(Ordering::Relaxed);

@@ -29,17 +29,45 @@ pub(super) struct TxConfirm {
     pub(super) first_lost: Option<(u64, Frame)>,
     /// Frames logged unconfirmed in all.
     pub(super) unconfirmed: u64,
+    /// How many of the oldest pending frames may have had their echo dropped by the
+    /// kernel (our receive queue overflowed while they waited): a missing echo of theirs
+    /// is no proof that they did not go out, so they are logged unconfirmed, not lost.
+    uncertain: usize,
 }
 
 impl TxConfirm {
     /// A frame handed to the bus at loop time `sent_ns`.
     pub(super) fn sent(&mut self, sent_ns: u64, f: Frame, queue: &LogQueue, log_base: u64) {
         if self.pending.len() >= TX_PENDING_MAX {
-            if let Some(old) = self.pending.pop_front() {
-                self.lose(old, queue, log_base);
-            }
+            self.drop_oldest(queue, log_base);
         }
         self.pending.push_back((sent_ns, f));
+    }
+
+    /// The receive queue overflowed since the last tick: every frame waiting now may have
+    /// lost its echo, and so may those passed over since (already logged unconfirmed; no
+    /// longer counted as lost: the overflow is the fault).
+    pub(super) fn echoes_may_be_lost(&mut self) {
+        self.uncertain = self.pending.len();
+        self.lost = 0;
+        self.first_lost = None;
+    }
+
+    fn pop(&mut self) -> Option<((u64, Frame), bool)> {
+        let sent = self.pending.pop_front()?;
+        let uncertain = self.uncertain > 0;
+        self.uncertain = self.uncertain.saturating_sub(1);
+        Some((sent, uncertain))
+    }
+
+    /// The oldest pending frame has no echo and will get none: lost, or (when its echo may
+    /// have been dropped) just unconfirmed.
+    fn drop_oldest(&mut self, queue: &LogQueue, log_base: u64) {
+        match self.pop() {
+            Some((sent, false)) => self.lose(sent, queue, log_base),
+            Some((sent, true)) => self.log_unconfirmed(sent, queue, log_base),
+            None => {}
+        }
     }
 
     fn log_unconfirmed(&mut self, (t, f): (u64, Frame), queue: &LogQueue, log_base: u64) {
@@ -68,11 +96,9 @@ impl TxConfirm {
             return false;
         };
         for _ in 0..i {
-            if let Some(old) = self.pending.pop_front() {
-                self.lose(old, queue, log_base);
-            }
+            self.drop_oldest(queue, log_base);
         }
-        if let Some((t, f)) = self.pending.pop_front() {
+        if let Some(((t, f), _)) = self.pop() {
             queue.push(
                 log_base + t,
                 Record::Frame {
@@ -90,9 +116,7 @@ impl TxConfirm {
             if now_ns.saturating_sub(t) <= TX_CONFIRM_TIMEOUT_NS {
                 break;
             }
-            if let Some(old) = self.pending.pop_front() {
-                self.lose(old, queue, log_base);
-            }
+            self.drop_oldest(queue, log_base);
         }
     }
 
@@ -114,7 +138,7 @@ impl TxConfirm {
     /// The bus is gone: what still waits is logged unconfirmed (not a new fault: the
     /// bus's failure is one already).
     pub(super) fn flush(&mut self, queue: &LogQueue, log_base: u64) {
-        while let Some(old) = self.pending.pop_front() {
+        while let Some((old, _)) = self.pop() {
             self.log_unconfirmed(old, queue, log_base);
         }
         self.lost = 0;
