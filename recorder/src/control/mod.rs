@@ -701,49 +701,36 @@ pub fn record(
             deadline = deadline.saturating_add(behind.saturating_mul(period_ns));
         }
     }
+    // Leave the valves closed, and say so.
+    lp.io.send_command(link, &mut lp.safety, Command::CLOSED);
+    let st = RecorderStatus {
+        state: 4,
+        fault: lp.safety.current().code,
+        tick: lp.tick,
+        drops: counters.dropped(),
+    };
+    if let Ok(f) = codecs.status.encode(&st) {
+        lp.io.send(link, &mut lp.safety, &f);
+    }
+    // The echoes of the last frames (what else comes in that moment is taken as ever).
+    let log_base = link.log_time_ns(0);
+    let until = link.now_ns().saturating_add(TX_CONFIRM_TIMEOUT_NS);
+    while !lp.io.tx.pending.is_empty() && link.is_open() && link.now_ns() < until {
+        let step = link.now_ns().saturating_add(1_000_000).min(until);
+        if link
+            .wait_until(step, &mut |f, rx| lp.on_frame(f, rx, log_base))
+            .is_err()
+        {
+            break;
+        }
+    }
     let ControlLoop {
-        mut safety,
         mut io,
         tick,
         lat_max,
         position,
         ..
     } = lp;
-    // Leave the valves closed, and say so.
-    io.send_command(link, &mut safety, Command::CLOSED);
-    let st = RecorderStatus {
-        state: 4,
-        fault: safety.current().code,
-        tick,
-        drops: counters.dropped(),
-    };
-    if let Ok(f) = codecs.status.encode(&st) {
-        io.send(link, &mut safety, &f);
-    }
-    // The echoes of the last frames (frames from others in that moment are logged too).
-    let log_base = link.log_time_ns(0);
-    let until = link.now_ns().saturating_add(TX_CONFIRM_TIMEOUT_NS);
-    while !io.tx.pending.is_empty() && link.is_open() && link.now_ns() < until {
-        let step = link.now_ns().saturating_add(1_000_000).min(until);
-        let tx = &mut io.tx;
-        let waited = link.wait_until(step, &mut |f, rx| {
-            if f.is_echo() {
-                tx.on_echo(&f, &queue, log_base);
-            } else {
-                counters.frames_rx.fetch_add(1, Ordering::Relaxed);
-                queue.push(
-                    log_base + rx,
-                    Record::Frame {
-                        dir: Dir::Rx,
-                        frame: f,
-                    },
-                );
-            }
-        });
-        if waited.is_err() {
-            break;
-        }
-    }
     io.tx.flush(&queue, log_base);
     if io.tx.unconfirmed > 0 {
         let mut text = ShortText::new("");
