@@ -31,6 +31,10 @@ enum Withhold {
     /// The echo of the n-th frame sent, dropped by the kernel with our receive queue full
     /// (the drop count says so).
     DroppedEcho(u64),
+    /// From `.0` for `.1` [ns] the socket is behind a backlog (a burst): the frames read
+    /// are old (stamped 20 ms before `.0`, before any send whose echo waits) and no echo
+    /// comes; then all of them come.
+    Backlog(u64, u64),
     /// None, but from this time on [ns] another node sends a copy of the recorder's next
     /// frame (a second commander on the bus).
     Foreign(u64),
@@ -62,13 +66,24 @@ impl Link for EchoLink {
         deadline_ns: u64,
         on_frame: &mut dyn FnMut(Frame, u64),
     ) -> Result<(), BusError> {
-        let echoes = std::mem::take(&mut self.echoes);
+        let behind = match self.withhold {
+            Withhold::Backlog(at, len) => (at..at + len).contains(&deadline_ns).then_some(at),
+            _ => None,
+        };
+        let echoes = if behind.is_some() {
+            VecDeque::new()
+        } else {
+            std::mem::take(&mut self.echoes)
+        };
         let open = self.open;
         // The machine's frames first, then the echoes due (both in time order is not
         // needed: the loop takes whatever came before the deadline).
         self.inner.wait_until(deadline_ns, &mut |f, t| {
             if open {
-                on_frame(f, t)
+                match behind {
+                    Some(at) => on_frame(f.with_timestamp_ns(Some(at - 20_000_000)), t),
+                    None => on_frame(f, t),
+                }
             }
         })?;
         for (t, f) in echoes {
@@ -90,7 +105,7 @@ impl Link for EchoLink {
         self.sent += 1;
         let now = self.inner.now_ns();
         let withheld = match self.withhold {
-            Withhold::None => false,
+            Withhold::None | Withhold::Backlog(..) => false,
             Withhold::From(t) => now >= t,
             Withhold::Nth(k) => n == k,
             Withhold::DroppedEcho(k) => {
@@ -305,4 +320,19 @@ fn an_echo_the_kernel_dropped_is_a_receive_fault_not_a_lost_frame() {
         1
     );
     assert_eq!(log.can_tx().len() as u64, summary.frames_tx);
+}
+
+#[test]
+fn echoes_behind_a_backlog_are_late_not_lost() {
+    // 120 ms behind a burst: longer than the 50 ms timeout, but the loop is still reading
+    // frames from before the sends, so the echoes are not due yet.
+    let at = 2_000_000_000;
+    let (summary, log, _dir) = run(Withhold::Backlog(at, 120_000_000), 3.0);
+    let causes: Vec<_> = log.faults().iter().map(|(_, f)| f.cause.clone()).collect();
+    assert!(
+        !causes.iter().any(|c| c.contains("never confirmed")),
+        "{causes:?}"
+    );
+    assert_eq!(summary.frames_tx_unconfirmed, 0, "{causes:?}");
+    assert!(log.can_tx().iter().all(|(_, f)| f.kernel_timestamp_ns != 0));
 }

@@ -33,6 +33,10 @@ pub(super) struct TxConfirm {
     /// kernel (our receive queue overflowed while they waited): a missing echo of theirs
     /// is no proof that they did not go out, so they are logged unconfirmed, not lost.
     uncertain: usize,
+    /// The latest receive timestamp of any frame read (echoes too) [log-time ns]: the
+    /// socket's queue is FIFO, so the echo of a frame sent before it would have been
+    /// read already.
+    seen_to: u64,
 }
 
 impl TxConfirm {
@@ -110,10 +114,25 @@ impl TxConfirm {
         true
     }
 
-    /// Frames still without an echo `TX_CONFIRM_TIMEOUT_NS` after they were sent are lost.
-    pub(super) fn expire(&mut self, now_ns: u64, queue: &LogQueue, log_base: u64) {
+    /// A frame was read, stamped `stamp` (the kernel's receive time).
+    pub(super) fn saw(&mut self, stamp: Option<u64>) {
+        if let Some(t) = stamp {
+            self.seen_to = self.seen_to.max(t);
+        }
+    }
+
+    /// Frames still without an echo `TX_CONFIRM_TIMEOUT_NS` after they were sent are lost,
+    /// once the loop has read past where their echo would be in the queue: a frame
+    /// received after they were sent (the kernel queues in order, and would have put the
+    /// echo first; the drop count, if it was dropped, comes with the frames after it),
+    /// or nothing left to read at all (`idle`). A backlog still being read (a burst) is
+    /// not a loss.
+    pub(super) fn expire(&mut self, now_ns: u64, idle: bool, queue: &LogQueue, log_base: u64) {
         while let Some(&(t, _)) = self.pending.front() {
             if now_ns.saturating_sub(t) <= TX_CONFIRM_TIMEOUT_NS {
+                break;
+            }
+            if !idle && self.seen_to <= (log_base + t).saturating_add(1_000_000) {
                 break;
             }
             self.drop_oldest(queue, log_base);
