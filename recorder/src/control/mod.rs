@@ -206,8 +206,6 @@ struct ControlLoop<'a> {
     lost_logged: u64,
     /// The open bus's count of frames it dropped ([`Link::rx_dropped`]), as last seen.
     rx_dropped_seen: u64,
-    /// Frames read while waiting for this tick's deadline.
-    read_in_wait: u64,
 }
 
 /// What a tick computed, for its records.
@@ -237,11 +235,9 @@ impl ControlLoop<'_> {
             io,
             v,
             gaps,
-            read_in_wait,
             ..
         } = self;
         let (yaw_sig, na_raw) = (&*yaw_sig, *na_raw);
-        *read_in_wait += 1;
         io.tx.saw(f.timestamp_ns());
         if f.is_echo() {
             // Our own frame, confirmed: logged as sent, not as received.
@@ -322,7 +318,6 @@ impl ControlLoop<'_> {
             p_hold,
             lat_max,
             rx_dropped_seen,
-            read_in_wait,
             ..
         } = self;
         let tick = self.tick;
@@ -366,8 +361,7 @@ impl ControlLoop<'_> {
         }
         *rx_dropped_seen = dropped;
         // A sent frame the bus never confirmed did not reach the valve: a bus error.
-        let idle = std::mem::take(read_in_wait) == 0;
-        io.tx.expire(now, idle, queue, link.log_time_ns(0));
+        io.tx.expire(now, queue, link.log_time_ns(0));
         if let Some(e) = io.tx.take_lost(now) {
             io.bus_error(link, safety, &e, true);
         }
@@ -690,7 +684,6 @@ pub fn record(
         gaps: [None; 4],
         lost_logged: 0,
         rx_dropped_seen: 0,
-        read_in_wait: 0,
     };
     // The first tick comes one offset after the loop starts (real time: after the files
     // are open), so it has the frames of that interval.

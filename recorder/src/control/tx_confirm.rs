@@ -37,6 +37,8 @@ pub(super) struct TxConfirm {
     /// socket's queue is FIFO, so the echo of a frame sent before it would have been
     /// read already.
     seen_to: u64,
+    /// Frames read (echoes too) since the last [`TxConfirm::expire`].
+    read: u64,
 }
 
 impl TxConfirm {
@@ -116,6 +118,7 @@ impl TxConfirm {
 
     /// A frame was read, stamped `stamp` (the kernel's receive time).
     pub(super) fn saw(&mut self, stamp: Option<u64>) {
+        self.read += 1;
         if let Some(t) = stamp {
             self.seen_to = self.seen_to.max(t);
         }
@@ -125,9 +128,10 @@ impl TxConfirm {
     /// once the loop has read past where their echo would be in the queue: a frame
     /// received after they were sent (the kernel queues in order, and would have put the
     /// echo first; the drop count, if it was dropped, comes with the frames after it),
-    /// or nothing left to read at all (`idle`). A backlog still being read (a burst) is
-    /// not a loss.
-    pub(super) fn expire(&mut self, now_ns: u64, idle: bool, queue: &LogQueue, log_base: u64) {
+    /// or nothing read at all since the last call (the queue is empty). A backlog still
+    /// being read (a burst) is not a loss.
+    pub(super) fn expire(&mut self, now_ns: u64, queue: &LogQueue, log_base: u64) {
+        let idle = std::mem::take(&mut self.read) == 0;
         while let Some(&(t, _)) = self.pending.front() {
             if now_ns.saturating_sub(t) <= TX_CONFIRM_TIMEOUT_NS {
                 break;
