@@ -15,12 +15,11 @@
 //!
 //! Data enters through [`load`] (strict log reading, one error naming the file), is turned
 //! into columns by [`tables`] (CAN signals through the `can` crate's DBC codec), and leaves through the four
-//! modules above. [`cli`] holds the clap arguments and the `run_*` entry points that the
-//! `excavlog` binary dispatches to.
+//! modules above. The command lines (clap arguments, exit codes) are in the `excavlog`
+//! binary (`src/cli/analysis.rs`).
 
 #![warn(missing_docs)]
 
-pub mod cli;
 pub mod error;
 pub mod export;
 pub mod identify;

@@ -90,72 +90,6 @@ fn a_motion_too_small_for_the_noise_is_not_identifiable() {
     }
 }
 
-#[test]
-fn cli_exit_3_when_not_identifiable_and_numbers_validated() {
-    use analysis::cli::{run_identify, IdentifyArgs};
-    use std::process::ExitCode;
-    let dir = tempfile::tempdir().expect("tempdir");
-    let args = |file: std::path::PathBuf| IdentifyArgs {
-        file,
-        json: true,
-        max_delay: 1.0,
-        level: 0.95,
-        max_half_width: 0.02,
-        fit: "td,bias".into(),
-    };
-    let small = noisy_log(dir.path(), "small", 0.0, 2e-3);
-    let clean = noisy_log(dir.path(), "clean", 5.0, 0.0);
-    assert_eq!(
-        run_identify(args(small.clone())).expect("runs"),
-        ExitCode::from(3)
-    );
-    assert_eq!(
-        run_identify(args(clean.clone())).expect("runs"),
-        ExitCode::SUCCESS
-    );
-    for bad in [
-        IdentifyArgs {
-            max_delay: 1e300,
-            ..args(clean.clone())
-        },
-        IdentifyArgs {
-            max_delay: f64::NAN,
-            ..args(clean.clone())
-        },
-        IdentifyArgs {
-            max_delay: -1.0,
-            ..args(clean.clone())
-        },
-        IdentifyArgs {
-            level: 1.0,
-            ..args(clean.clone())
-        },
-        IdentifyArgs {
-            level: f64::NAN,
-            ..args(clean.clone())
-        },
-        IdentifyArgs {
-            max_half_width: 0.0,
-            ..args(clean.clone())
-        },
-        IdentifyArgs {
-            fit: "bias".into(),
-            ..args(clean.clone())
-        },
-        IdentifyArgs {
-            fit: "td,td".into(),
-            ..args(clean.clone())
-        },
-        IdentifyArgs {
-            fit: "td,nope".into(),
-            ..args(clean.clone())
-        },
-    ] {
-        let what = format!("{bad:?}");
-        assert!(run_identify(bad).is_err(), "accepted {what}");
-    }
-}
-
 /// A copy of `src` with the `plant` metadata's `key` multiplied by `factor` (every other
 /// record and message as it was): the log's own plant model made slightly wrong.
 fn with_plant_scaled(src: &std::path::Path, dst: &std::path::Path, key: &str, factor: f64) {
@@ -212,11 +146,10 @@ fn with_plant_scaled(src: &std::path::Path, dst: &std::path::Path, key: &str, fa
 
 /// The adversary's case: the realism log's plant with `j_up` 5 % off gave 0.286 ± 0.004
 /// (true 0.3) as identifiable. The residual is several times the gyro noise: the model
-/// does not fit, the interval would only cover the noise; not identifiable, exit 3, no
-/// suggested Td_hat. The unaltered copy still identifies.
+/// does not fit, the interval would only cover the noise; not identifiable (exit 3 from the binary,
+/// `tests/identify_cli.rs`), no suggested Td_hat. The unaltered copy still identifies.
 #[test]
 fn a_plant_model_that_does_not_fit_the_log_is_not_identifiable() {
-    use analysis::cli::{run_identify, IdentifyArgs};
     use analysis::identify::MODEL_RATIO_MAX;
     let golden =
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../logs/extended-B-realism.mcap");
@@ -262,19 +195,6 @@ fn a_plant_model_that_does_not_fit_the_log_is_not_identifiable() {
     let json = serde_json::to_value(&id).expect("json");
     assert!(json["td_hat_suggested"].is_null(), "{json}");
     assert!(id.td_interval[0] >= 0.0);
-
-    let args = IdentifyArgs {
-        file: off,
-        json: true,
-        max_delay: 1.0,
-        level: 0.999,
-        max_half_width: 0.02,
-        fit: "td,bias".into(),
-    };
-    assert_eq!(
-        run_identify(args).expect("runs"),
-        std::process::ExitCode::from(3)
-    );
 }
 
 /// `--level` has one range and one message, the library's; a level prints as 99.9, not 100.

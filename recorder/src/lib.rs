@@ -17,10 +17,11 @@
 //!   sleep, SCHED_FIFO, mlockall).
 //! - [`log_writer`]: the bounded queue from the loop and the MCAP writer thread.
 //! - [`sim_machine`]: the simulated machine (the reference plant behind CAN frames).
-//! - [`cli`]: the `record`, `machine`, `recover` and candump commands.
+//!
+//! The command lines of `record`, `machine`, `recover`, the candump and dbc commands are in
+//! the `excavlog` binary (`src/cli/record.rs`).
 
 pub mod bus;
-pub mod cli;
 pub mod control;
 pub mod log_writer;
 pub mod roles;

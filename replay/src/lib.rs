@@ -15,7 +15,7 @@
 //!
 //! Controller versions are addressed as `NAME@VERSION[,KEY=VALUE…]` ([`variants`]) and
 //! built from the compiled-in registry on top of the parameters of the controller that
-//! ran. [`cli`] holds the `excavlog replay` subcommands.
+//! ran. The `excavlog replay` command line is in the binary (`src/cli/replay.rs`).
 //!
 //! Data flow: log → [`Recording`] (checked once) → engines → reports (text, JSON, CSV,
 //! JUnit, markdown) and logs.
@@ -24,7 +24,6 @@
 
 pub mod check;
 pub mod ci;
-pub mod cli;
 pub mod closed;
 pub mod counterfactual;
 pub mod error;

@@ -1,16 +1,16 @@
 //! The recorder's commands: `excavlog record`, `excavlog machine`, `excavlog recover`,
 //! `excavlog import-candump` and `excavlog export-candump`.
 
-use crate::bus::hub::{Hub, HubConfig};
-use crate::bus::{guard, Bus, BusError, BusUrl};
-use crate::candump::Direction;
-use crate::control::{self, RealLink, RecordOptions, RecordSummary};
-use crate::dbc::{Dbc, LoadMode};
-use crate::log_writer::Counters;
-use crate::sim_machine::{self, Injection, SimMachine};
-use crate::trial::LoadedTrial;
 use anyhow::{anyhow, bail, Context, Result};
 use clap::Args;
+use recorder::bus::hub::{Hub, HubConfig};
+use recorder::bus::{guard, Bus, BusError, BusUrl};
+use recorder::candump::Direction;
+use recorder::control::{self, RealLink, RecordOptions, RecordSummary};
+use recorder::dbc::{Dbc, LoadMode};
+use recorder::log_writer::Counters;
+use recorder::sim_machine::{self, Injection, SimMachine};
+use recorder::trial::LoadedTrial;
 use schema::{pb, LogWriter, RunKind, RunMetadata};
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -57,7 +57,7 @@ pub struct RecordArgs {
     listen_only: bool,
     /// Stop after this many seconds, > 0 and at most 30 days (default: at
     /// SIGINT/SIGTERM).
-    #[arg(long, value_parser = crate::trial::arg::duration)]
+    #[arg(long, value_parser = super::args::duration)]
     duration: Option<f64>,
     /// With `--bus sim`: run in virtual time, as fast as the CPU allows (deterministic).
     #[arg(long)]
@@ -98,32 +98,32 @@ pub struct MachineArgs {
     #[arg(long, value_parser = plant::Pose::parse)]
     pose: Option<plant::Pose>,
     /// The plant's valve deadtime [s], 0 to 10.
-    #[arg(long = "plant-td", value_parser = crate::trial::arg::deadtime)]
+    #[arg(long = "plant-td", value_parser = super::args::deadtime)]
     plant_td: Option<f64>,
     /// Operator set-point [degrees], at most 5729 either way.
-    #[arg(long = "pd-deg", value_parser = crate::trial::arg::set_point_deg)]
+    #[arg(long = "pd-deg", value_parser = super::args::set_point_deg)]
     pd_deg: Option<f64>,
     /// Gyro noise standard deviation [rad/s], 0 to 10.
-    #[arg(long, value_parser = crate::trial::arg::gyro_noise)]
+    #[arg(long, value_parser = super::args::gyro_noise)]
     gyro_noise: Option<f64>,
     /// Gyro bias [rad/s], -10 to 10.
-    #[arg(long, value_parser = crate::trial::arg::gyro_bias)]
+    #[arg(long, value_parser = super::args::gyro_bias)]
     gyro_bias: Option<f64>,
     /// External torque on the cab [N m], -1e9 to 1e9.
-    #[arg(long, value_parser = crate::trial::arg::torque)]
+    #[arg(long, value_parser = super::args::torque)]
     external_torque: Option<f64>,
     /// Seed of the gyro noise.
     #[arg(long)]
     seed: Option<u64>,
     /// When the simulated operator enables [s], 0 to 30 days.
-    #[arg(long, value_parser = crate::trial::arg::time)]
+    #[arg(long, value_parser = super::args::time)]
     enable_at: Option<f64>,
     /// Inject a fault, KIND@T[:DURATION]. Repeatable.
     #[arg(long = "inject", value_name = "KIND@T[:D]")]
     inject: Vec<String>,
     /// Stop after this many seconds, > 0 and at most 30 days (default: at
     /// SIGINT/SIGTERM).
-    #[arg(long, value_parser = crate::trial::arg::duration)]
+    #[arg(long, value_parser = super::args::duration)]
     duration: Option<f64>,
 }
 
@@ -271,12 +271,12 @@ fn print_summary(s: &RecordSummary) {
 /// `excavlog record`.
 pub fn run_record(a: RecordArgs) -> Result<ExitCode> {
     if let Some(d) = a.duration {
-        crate::trial::check_cli_duration("--duration", d).map_err(|e| anyhow!(e))?;
+        recorder::trial::check_cli_duration("--duration", d).map_err(|e| anyhow!(e))?;
     }
     let mut trial = load_trial(&a.config)?;
     for i in &a.inject {
         let inj = Injection::parse(i).map_err(|e| anyhow!(e))?;
-        crate::trial::check_injection(&format!("--inject {i}"), &inj).map_err(|e| anyhow!(e))?;
+        recorder::trial::check_injection(&format!("--inject {i}"), &inj).map_err(|e| anyhow!(e))?;
         trial.injections.push(inj);
     }
     trial.validate().map_err(|e| anyhow!(e))?;
@@ -409,8 +409,8 @@ fn machine_on_bus(
     // The bus error names the interface and the OS error: no second context. An
     // interface deleted and created again (a USB adapter replugged) is opened again.
     let opener = parsed.clone();
-    let mut bus =
-        crate::bus::Reopening::new(Box::new(move || opener.open())).map_err(|e| anyhow!("{e}"))?;
+    let mut bus = recorder::bus::Reopening::new(Box::new(move || opener.open()))
+        .map_err(|e| anyhow!("{e}"))?;
     println!("simulated machine on {url}");
     let _ = std::io::stdout().flush();
     let mut errors = 0u64;
@@ -448,7 +448,7 @@ pub fn run_machine(a: MachineArgs) -> Result<ExitCode> {
         }
     }
     if let Some(d) = a.duration {
-        crate::trial::check_cli_duration("--duration", d).map_err(|e| anyhow!(e))?;
+        recorder::trial::check_cli_duration("--duration", d).map_err(|e| anyhow!(e))?;
     }
     let trial = load_trial(&a.config)?;
     let mut cfg = control::machine_config(&trial);
@@ -482,7 +482,7 @@ pub fn run_machine(a: MachineArgs) -> Result<ExitCode> {
     }
     for i in &a.inject {
         let inj = Injection::parse(i).map_err(|e| anyhow!(e))?;
-        crate::trial::check_injection(&format!("--inject {i}"), &inj).map_err(|e| anyhow!(e))?;
+        recorder::trial::check_injection(&format!("--inject {i}"), &inj).map_err(|e| anyhow!(e))?;
         cfg.injections.push(inj);
     }
     cfg.scenario.validate().context("invalid machine")?;
@@ -564,7 +564,7 @@ pub fn run_import_candump(a: ImportCandumpArgs) -> Result<ExitCode> {
     let text = std::fs::read_to_string(&a.input)
         .with_context(|| format!("reading {}", a.input.display()))?;
     let records =
-        crate::candump::parse_log(&text).with_context(|| format!("in {}", a.input.display()))?;
+        recorder::candump::parse_log(&text).with_context(|| format!("in {}", a.input.display()))?;
     let (dbc_name, dbc_bytes) = match &a.dbc {
         Some(p) => {
             let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
@@ -581,7 +581,7 @@ pub fn run_import_candump(a: ImportCandumpArgs) -> Result<ExitCode> {
         }
         None => (
             "excavator.dbc".to_string(),
-            crate::EXCAVATOR_DBC.as_bytes().to_vec(),
+            recorder::EXCAVATOR_DBC.as_bytes().to_vec(),
         ),
     };
     let mut meta = RunMetadata::with_kind(RunKind::Record);
@@ -629,7 +629,7 @@ pub fn run_export_candump(a: ExportCandumpArgs) -> Result<ExitCode> {
                 m.id
             )
         })?;
-        out.push_str(&crate::candump::format_line(
+        out.push_str(&recorder::candump::format_line(
             &a.iface,
             &f.with_timestamp_ns(Some(*t)),
             a.direction.then_some(*dir),
@@ -719,7 +719,7 @@ pub fn run_dbc(cmd: DbcCmd) -> Result<ExitCode> {
                 if line.trim().is_empty() {
                     continue;
                 }
-                let rec = crate::candump::parse_line(line).map_err(|reason| {
+                let rec = recorder::candump::parse_line(line).map_err(|reason| {
                     anyhow!("{}: line {}: {reason}", a.frames.display(), i + 1)
                 })?;
                 let f = rec.frame;
@@ -784,7 +784,7 @@ pub fn run_dbc(cmd: DbcCmd) -> Result<ExitCode> {
                 let f = dbc
                     .encode(name, &values)
                     .with_context(|| format!("{}: encoding {name}", at()))?;
-                writeln!(out, "{}", crate::candump::format_line("can0", &f, None))?;
+                writeln!(out, "{}", recorder::candump::format_line("can0", &f, None))?;
             }
         }
     }

@@ -6,13 +6,13 @@
 //! exported) and still exits 2 naming each bad file; `view`, `report` and `identify`
 //! write nothing when any input is bad.
 
-use crate::error::{describe, AnalysisError};
-use crate::export::export_run;
-use crate::identify::plant_fit::FitParam;
-use crate::identify::{identify, DeadtimeOptions};
-use crate::load::{open_logs, LoadedRun};
-use crate::report::report;
-use crate::view::{view, Sink};
+use analysis::error::{describe, AnalysisError};
+use analysis::export::export_run;
+use analysis::identify::plant_fit::FitParam;
+use analysis::identify::{identify, DeadtimeOptions};
+use analysis::load::{open_logs, LoadedRun};
+use analysis::report::report;
+use analysis::view::{view, Sink};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use std::path::PathBuf;
@@ -187,7 +187,7 @@ pub fn run_report(a: ReportArgs) -> Result<ExitCode> {
 
 /// Prints `text` on stdout: a closed pipe (`| head`) ends the output quietly, any other
 /// write error (a full disk) is an error (exit 2): [`runlog::write_stdout`], as
-/// `replay::cli::emit` is.
+/// `super::replay::emit` is.
 pub fn emit(text: &str) -> Result<()> {
     runlog::write_stdout(text).map_err(|e| anyhow::Error::new(e).context("writing to stdout"))
 }
@@ -200,7 +200,7 @@ pub fn run_identify(a: IdentifyArgs) -> Result<ExitCode> {
             a.max_delay
         );
     }
-    crate::identify::check_level(a.level).map_err(|e| anyhow::anyhow!("--level: {e}"))?;
+    analysis::identify::check_level(a.level).map_err(|e| anyhow::anyhow!("--level: {e}"))?;
     if !(a.max_half_width.is_finite() && a.max_half_width > 0.0) {
         bail!(
             "--max-half-width must be a positive number of seconds, got {}",
@@ -245,7 +245,7 @@ pub fn run_identify(a: IdentifyArgs) -> Result<ExitCode> {
              (latency {:.1} ms, searched {:.3}..{:.3} s, residual RMS {:.2e} rad/s, R² {:.4})",
             id.td_estimate,
             id.td_uncertainty,
-            crate::identify::percent(id.fit.level),
+            analysis::identify::percent(id.fit.level),
             id.td_interval[0],
             id.td_interval[1],
             1e3 * id.fit.latency,

@@ -1,13 +1,13 @@
 //! `excavlog sim` (one simulated trial, or the paper's studies in parallel) and
 //! `excavlog score` (SPEC §7 scores of any log).
 
+use super::replay::emit;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use controller::Controller;
 use indicatif::{ProgressBar, ProgressStyle};
 use plant::{study, Pose, Scenario, SetpointStep, Setting};
 use rayon::prelude::*;
-use replay::cli::emit;
 use runlog::{score_trace, write_trace, LogRun};
 use schema::RunKind;
 use scores::{table, SegmentScores};
@@ -31,13 +31,13 @@ pub struct SimArgs {
     #[arg(long, value_parser = h_arg)]
     h: Option<f64>,
     /// Set-point [degrees], at most 5729 either way.
-    #[arg(long = "pd-deg", value_parser = recorder::trial::arg::set_point_deg)]
+    #[arg(long = "pd-deg", value_parser = super::args::set_point_deg)]
     pd_deg: Option<f64>,
     /// Duration [s], > 0 and at most 1 000 000 periods (the trace is kept in memory).
     #[arg(long, value_parser = duration_arg)]
     duration: Option<f64>,
     /// The plant's true valve deadtime T_d [s], 0 to 10.
-    #[arg(long = "plant-td", value_parser = recorder::trial::arg::deadtime)]
+    #[arg(long = "plant-td", value_parser = super::args::deadtime)]
     plant_td: Option<f64>,
     /// Seed of the sensor noise (and of the robustness study's draws).
     #[arg(long)]

@@ -9,16 +9,16 @@
 //! Files are written before anything is printed, and a closed stdout (`| head`) ends the
 //! printing quietly: the exit code is the command's, the files are whole.
 
-use crate::check;
-use crate::ci::{self, CiOptions};
-use crate::counterfactual;
-use crate::error::ReplayError;
-use crate::recording::Recording;
-use crate::sweep::{self, MonteCarlo, SweepSpec};
-use crate::variants::{self, Built, Variant};
 use anyhow::{bail, Result};
 use clap::{Args, Subcommand, ValueEnum};
 use controller::Controller;
+use replay::check;
+use replay::ci::{self, CiOptions};
+use replay::counterfactual;
+use replay::error::ReplayError;
+use replay::recording::Recording;
+use replay::sweep::{self, MonteCarlo, SweepSpec};
+use replay::variants::{self, Built, Variant};
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -178,7 +178,7 @@ pub fn run(cmd: ReplayCmd) -> Result<ExitCode> {
 /// an error: the rest is dropped quietly. Any other write error (a full disk, `>/dev/full`)
 /// is an error saying so, which the binary reports with exit 2. Every command that prints
 /// more than a status line goes through here (`score`, `replay …`), on
-/// [`runlog::write_stdout`] as `analysis::cli::emit` is.
+/// [`runlog::write_stdout`] as `super::analysis::emit` is.
 pub fn emit(text: &str) -> Result<()> {
     runlog::write_stdout(text).map_err(|e| anyhow::Error::new(e).context("writing to stdout"))
 }
