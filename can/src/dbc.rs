@@ -42,13 +42,12 @@ use crate::frame::{is_valid_fd_len, Frame, FrameError, CANFD_MAX_LEN, STANDARD_I
 #[non_exhaustive]
 pub enum DbcError {
     /// The file could not be read.
-    #[error("cannot read DBC file {path}: {source}")]
+    #[error("cannot read DBC file {path}: {cause}")]
     Io {
         /// The path as given.
         path: String,
-        /// The OS error.
-        #[source]
-        source: std::io::Error,
+        /// The OS error (in the message, so not also a `source()`).
+        cause: std::io::Error,
     },
     /// The DBC parser rejected the text.
     #[error("cannot parse DBC {origin}: {message}")]
@@ -877,9 +876,9 @@ impl Dbc {
         mode: LoadMode,
     ) -> Result<(Self, Vec<DbcWarning>), DbcError> {
         let path = path.as_ref();
-        let bytes = std::fs::read(path).map_err(|source| DbcError::Io {
+        let bytes = std::fs::read(path).map_err(|cause| DbcError::Io {
             path: path.display().to_string(),
-            source,
+            cause,
         })?;
         Self::load_bytes(&bytes, &path.display().to_string(), mode)
     }

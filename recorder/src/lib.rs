@@ -23,6 +23,7 @@
 
 pub mod bus;
 pub mod control;
+pub mod error;
 pub mod log_writer;
 pub mod roles;
 pub mod sim_machine;

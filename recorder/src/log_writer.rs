@@ -12,6 +12,8 @@
 //! continues after the highest `STEM-NNN` already in the directory, files are created with
 //! `create_new`, and the rename refuses an existing target.
 
+use crate::error::chain;
+pub use crate::error::FileError;
 use crate::frame::Frame;
 use crossbeam_queue::ArrayQueue;
 use safety::{Cause, ShortText};
@@ -435,13 +437,13 @@ struct Writer {
 impl Writer {
     /// Creates the next `STEM-NNN.mcap.partial` whose name and final name are both free
     /// (`create_new`: never truncates), and syncs the directory.
-    fn create_partial(&mut self) -> Result<(File, PathBuf, PathBuf), String> {
+    fn create_partial(&mut self) -> Result<(File, PathBuf, PathBuf), FileError> {
         // Bounded: another recorder racing for the same names takes at most a few.
         for _ in 0..1000 {
             let seq = self.seq;
-            let next = seq
-                .checked_add(1)
-                .ok_or_else(|| format!("{}: no file index left", self.cfg.dir.display()))?;
+            let next = seq.checked_add(1).ok_or_else(|| FileError::NoIndex {
+                dir: self.cfg.dir.clone(),
+            })?;
             let path = self
                 .cfg
                 .dir
@@ -461,14 +463,19 @@ impl Writer {
                     return Ok((file, partial, path));
                 }
                 Err(e) if e.kind() == ErrorKind::AlreadyExists => continue,
-                Err(e) => return Err(format!("{}: creating: {e}", partial.display())),
+                Err(source) => {
+                    return Err(FileError::Io {
+                        path: partial,
+                        what: "creating",
+                        source,
+                    })
+                }
             }
         }
-        Err(format!(
-            "{}: no free `{}-NNN.mcap` name after 1000 tries",
-            self.cfg.dir.display(),
-            self.cfg.stem
-        ))
+        Err(FileError::NoFreeName {
+            dir: self.cfg.dir.clone(),
+            stem: self.cfg.stem.clone(),
+        })
     }
 
     /// Syncs the directory of `path`; a failure is reported, not fatal (the data is synced).
@@ -485,7 +492,7 @@ impl Writer {
         }
     }
 
-    fn open(&mut self) -> Result<(), String> {
+    fn open(&mut self) -> Result<(), FileError> {
         let (file, partial, path) = self.create_partial()?;
         let r = self.start_file(file, &partial);
         match r {
@@ -520,10 +527,12 @@ impl Writer {
     }
 
     /// Writes the header, metadata and attachments into a new file and syncs them.
-    fn start_file(&mut self, file: File, partial: &Path) -> Result<Sink, String> {
-        let sync = file
-            .try_clone()
-            .map_err(|e| format!("{}: duplicating the handle: {e}", partial.display()))?;
+    fn start_file(&mut self, file: File, partial: &Path) -> Result<Sink, FileError> {
+        let sync = file.try_clone().map_err(|source| FileError::Io {
+            path: partial.to_path_buf(),
+            what: "duplicating the handle",
+            source,
+        })?;
         let inner = FailAfter {
             inner: file,
             budget: self.budget.clone(),
@@ -538,14 +547,13 @@ impl Writer {
             &partial.display().to_string(),
             &meta,
             opts,
-        )
-        .map_err(|e| chain(&e))?;
+        )?;
         for (name, media, data) in &self.cfg.attachments {
-            writer.attach(name, media, data).map_err(|e| chain(&e))?;
+            writer.attach(name, media, data)?;
         }
         // From here on every closed chunk is synced; this first sync covers the header,
         // definitions and attachments.
-        writer.set_sync_file(sync, partial).map_err(|e| chain(&e))?;
+        writer.set_sync_file(sync, partial)?;
         Ok(writer)
     }
 
@@ -582,7 +590,7 @@ impl Writer {
                 }
                 Err(e) => {
                     self.report.partial_files.push(partial);
-                    self.note(e);
+                    self.note(chain(&e));
                 }
             }
         }
@@ -596,7 +604,7 @@ impl Writer {
                 return;
             }
             if let Err(e) = self.open() {
-                self.fail(e);
+                self.fail(chain(&e));
                 self.counters.dropped_io.fetch_add(1, Ordering::Relaxed);
                 return;
             }
@@ -638,32 +646,20 @@ impl Writer {
 
 /// Writes the summary and footer, flushes the buffer and `fsync`s the file; returns the
 /// bytes written before the summary.
-fn finish_file(writer: Sink, partial: &Path) -> Result<u64, String> {
+fn finish_file(writer: Sink, partial: &Path) -> Result<u64, FileError> {
     let bytes = writer.bytes_written();
-    let buf = writer.finish_into_inner().map_err(|e| chain(&e))?;
-    let inner = buf
-        .into_inner()
-        .map_err(|e| format!("{}: flushing: {}", partial.display(), e.error()))?;
-    inner
-        .inner
-        .sync_all()
-        .map_err(|e| format!("{}: syncing: {e}", partial.display()))?;
+    let buf = writer.finish_into_inner()?;
+    let inner = buf.into_inner().map_err(|e| FileError::Io {
+        path: partial.to_path_buf(),
+        what: "flushing",
+        source: e.into_error(),
+    })?;
+    inner.inner.sync_all().map_err(|source| FileError::Io {
+        path: partial.to_path_buf(),
+        what: "syncing",
+        source,
+    })?;
     Ok(bytes)
-}
-
-/// An error with its chain of causes, `a: b: c`.
-fn chain(e: &dyn std::error::Error) -> String {
-    let mut s = e.to_string();
-    let mut src = e.source();
-    while let Some(c) = src {
-        let t = c.to_string();
-        if !s.contains(&t) {
-            s.push_str(": ");
-            s.push_str(&t);
-        }
-        src = c.source();
-    }
-    s
 }
 
 fn write_record(w: &mut Sink, s: &Stamped) -> Result<(), schema::SchemaError> {

@@ -196,13 +196,12 @@ pub struct Roles {
 #[derive(Debug, thiserror::Error)]
 pub enum RoleError {
     /// The TOML file could not be read.
-    #[error("cannot read roles file {path}: {source}")]
+    #[error("cannot read roles file {path}: {cause}")]
     Io {
         /// Path as given.
         path: String,
-        /// OS error.
-        #[source]
-        source: std::io::Error,
+        /// OS error (in the message, so not also a `source()`).
+        cause: std::io::Error,
     },
     /// The TOML is malformed or has unknown keys.
     #[error("invalid roles TOML: {0}")]
@@ -226,9 +225,9 @@ impl Roles {
     /// Reads a TOML role table.
     pub fn from_file(path: impl AsRef<Path>) -> Result<Self, RoleError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| RoleError::Io {
+        let text = std::fs::read_to_string(path).map_err(|cause| RoleError::Io {
             path: path.display().to_string(),
-            source,
+            cause,
         })?;
         Self::from_toml_str(&text)
     }

@@ -13,6 +13,7 @@
 use crate::bus::socketcand::SocketcandServer;
 use crate::bus::{Bus, BusError};
 use crate::dbc::Dbc;
+pub use crate::error::{InjectionError, MachineError};
 use crate::frame::Frame;
 use crate::integrity::RollingCounter;
 use crate::roles::{OperatorInput, RoleCodecs, Roles};
@@ -88,10 +89,10 @@ impl Injection {
 
     /// Parses `KIND@T[:DURATION]`, e.g. `gyro-dropout@3.0:0.1`, `bad-crc@4`, `nan@5`,
     /// `counter-jump@6`, `operator-release@7:0.5`.
-    pub fn parse(text: &str) -> Result<Self, String> {
+    pub fn parse(text: &str) -> Result<Self, InjectionError> {
         let (kind, rest) = text
             .split_once('@')
-            .ok_or_else(|| format!("injection `{text}`: expected KIND@T[:DURATION]"))?;
+            .ok_or_else(|| InjectionError::Form(text.to_string()))?;
         let kind = match kind {
             "gyro-dropout" => InjectionKind::GyroDropout,
             "bad-crc" => InjectionKind::BadCrc,
@@ -107,21 +108,26 @@ impl Injection {
             "gyro-range" => InjectionKind::GyroRange,
             "gyro-freeze" => InjectionKind::GyroFreeze,
             other => {
-                return Err(format!(
-                    "injection `{text}`: unknown kind `{other}` ({})",
-                    Self::KINDS.join(", ")
-                ))
+                return Err(InjectionError::Kind {
+                    text: text.to_string(),
+                    kind: other.to_string(),
+                    known: Self::KINDS.join(", "),
+                })
             }
         };
         let (at, duration) = match rest.split_once(':') {
             Some((a, d)) => (a, Some(d)),
             None => (rest, None),
         };
-        let num = |s: &str, what: &str| -> Result<f64, String> {
+        let num = |s: &str, what: &'static str| -> Result<f64, InjectionError> {
             s.parse::<f64>()
                 .ok()
                 .filter(|x| x.is_finite() && *x >= 0.0)
-                .ok_or_else(|| format!("injection `{text}`: {what} `{s}` is not a time >= 0"))
+                .ok_or_else(|| InjectionError::Time {
+                    text: text.to_string(),
+                    what,
+                    value: s.to_string(),
+                })
         };
         Ok(Self {
             kind,
@@ -201,20 +207,19 @@ impl std::fmt::Debug for SimMachine {
 
 impl SimMachine {
     /// A machine at rest at time 0.
-    pub fn new(cfg: MachineConfig, dbc: &Dbc, roles: &Roles) -> Result<Self, String> {
-        cfg.scenario.validate().map_err(|e| e.to_string())?;
+    pub fn new(cfg: MachineConfig, dbc: &Dbc, roles: &Roles) -> Result<Self, MachineError> {
+        cfg.scenario.validate()?;
         for (name, v) in [
             ("gyro_period", cfg.gyro_period),
             ("operator_period", cfg.operator_period),
             ("command_timeout", cfg.command_timeout),
         ] {
             if !(v.is_finite() && v > 0.0) {
-                return Err(format!("machine: `{name}` = {v} must be a time > 0"));
+                return Err(MachineError::Time { name, value: v });
             }
         }
-        let codecs = RoleCodecs::new(dbc, roles).map_err(|e| e.to_string())?;
-        let plant = PaperSwing::new(cfg.scenario.plant_params(), cfg.scenario.seed)
-            .map_err(|e| e.to_string())?;
+        let codecs = RoleCodecs::new(dbc, roles)?;
+        let plant = PaperSwing::new(cfg.scenario.plant_params(), cfg.scenario.seed)?;
         let h_ns = ns(plant.params().step).max(1);
         Ok(Self {
             gyro_counter: RollingCounter::new(codecs.gyro.counter_bits()),
@@ -501,16 +506,17 @@ pub fn run_realtime_with(
 /// (`127.0.0.0/8`, `::1`). `Ok(None)`: every address `listen` resolves to is loopback.
 /// `Ok(Some(warning))`: some are not (e.g. `0.0.0.0`), and `allow_remote` says that is
 /// wanted; print the warning. `Err`: not loopback and not allowed, or not an address.
-pub fn check_listen(listen: &str, allow_remote: bool) -> Result<Option<String>, String> {
+pub fn check_listen(listen: &str, allow_remote: bool) -> Result<Option<String>, ListenError> {
     use std::net::ToSocketAddrs;
     let addrs: Vec<std::net::SocketAddr> = listen
         .to_socket_addrs()
-        .map_err(|e| format!("--listen {listen}: not a HOST:PORT address ({e})"))?
+        .map_err(|cause| ListenError::Address {
+            listen: listen.to_string(),
+            cause,
+        })?
         .collect();
     if addrs.is_empty() {
-        return Err(format!(
-            "--listen {listen}: the address resolves to nothing"
-        ));
+        return Err(ListenError::Nothing(listen.to_string()));
     }
     let remote: Vec<String> = addrs
         .iter()
@@ -520,18 +526,49 @@ pub fn check_listen(listen: &str, allow_remote: bool) -> Result<Option<String>, 
     if remote.is_empty() {
         return Ok(None);
     }
-    let what = format!(
-        "--listen {listen} is not a loopback address ({}): anyone on that network can \
-         connect and drive the simulated machine",
-        remote.join(", ")
-    );
+    let what = remote_warning(listen, &remote.join(", "));
     if allow_remote {
         Ok(Some(what))
     } else {
-        Err(format!(
-            "{what}; refused: listen on 127.0.0.1 or ::1, or pass --allow-remote"
-        ))
+        Err(ListenError::Remote {
+            listen: listen.to_string(),
+            remote: remote.join(", "),
+        })
     }
+}
+
+fn remote_warning(listen: &str, remote: &str) -> String {
+    format!(
+        "--listen {listen} is not a loopback address ({remote}): anyone on that network can \
+         connect and drive the simulated machine"
+    )
+}
+
+/// Why `--listen` is refused ([`check_listen`]).
+#[derive(Debug, thiserror::Error)]
+pub enum ListenError {
+    /// Not a `HOST:PORT` address.
+    #[error("--listen {listen}: not a HOST:PORT address ({cause})")]
+    Address {
+        /// The address as given.
+        listen: String,
+        /// The resolver's answer.
+        cause: std::io::Error,
+    },
+    /// It resolves to no address.
+    #[error("--listen {0}: the address resolves to nothing")]
+    Nothing(String),
+    /// Not loopback, and remote listening was not asked for.
+    #[error(
+        "{}; refused: listen on 127.0.0.1 or ::1, or pass --allow-remote",
+        remote_warning(listen, remote)
+    )]
+    Remote {
+        /// The address as given.
+        listen: String,
+        /// Its non-loopback addresses, `0.0.0.0, …`.
+        remote: String,
+    },
 }
 
 /// Serves the machine over socketcand on `listen` until `stop` is set: every client sees
@@ -561,7 +598,7 @@ mod listen_tests {
     #[test]
     fn loopback_only_unless_allowed() {
         for ok in ["127.0.0.1:0", "127.0.0.2:29536", "localhost:0", "[::1]:0"] {
-            assert_eq!(check_listen(ok, false), Ok(None), "{ok}");
+            assert_eq!(check_listen(ok, false).ok(), Some(None), "{ok}");
         }
         for remote in [
             "0.0.0.0:0",
@@ -569,7 +606,7 @@ mod listen_tests {
             "192.168.1.10:29536",
             "[::ffff:10.0.0.1]:1",
         ] {
-            let e = check_listen(remote, false).unwrap_err();
+            let e = check_listen(remote, false).unwrap_err().to_string();
             assert!(e.contains("--allow-remote") && e.contains(remote), "{e}");
             let w = check_listen(remote, true).unwrap().unwrap_or_default();
             assert!(w.contains("anyone on that network"), "{w}");
@@ -599,7 +636,10 @@ mod tests {
         assert_eq!(i.kind, InjectionKind::GyroDropout);
         assert_eq!((i.at, i.duration), (3.0, 0.25));
         assert_eq!(Injection::parse("nan@5").unwrap().kind, InjectionKind::Nan);
-        assert!(Injection::parse("smoke@1").unwrap_err().contains("smoke"));
+        assert!(Injection::parse("smoke@1")
+            .unwrap_err()
+            .to_string()
+            .contains("smoke"));
         assert!(Injection::parse("nan@-1").is_err());
         assert!(Injection::parse("nan").is_err());
     }

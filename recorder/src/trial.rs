@@ -3,6 +3,7 @@
 //! replay and for the simulated machine), logging, real-time and safety settings.
 
 use crate::dbc::Dbc;
+pub use crate::error::TrialError;
 use crate::roles::Roles;
 use crate::sim_machine::Injection;
 use controller::{registry, Smc, SmcParams};
@@ -51,8 +52,8 @@ pub mod limits {
 }
 
 /// `[{section}] {key} = {value}: must be {range}`.
-fn range_error(section: &str, key: &str, value: impl std::fmt::Display, range: &str) -> String {
-    format!("[{section}] {key} = {value}: must be {range}")
+fn range_error(section: &str, key: &str, value: impl std::fmt::Display, range: &str) -> TrialError {
+    TrialError::invalid(format!("[{section}] {key} = {value}"), range)
 }
 
 /// Checks a float against a closed range; NaN and infinities fail.
@@ -62,7 +63,7 @@ fn check_f64(
     v: f64,
     (lo, hi): (f64, f64),
     unit: &str,
-) -> Result<(), String> {
+) -> Result<(), TrialError> {
     if v.is_finite() && (lo..=hi).contains(&v) {
         Ok(())
     } else {
@@ -77,25 +78,29 @@ fn check_f64(
 
 /// Checks a time given on a command line (`--duration`): finite, > 0, at most 30 days.
 /// The message names the flag.
-pub fn check_cli_duration(flag: &str, d: f64) -> Result<(), String> {
+pub fn check_cli_duration(flag: &str, d: f64) -> Result<(), TrialError> {
     if d.is_finite() && d > 0.0 && d <= limits::DURATION_MAX {
         Ok(())
     } else {
-        Err(format!(
-            "{flag} {d}: must be a time > 0 and at most {} s (30 days)",
-            limits::DURATION_MAX
+        Err(TrialError::invalid(
+            format!("{flag} {d}"),
+            format!(
+                "a time > 0 and at most {} s (30 days)",
+                limits::DURATION_MAX
+            ),
         ))
     }
 }
 
 /// Checks an injected fault's start and duration (0 to 30 days); `what` names where it
 /// came from (`[sim] injections[2]`, `--inject`).
-pub fn check_injection(what: &str, i: &Injection) -> Result<(), String> {
+pub fn check_injection(what: &str, i: &Injection) -> Result<(), TrialError> {
     let (lo, hi) = limits::TIME;
     for (name, v) in [("start", i.at), ("duration", i.duration)] {
         if !(v.is_finite() && (lo..=hi).contains(&v)) {
-            return Err(format!(
-                "{what}: {name} {v}: must be between {lo} and {hi} s (30 days)"
+            return Err(TrialError::invalid(
+                format!("{what}: {name} {v}"),
+                format!("between {lo} and {hi} s (30 days)"),
             ));
         }
     }
@@ -119,7 +124,7 @@ pub struct LogSettings {
 
 impl LogSettings {
     /// Checks every field against [`limits`]; the error names the field.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), TrialError> {
         check_f64(
             "log",
             "rotate_mb",
@@ -165,7 +170,7 @@ pub struct RtSettings {
 
 impl RtSettings {
     /// Checks `fifo_priority` (0 to 99).
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), TrialError> {
         let (lo, hi) = limits::FIFO_PRIORITY;
         if !(lo..=hi).contains(&self.fifo_priority) {
             return Err(range_error(
@@ -201,7 +206,7 @@ impl Default for SafetySettings {
 
 impl SafetySettings {
     /// Checks both fields against [`limits`]; `period` is the recorder's period [s].
-    pub fn validate(&self, period: f64) -> Result<(), String> {
+    pub fn validate(&self, period: f64) -> Result<(), TrialError> {
         let (lo, hi) = limits::STALE_PERIODS;
         if !(lo..=hi).contains(&self.stale_periods) {
             return Err(range_error(
@@ -258,13 +263,12 @@ pub struct SimSettings {
 
 impl SimSettings {
     /// Checks `enable_at` and the number of injections (each is checked when parsed).
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), TrialError> {
         check_f64("sim", "enable_at", self.enable_at, limits::TIME, " s")?;
         if self.injections.len() > limits::MAX_INJECTIONS {
-            return Err(format!(
-                "[sim] injections: {} of them: must be at most {}",
-                self.injections.len(),
-                limits::MAX_INJECTIONS
+            return Err(TrialError::invalid(
+                format!("[sim] injections: {} of them", self.injections.len()),
+                format!("at most {}", limits::MAX_INJECTIONS),
             ));
         }
         Ok(())
@@ -337,7 +341,7 @@ impl TrialConfig {
     /// Checks the numbers that need nothing else: `[log]`, `[rt]`, `[sim]`, the
     /// `[safety]` counts, `allowed_tx` and `[controller_params] t`. The error names the
     /// section and the field.
-    pub fn validate_numbers(&self) -> Result<(), String> {
+    pub fn validate_numbers(&self) -> Result<(), TrialError> {
         self.log.validate()?;
         self.rt.validate()?;
         self.sim.validate()?;
@@ -352,10 +356,9 @@ impl TrialConfig {
         self.safety.validate(limits::PERIOD.0)?;
         if let Some(ids) = &self.allowed_tx {
             if ids.len() > limits::MAX_ALLOWED_TX {
-                return Err(format!(
-                    "allowed_tx: {} IDs: must be at most {}",
-                    ids.len(),
-                    limits::MAX_ALLOWED_TX
+                return Err(TrialError::invalid(
+                    format!("allowed_tx: {} IDs", ids.len()),
+                    format!("at most {}", limits::MAX_ALLOWED_TX),
                 ));
             }
             if let Some((k, id)) = ids
@@ -363,9 +366,9 @@ impl TrialConfig {
                 .enumerate()
                 .find(|(_, id)| **id > limits::MAX_CAN_ID)
             {
-                return Err(format!(
-                    "allowed_tx[{k}] = {id:#X}: must be a CAN ID, at most {:#X}",
-                    limits::MAX_CAN_ID
+                return Err(TrialError::invalid(
+                    format!("allowed_tx[{k}] = {id:#X}"),
+                    format!("a CAN ID, at most {:#X}", limits::MAX_CAN_ID),
                 ));
             }
         }
@@ -394,50 +397,66 @@ impl LoadedTrial {
     /// Parses and checks a trial configuration; `base` is the folder relative paths start
     /// from. Every error names the file, field or value; every number is checked against
     /// its range ([`limits`], [`plant::limits`]).
-    pub fn from_toml(text: &str, origin: &str, base: &Path) -> Result<Self, String> {
-        let config: TrialConfig =
-            toml::from_str(text).map_err(|e| format!("trial config {origin}: {e}"))?;
-        let bad = |e: String| format!("trial config {origin}: {e}");
+    pub fn from_toml(text: &str, origin: &str, base: &Path) -> Result<Self, TrialError> {
+        let config: TrialConfig = toml::from_str(text).map_err(|e| TrialError::Toml {
+            origin: origin.to_string(),
+            source: Box::new(e),
+        })?;
+        let bad = |e: TrialError| e.in_file(origin);
         // The numbers first: cheap, and nothing below should see an absurd one.
         config.validate_numbers().map_err(bad)?;
         let (dbc, dbc_name) = match &config.dbc {
             Some(p) => {
                 let path = base.join(p);
-                let d = Dbc::from_file(&path).map_err(|e| format!("trial config {origin}: {e}"))?;
+                let d = Dbc::from_file(&path).map_err(|source| TrialError::Dbc {
+                    origin: origin.to_string(),
+                    source,
+                })?;
                 let name = path
                     .file_name()
                     .map_or("machine.dbc".into(), |n| n.to_string_lossy().into_owned());
                 (d, name)
             }
             None => (
-                crate::excavator_dbc().map_err(|e| format!("built-in DBC: {e}"))?,
+                crate::excavator_dbc().map_err(TrialError::BuiltinDbc)?,
                 "excavator.dbc".to_string(),
             ),
         };
-        let roles = match &config.roles {
-            Some(p) => {
-                Roles::from_file(base.join(p)).map_err(|e| format!("trial config {origin}: {e}"))?
+        let roles_error = |context: String| {
+            move |source| TrialError::Roles {
+                origin: origin.to_string(),
+                context,
+                source,
             }
+        };
+        let roles = match &config.roles {
+            Some(p) => Roles::from_file(base.join(p)).map_err(roles_error(String::new()))?,
             None => Roles::default(),
         };
         crate::roles::RoleCodecs::new(&dbc, &roles)
-            .map_err(|e| format!("trial config {origin}: roles against {dbc_name}: {e}"))?;
+            .map_err(roles_error(format!(": roles against {dbc_name}")))?;
         config
             .model
             .validate()
-            .map_err(|e| format!("trial config {origin}: [model]: {e}"))?;
+            .map_err(|source| TrialError::Model {
+                origin: origin.to_string(),
+                source,
+            })?;
         let injections = config
             .sim
             .injections
             .iter()
             .enumerate()
-            .map(|(k, s)| {
-                let i = Injection::parse(s)
-                    .map_err(|e| format!("trial config {origin}: [sim] injections[{k}]: {e}"))?;
-                check_injection(&format!("[sim] injections[{k}] = {s:?}"), &i).map_err(bad)?;
+            .map(|(index, s)| {
+                let i = Injection::parse(s).map_err(|source| TrialError::Injection {
+                    origin: origin.to_string(),
+                    index,
+                    source,
+                })?;
+                check_injection(&format!("[sim] injections[{index}] = {s:?}"), &i).map_err(bad)?;
                 Ok(i)
             })
-            .collect::<Result<Vec<_>, String>>()?;
+            .collect::<Result<Vec<_>, TrialError>>()?;
         let loaded = Self {
             text: text.to_string(),
             config,
@@ -453,37 +472,37 @@ impl LoadedTrial {
     /// Checks what needs the built controller: the recorder's period (after the
     /// controller spec's overrides) is 1 ms to 1 s, and the safety timeouts fit it. Also
     /// for a configuration changed after loading; the error names the field.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), TrialError> {
         let c = &self.config;
         c.validate_numbers()?;
         // A period override in the spec, before the controller's own checks (which would
         // complain about the predictor horizon of a tiny period instead).
         let (lo, hi) = limits::PERIOD;
-        let spec = registry::parse_spec(&c.controller).map_err(|e| e.to_string())?;
+        let spec = registry::parse_spec(&c.controller)?;
         for (k, v) in &spec.overrides {
             if k == "t" && !(v.is_finite() && (lo..=hi).contains(v)) {
-                return Err(format!(
-                    "controller = {:?}: override t = {v}: must be between {lo} and {hi} s \
-                     (the recorder's period)",
-                    c.controller
+                return Err(TrialError::invalid(
+                    format!("controller = {:?}: override t = {v}", c.controller),
+                    format!("between {lo} and {hi} s (the recorder's period)"),
                 ));
             }
         }
-        let ctl = self.build_controller().map_err(|e| e.to_string())?;
+        let ctl = self.build_controller()?;
         let period = controller::Controller::period(&ctl);
         if !(period.is_finite() && (lo..=hi).contains(&period)) {
-            return Err(format!(
-                "controller = {:?}: the recorder's period t = {period} s: must be between {lo} \
-                 and {hi} s",
-                c.controller
+            return Err(TrialError::invalid(
+                format!(
+                    "controller = {:?}: the recorder's period t = {period} s",
+                    c.controller
+                ),
+                format!("between {lo} and {hi} s"),
             ));
         }
         c.safety.validate(period)?;
         if self.injections.len() > limits::MAX_INJECTIONS {
-            return Err(format!(
-                "{} injections: must be at most {}",
-                self.injections.len(),
-                limits::MAX_INJECTIONS
+            return Err(TrialError::invalid(
+                format!("{} injections", self.injections.len()),
+                format!("at most {}", limits::MAX_INJECTIONS),
             ));
         }
         for (k, i) in self.injections.iter().enumerate() {
@@ -493,15 +512,17 @@ impl LoadedTrial {
     }
 
     /// Loads a trial configuration file.
-    pub fn from_file(path: &Path) -> Result<Self, String> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| format!("reading trial config {}: {e}", path.display()))?;
+    pub fn from_file(path: &Path) -> Result<Self, TrialError> {
+        let text = std::fs::read_to_string(path).map_err(|source| TrialError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
         let base = path.parent().unwrap_or(Path::new("."));
         Self::from_toml(&text, &path.display().to_string(), base)
     }
 
     /// The shipped example trial (simulated machine, the paper's scenario, Setting B).
-    pub fn example() -> Result<Self, String> {
+    pub fn example() -> Result<Self, TrialError> {
         let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("trials");
         Self::from_toml(EXAMPLE_TRIAL, "trials/sim-paper-b.toml (built in)", &base)
     }
@@ -565,7 +586,7 @@ mod tests {
             ("[model.plant]\nk_s = 0.0", "k_s"),
         ];
         for (text, needle) in cases {
-            let e = LoadedTrial::from_toml(text, "t.toml", base).unwrap_err();
+            let e = crate::error::chain(&LoadedTrial::from_toml(text, "t.toml", base).unwrap_err());
             assert!(e.contains(needle) && e.contains("t.toml"), "{text}: {e}");
         }
     }

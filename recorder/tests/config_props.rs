@@ -9,6 +9,7 @@
 use proptest::prelude::*;
 use proptest::test_runner::TestRunner;
 use recorder::control::{self, RecordOptions};
+use recorder::error::chain;
 use recorder::trial::{limits, LoadedTrial};
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -262,6 +263,7 @@ fn check(c: &Case) -> Result<(), TestCaseError> {
     let loaded = LoadedTrial::from_toml(&text, "prop.toml", Path::new("."));
     let trial = match loaded {
         Err(e) => {
+            let e = chain(&e);
             prop_assert!(e.contains("prop.toml"), "no file named in {e:?}\n{text}");
             // The field as the messages write it: `key = value` (ours and TOML's
             // snippet), `` `key` `` (parameter errors), `key[i]` (lists).
@@ -286,7 +288,9 @@ fn check(c: &Case) -> Result<(), TestCaseError> {
     let period = controller::Controller::period(&ctl);
     prop_assert!((1e-3..=1.0).contains(&period), "period {period}\n{text}");
     prop_assert!(cfg.safety.operator_timeout_periods as f64 * period <= 1.0 + 1e-9);
-    trial.validate().map_err(TestCaseError::fail)?;
+    trial
+        .validate()
+        .map_err(|e| TestCaseError::fail(chain(&e)))?;
 
     // A short virtual recording, on its own thread with a deadline.
     let dir = tempfile::tempdir().unwrap();
@@ -423,7 +427,7 @@ fn known_bad_configs_are_refused_with_the_field_named() {
         ("[[model.setpoints]]\nt = 0\np_d = 1e300", "setpoints[0]"),
     ];
     for (text, needle) in cases {
-        let e = LoadedTrial::from_toml(text, "trial.toml", Path::new(".")).expect_err(text);
+        let e = chain(&LoadedTrial::from_toml(text, "trial.toml", Path::new(".")).expect_err(text));
         assert!(
             e.contains(needle) && e.contains("trial.toml"),
             "{text}: {e}"

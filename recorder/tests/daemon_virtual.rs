@@ -223,7 +223,9 @@ fn sends_only_allowed_ids_and_nothing_when_listen_only() {
         let mut t2 = trial.clone();
         t2.config.allowed_tx = Some(ids.clone());
         let dir2 = tempfile::tempdir().unwrap();
-        let e = record_virtual(&t2, &opts(dir2.path(), 1.0)).unwrap_err();
+        let e = record_virtual(&t2, &opts(dir2.path(), 1.0))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("allow-list"), "{ids:?}: {e}");
         assert_eq!(
             std::fs::read_dir(dir2.path()).unwrap().count(),

@@ -167,8 +167,8 @@ pub struct ExportCandumpArgs {
 
 fn load_trial(config: &Option<PathBuf>) -> Result<LoadedTrial> {
     match config {
-        Some(p) => LoadedTrial::from_file(p).map_err(|e| anyhow!(e)),
-        None => LoadedTrial::example().map_err(|e| anyhow!(e)),
+        Some(p) => Ok(LoadedTrial::from_file(p)?),
+        None => Ok(LoadedTrial::example()?),
     }
 }
 
@@ -271,15 +271,15 @@ fn print_summary(s: &RecordSummary) {
 /// `excavlog record`.
 pub fn run_record(a: RecordArgs) -> Result<ExitCode> {
     if let Some(d) = a.duration {
-        recorder::trial::check_cli_duration("--duration", d).map_err(|e| anyhow!(e))?;
+        recorder::trial::check_cli_duration("--duration", d)?;
     }
     let mut trial = load_trial(&a.config)?;
     for i in &a.inject {
-        let inj = Injection::parse(i).map_err(|e| anyhow!(e))?;
-        recorder::trial::check_injection(&format!("--inject {i}"), &inj).map_err(|e| anyhow!(e))?;
+        let inj = Injection::parse(i)?;
+        recorder::trial::check_injection(&format!("--inject {i}"), &inj)?;
         trial.injections.push(inj);
     }
-    trial.validate().map_err(|e| anyhow!(e))?;
+    trial.validate()?;
     check_out_dir(&a.out)?;
     install_signal_handlers();
     let opts = RecordOptions {
@@ -352,12 +352,10 @@ fn record_on(
             if a.duration.is_none() {
                 bail!("--fast needs --duration (virtual time never meets a signal)");
             }
-            control::record_virtual_until(trial, opts, &STOP)
-                .map_err(|e| anyhow!(e))?
-                .0
+            control::record_virtual_until(trial, opts, &STOP)?.0
         } else {
-            let machine = SimMachine::new(control::machine_config(trial), &trial.dbc, &trial.roles)
-                .map_err(|e| anyhow!(e))?;
+            let machine =
+                SimMachine::new(control::machine_config(trial), &trial.dbc, &trial.roles)?;
             let hub = Hub::new(HubConfig::default());
             let mut machine_ep = hub.endpoint();
             let rec_ep = hub.endpoint();
@@ -371,7 +369,7 @@ fn record_on(
             let r = control::record(trial, &mut link, opts, &STOP, counters.clone());
             machine_stop.store(true, Ordering::SeqCst);
             let _ = th.join();
-            r.map_err(|e| anyhow!(e))?
+            r?
         }
     } else {
         if a.fast || !a.inject.is_empty() {
@@ -388,7 +386,7 @@ fn record_on(
         let reopen: control::Reopen<Box<dyn Bus>> =
             Box::new(move || reopen_url.open_guarded(&allowed, listen_only));
         let mut link = RealLink::with_reopen(bus, reopen);
-        control::record(trial, &mut link, opts, &STOP, counters.clone()).map_err(|e| anyhow!(e))?
+        control::record(trial, &mut link, opts, &STOP, counters.clone())?
     })
 }
 
@@ -402,7 +400,7 @@ fn machine_on_bus(
     stop: &AtomicBool,
     duration: Option<Duration>,
 ) -> Result<(SimMachine, u64)> {
-    let parsed = BusUrl::parse(url).map_err(|e| anyhow!(e))?;
+    let parsed = BusUrl::parse(url)?;
     if matches!(parsed, BusUrl::Sim { .. }) {
         bail!("--bus {url}: the simulated machine stands on a real bus (socketcan:// or socketcand://), not on sim://");
     }
@@ -441,14 +439,12 @@ fn machine_on_bus(
 pub fn run_machine(a: MachineArgs) -> Result<ExitCode> {
     // Before anything else: a machine on a non-loopback address takes commands from anyone.
     if a.bus.is_none() {
-        if let Some(w) =
-            sim_machine::check_listen(&a.listen, a.allow_remote).map_err(|e| anyhow!(e))?
-        {
+        if let Some(w) = sim_machine::check_listen(&a.listen, a.allow_remote)? {
             eprintln!("warning: {w}");
         }
     }
     if let Some(d) = a.duration {
-        recorder::trial::check_cli_duration("--duration", d).map_err(|e| anyhow!(e))?;
+        recorder::trial::check_cli_duration("--duration", d)?;
     }
     let trial = load_trial(&a.config)?;
     let mut cfg = control::machine_config(&trial);
@@ -481,12 +477,12 @@ pub fn run_machine(a: MachineArgs) -> Result<ExitCode> {
         cfg.enable_at = x;
     }
     for i in &a.inject {
-        let inj = Injection::parse(i).map_err(|e| anyhow!(e))?;
-        recorder::trial::check_injection(&format!("--inject {i}"), &inj).map_err(|e| anyhow!(e))?;
+        let inj = Injection::parse(i)?;
+        recorder::trial::check_injection(&format!("--inject {i}"), &inj)?;
         cfg.injections.push(inj);
     }
     cfg.scenario.validate().context("invalid machine")?;
-    let m = SimMachine::new(cfg, &trial.dbc, &trial.roles).map_err(|e| anyhow!(e))?;
+    let m = SimMachine::new(cfg, &trial.dbc, &trial.roles)?;
     install_signal_handlers();
     let stop = Arc::new(AtomicBool::new(false));
     let s2 = stop.clone();

@@ -64,7 +64,7 @@ pub enum BusError {
     },
     /// A frame could not be built from what was received.
     #[error("bad frame: {0}")]
-    Frame(#[from] FrameError),
+    Frame(FrameError),
     /// The configuration does not allow sending this identifier.
     #[error("sending identifier 0x{id:X} is not allowed by the configuration")]
     NotAllowed {
@@ -98,6 +98,12 @@ pub enum BusError {
         /// How long ago the first was sent [ms].
         waited_ms: f64,
     },
+}
+
+impl From<FrameError> for BusError {
+    fn from(e: FrameError) -> Self {
+        Self::Frame(e)
+    }
 }
 
 impl BusError {

@@ -12,6 +12,7 @@ mod link;
 pub mod rt;
 mod tx_confirm;
 
+pub use crate::error::RecordError;
 pub use link::{arrival, Link, RealLink, Reopen, VirtualLink};
 
 use crate::frame::Frame;
@@ -153,24 +154,23 @@ fn dbc_range(s: &crate::dbc::SignalDef) -> (f64, f64) {
 
 /// Checks, before anything is sent, that the allow-list lets the recorder send its
 /// command and its heartbeat (unless listen-only).
-pub fn check_allow_list(trial: &LoadedTrial, codecs: &RoleCodecs) -> Result<(), String> {
+pub fn check_allow_list(trial: &LoadedTrial, codecs: &RoleCodecs) -> Result<(), RecordError> {
     let allowed = trial.allowed_tx();
     for (what, m) in [
         ("spool command", codecs.spool.message()),
         ("heartbeat", codecs.status.message()),
     ] {
         if !allowed.contains(&(m.id(), m.is_extended())) {
-            return Err(format!(
-                "the allow-list ({}) lacks the {what} 0x{:X} ({}): the recorder must send it \
-                 every tick",
-                allowed
+            return Err(RecordError::AllowList {
+                allowed: allowed
                     .iter()
                     .map(|(id, _)| format!("0x{id:X}"))
                     .collect::<Vec<_>>()
                     .join(", "),
-                m.id(),
-                m.name()
-            ));
+                what,
+                id: m.id(),
+                name: m.name().to_string(),
+            });
         }
     }
     Ok(())
@@ -581,18 +581,18 @@ pub fn record(
     opts: &RecordOptions,
     stop: &AtomicBool,
     counters: Arc<Counters>,
-) -> Result<RecordSummary, String> {
+) -> Result<RecordSummary, RecordError> {
     let cfg = &trial.config;
-    let ctl = trial.build_controller().map_err(|e| e.to_string())?;
+    let ctl = trial.build_controller()?;
     let identity = ctl.identity().clone();
-    let codecs = RoleCodecs::new(&trial.dbc, &trial.roles).map_err(|e| e.to_string())?;
+    let codecs = RoleCodecs::new(&trial.dbc, &trial.roles)?;
     if !opts.listen_only {
         check_allow_list(trial, &codecs)?;
     }
     let period = ctl.period();
     let period_ns = (period * 1e9).round() as u64;
     if !(period.is_finite() && period_ns > 0) {
-        return Err(format!("controller period {period} s: must be > 0"));
+        return Err(RecordError::Period(period));
     }
     let mut summary = RecordSummary::default();
 
@@ -631,8 +631,10 @@ pub fn record(
         fail_after_bytes: opts.fail_after_bytes,
         wall_clock: link.log_time_ns(0) != 0,
     };
-    let writer = WriterHandle::start(&queue, sink)
-        .map_err(|e| format!("output directory {}: {e}", opts.out_dir.display()))?;
+    let writer = WriterHandle::start(&queue, sink).map_err(|source| RecordError::OutDir {
+        path: opts.out_dir.clone(),
+        source,
+    })?;
 
     // Real-time settings: a clear warning now (not at the end) when not permitted.
     let mut rt_results = Vec::new();
@@ -644,7 +646,7 @@ pub fn record(
     }
     for w in rt_results.into_iter().filter_map(Result::err) {
         eprintln!("warning: {w}");
-        summary.warnings.push(w);
+        summary.warnings.push(w.to_string());
     }
 
     let safety_cfg = safety_config(trial, &codecs, period_ns, opts.listen_only);
@@ -796,7 +798,7 @@ pub const VIRTUAL_TICK_OFFSET_NS: u64 = 2_000_000;
 pub fn record_virtual(
     trial: &LoadedTrial,
     opts: &RecordOptions,
-) -> Result<(RecordSummary, SimMachine), String> {
+) -> Result<(RecordSummary, SimMachine), RecordError> {
     record_virtual_until(trial, opts, &AtomicBool::new(false))
 }
 
@@ -806,7 +808,7 @@ pub fn record_virtual_until(
     trial: &LoadedTrial,
     opts: &RecordOptions,
     stop: &AtomicBool,
-) -> Result<(RecordSummary, SimMachine), String> {
+) -> Result<(RecordSummary, SimMachine), RecordError> {
     let machine = SimMachine::new(machine_config(trial), &trial.dbc, &trial.roles)?;
     let mut link = VirtualLink::new(machine, trial.allowed_tx());
     let opts = RecordOptions {

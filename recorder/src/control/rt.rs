@@ -2,6 +2,8 @@
 //! (`clock_nanosleep` with `TIMER_ABSTIME`), SCHED_FIFO and `mlockall`, each reporting
 //! clearly when the system does not permit it.
 
+pub use crate::error::RtError;
+
 /// Nanoseconds of `CLOCK_MONOTONIC`.
 pub fn monotonic_ns() -> u64 {
     let mut ts = libc::timespec {
@@ -38,7 +40,7 @@ pub fn sleep_until(deadline_ns: u64) {
 }
 
 /// Puts the calling thread under SCHED_FIFO at `priority`. The error says why not.
-pub fn set_fifo(priority: i32) -> Result<(), String> {
+pub fn set_fifo(priority: i32) -> Result<(), RtError> {
     let param = libc::sched_param {
         sched_priority: priority,
     };
@@ -47,26 +49,21 @@ pub fn set_fifo(priority: i32) -> Result<(), String> {
     if r == 0 {
         Ok(())
     } else {
-        let e = std::io::Error::last_os_error();
-        Err(format!(
-            "SCHED_FIFO priority {priority} not permitted ({e}); running with the default \
-             scheduler (give the process CAP_SYS_NICE or an rtprio limit)"
-        ))
+        Err(RtError::Fifo {
+            priority,
+            cause: std::io::Error::last_os_error(),
+        })
     }
 }
 
 /// Locks current and future memory (`mlockall`). The error says why not.
-pub fn lock_memory() -> Result<(), String> {
+pub fn lock_memory() -> Result<(), RtError> {
     // SAFETY: plain syscall with valid flags.
     let r = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
     if r == 0 {
         Ok(())
     } else {
-        let e = std::io::Error::last_os_error();
-        Err(format!(
-            "mlockall not permitted ({e}); memory may page (raise RLIMIT_MEMLOCK or give \
-             CAP_IPC_LOCK)"
-        ))
+        Err(RtError::Mlock(std::io::Error::last_os_error()))
     }
 }
 

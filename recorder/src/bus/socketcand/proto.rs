@@ -213,13 +213,21 @@ pub fn parse(segment: &str) -> Result<Message<'_>, ProtoError> {
     }
 }
 
-fn parse_id(tok: &str) -> Result<(u32, bool), String> {
+/// Why an identifier token is not a CAN identifier.
+#[derive(Debug, thiserror::Error)]
+enum IdError {
+    #[error("bad identifier {0:?} (expected 3 or 8 hex digits)")]
+    Form(String),
+    #[error("identifier {tok} does not fit in {bits} bits")]
+    Range { tok: String, bits: u32 },
+}
+
+fn parse_id(tok: &str) -> Result<(u32, bool), IdError> {
     if tok.is_empty() || tok.len() > 8 || !tok.bytes().all(|b| b.is_ascii_hexdigit()) {
-        return Err(format!(
-            "bad identifier {tok:?} (expected 3 or 8 hex digits)"
-        ));
+        return Err(IdError::Form(tok.to_string()));
     }
-    let id = u32::from_str_radix(tok, 16).map_err(|e| format!("bad identifier {tok:?}: {e}"))?;
+    // At most 8 hex digits: always fits in a u32.
+    let id = u32::from_str_radix(tok, 16).map_err(|_| IdError::Form(tok.to_string()))?;
     let extended = tok.len() > 3;
     let max = if extended {
         EXTENDED_ID_MAX
@@ -227,10 +235,10 @@ fn parse_id(tok: &str) -> Result<(u32, bool), String> {
         STANDARD_ID_MAX
     };
     if id > max {
-        return Err(format!(
-            "identifier {tok} does not fit in {} bits",
-            if extended { 29 } else { 11 }
-        ));
+        return Err(IdError::Range {
+            tok: tok.to_string(),
+            bits: if extended { 29 } else { 11 },
+        });
     }
     Ok((id, extended))
 }
@@ -262,7 +270,7 @@ fn parse_frame<'a>(
     let id_tok = tokens
         .next()
         .ok_or_else(|| err("frame without an identifier".into()))?;
-    let (id, extended) = parse_id(id_tok).map_err(err)?;
+    let (id, extended) = parse_id(id_tok).map_err(|e| err(e.to_string()))?;
     let ts_tok = tokens
         .next()
         .ok_or_else(|| err("frame without a timestamp".into()))?;
@@ -299,7 +307,7 @@ fn parse_send<'a>(
     let id_tok = tokens
         .next()
         .ok_or_else(|| err("send without an identifier".into()))?;
-    let (id, extended) = parse_id(id_tok).map_err(err)?;
+    let (id, extended) = parse_id(id_tok).map_err(|e| err(e.to_string()))?;
     let dlc_tok = tokens
         .next()
         .ok_or_else(|| err("send without a DLC".into()))?;
