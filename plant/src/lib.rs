@@ -2,17 +2,27 @@
 //!
 //! * [`PaperSwing`]: the reference plant `paper-swing` of SPEC §6, bit-for-bit
 //!   reproducible for the same inputs and seed;
+//! * [`SwingCompressible`]: the machine model `swing-compressible` (compressible oil,
+//!   valve and spool dynamics, friction, MEMS gyro; equations in `plant/README.md`);
+//! * [`SwingPlant`] and [`Machine`]: one interface over both, selected by name;
 //! * [`Scenario`]: a simulated trial (pose, setting, predictor, set-points, seed...);
 //! * [`run`]: closed-loop and open-loop runs producing a [`Trace`];
 //! * [`study`]: the paper's settings grid and robustness study.
 
+mod compressible;
 pub mod limits;
+mod machine;
 pub mod rng;
 pub mod run;
 mod scenario;
 pub mod study;
 mod swing;
 
+pub use compressible::{
+    CompressibleParams, HydraulicState, InertiaPreset, SolverStats, SwingCompressible,
+    COMPRESSIBLE_NAME, EXPERIMENT_RATIO_EXTENDED, EXPERIMENT_RATIO_FLEXED, J_CAB_EXPERIMENT,
+};
+pub use machine::{Machine, MachineError, MachineKind, SwingPlant, MACHINE_NAMES};
 pub use run::{run_closed_loop, run_open_loop, simulate, simulate_with, TickRecord, Trace};
 pub use scenario::{Pose, Scenario, ScenarioError, SetpointStep, Setting};
 pub use swing::{PaperSwing, PlantParams, Realism, SwingState, J_CAB, J_UP_EXTENDED, J_UP_FLEXED};

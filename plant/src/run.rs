@@ -2,6 +2,7 @@
 //! of every input, output, internal variable and plant state; and open-loop runs of a
 //! recorded command sequence (plant fidelity).
 
+use crate::machine::SwingPlant;
 use crate::scenario::{Scenario, ScenarioError};
 use crate::swing::{PaperSwing, SwingState};
 use controller::{Controller, TickInput, TickOutput};
@@ -34,10 +35,10 @@ pub struct Trace {
     pub period: f64,
 }
 
-/// Runs `ctl` against `plant` for ticks `0..=last_tick`, with the set-point given per
+/// Runs `ctl` against `plant` (any [`SwingPlant`]) for ticks `0..=last_tick`, with the set-point given per
 /// tick by `setpoint`. `on_tick` sees each record as it is made (for streaming to a log).
-pub fn run_closed_loop(
-    plant: &mut PaperSwing,
+pub fn run_closed_loop<P: SwingPlant + ?Sized>(
+    plant: &mut P,
     ctl: &mut dyn Controller,
     last_tick: u64,
     mut setpoint: impl FnMut(u64) -> f64,
@@ -98,8 +99,8 @@ pub fn simulate_with(
 
 /// Feeds a command sequence open loop into `plant` (command `k` held for period `k`),
 /// returning the plant's true state and sensor reading at each tick `0..=commands.len()`.
-pub fn run_open_loop(
-    plant: &mut PaperSwing,
+pub fn run_open_loop<P: SwingPlant + ?Sized>(
+    plant: &mut P,
     commands: &[f64],
     period: f64,
 ) -> Vec<(SwingState, (f64, f64))> {
