@@ -115,7 +115,8 @@ pub struct CompressibleParams {
     pub w0: f64,
     /// Spool lag damping ratio `zeta` [-]; default 0.9.
     pub zeta: f64,
-    /// Spool dead band (overlap) as a fraction of the stroke [-]; default 0.03.
+    /// Spool dead band as a fraction of the stroke [-]: the overlap the valve ECU leaves
+    /// uncompensated; default 0.0005.
     pub dead_band: f64,
     /// Standard deviation of the gyro's white noise [rad/s]; default 1.0e-3.
     pub gyro_noise_std: f64,
@@ -163,7 +164,7 @@ impl Default for CompressibleParams {
             td: 0.30,
             w0: 30.0,
             zeta: 0.9,
-            dead_band: 0.03,
+            dead_band: 0.0005,
             gyro_noise_std: 1.0e-3,
             gyro_bias: 2.0e-4,
             gyro_resolution: 1.0e-4,
