@@ -444,3 +444,35 @@ fn machine_enum_selects_by_name_and_matches_the_models() {
     assert_eq!(tb.ticks, closed_loop(&mut sc, 3.37e4, 1.34e5, 3.0).ticks);
     assert_ne!(ta.ticks, tb.ticks);
 }
+
+/// Volumes that change with the angle (`volume_change = 1`, a vane actuator): over a
+/// 2 rad swing the rod side would shrink past zero (2 L minus 5.3 L) without the floor
+/// at 10 %; the machine stays finite and solvable, and its trajectory differs from the
+/// motor's (`volume_change = 0`), the shrinking side stiffening as it empties.
+#[test]
+fn volumes_that_change_with_the_angle_stay_positive_and_matter() {
+    let run = |lambda: f64| {
+        let p = CompressibleParams {
+            volume_change: lambda,
+            ..CompressibleParams::default()
+        };
+        let mut m = SwingCompressible::new(p, 0).unwrap();
+        let mut xs = Vec::new();
+        for k in 0..600 {
+            m.advance(if k < 400 { 1.0 } else { 0.0 }, 0.01);
+            let h = m.hydraulics();
+            assert!(h.p_h.is_finite() && h.p_r.is_finite() && h.p_p.is_finite());
+            xs.push(m.state().x_c);
+        }
+        assert_eq!(m.solver_stats().unconverged, 0, "lambda {lambda}");
+        xs
+    };
+    let (motor, vane) = (run(0.0), run(1.0));
+    assert!(motor.last().unwrap() > &2.0, "{}", motor.last().unwrap());
+    let diff = motor
+        .iter()
+        .zip(&vane)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    assert!(diff > 1e-4, "volume change made no difference: {diff}");
+}
