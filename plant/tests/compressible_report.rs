@@ -134,3 +134,82 @@ fn report_convergence_and_limit() {
         println!("limit: beta x {scale:e}: max|x_c - x_c(paper-swing)| = {g:.3e} rad");
     }
 }
+
+#[test]
+#[ignore]
+fn report_convergence_over_settings_and_seeds() {
+    use plant::{run_closed_loop, SwingCompressible};
+    let mut worst = (0.0f64, String::new());
+    for pose in [Pose::Extended, Pose::Flexed] {
+        let p = CompressibleParams::preset(pose, InertiaPreset::Experiment);
+        for setting in [Setting::A, Setting::B, Setting::C] {
+            for td in [0.0, 0.3, 0.6] {
+                for seed in [1, 2] {
+                    let traj = |p: CompressibleParams| {
+                        let mut m = SwingCompressible::new(p, seed).unwrap();
+                        let mut c = common::controller(&p, setting, td);
+                        run_closed_loop(&mut m, &mut c, 1200, |_| common::P_D, |_| {})
+                    };
+                    let (a, b) = (
+                        traj(p),
+                        traj(CompressibleParams {
+                            step: p.step / 2.0,
+                            ..p
+                        }),
+                    );
+                    let d = a
+                        .ticks
+                        .iter()
+                        .zip(&b.ticks)
+                        .map(|(r, s)| (r.plant.x_c - s.plant.x_c).abs())
+                        .fold(0.0, f64::max);
+                    println!("  {pose:?} {setting:?} td {td} seed {seed}: {d:.3e}");
+                    if d > worst.0 {
+                        worst = (d, format!("{pose:?} {setting:?} td {td} seed {seed}"));
+                    }
+                }
+            }
+        }
+    }
+    println!(
+        "worst max|x_c(h) - x_c(h/2)| = {:.3e} rad at {}",
+        worst.0, worst.1
+    );
+}
+
+#[test]
+#[ignore]
+fn report_open_loop_convergence_of_chattering_commands() {
+    use plant::{run_closed_loop, run_open_loop, SwingCompressible};
+    for (pose, setting, td) in [
+        (Pose::Extended, Setting::C, 0.0),
+        (Pose::Extended, Setting::C, 0.6),
+        (Pose::Flexed, Setting::A, 0.0),
+    ] {
+        let p = CompressibleParams::preset(pose, InertiaPreset::Experiment);
+        let mut m = SwingCompressible::new(p, 2).unwrap();
+        let mut c = common::controller(&p, setting, td);
+        let tr = run_closed_loop(&mut m, &mut c, 1200, |_| common::P_D, |_| {});
+        let u: Vec<f64> = tr.ticks[..1200].iter().map(|r| r.u_sent).collect();
+        let ol = |p: CompressibleParams| {
+            let mut m = SwingCompressible::new(p, 2).unwrap();
+            run_open_loop(&mut m, &u, 0.01)
+        };
+        let (a, b) = (
+            ol(p),
+            ol(CompressibleParams {
+                step: p.step / 2.0,
+                ..p
+            }),
+        );
+        let d = a
+            .iter()
+            .zip(&b)
+            .map(|(x, y)| (x.0.x_c - y.0.x_c).abs())
+            .fold(0.0, f64::max);
+        println!(
+            "open loop {pose:?} {setting:?} td {td}: u_tv {:.1}, max|dx_c| {d:.3e} rad",
+            u.windows(2).map(|w| (w[1] - w[0]).abs()).sum::<f64>()
+        );
+    }
+}
