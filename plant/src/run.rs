@@ -35,8 +35,8 @@ pub struct Trace {
     pub period: f64,
 }
 
-/// Runs `ctl` against `plant` (any [`SwingPlant`]) for ticks `0..=last_tick`, with the set-point given per
-/// tick by `setpoint`. `on_tick` sees each record as it is made (for streaming to a log).
+/// Runs `ctl` against `plant` (any [`SwingPlant`]) for ticks `0..=last_tick`, with the
+/// set-point given per tick by `setpoint`. `on_tick` sees each record as it is made (for streaming to a log).
 pub fn run_closed_loop<P: SwingPlant + ?Sized>(
     plant: &mut P,
     ctl: &mut dyn Controller,
