@@ -2,10 +2,13 @@
 //! and [`Machine`], the enum a simulated machine, `excavlog sim --machine` or the
 //! recorder's sim bus selects by name.
 
+use crate::compressible::InertiaPreset;
 use crate::compressible::{CompressibleParams, SwingCompressible, COMPRESSIBLE_NAME};
+use crate::scenario::Pose;
 use crate::swing::{PaperSwing, PlantParams, SwingState};
 use crate::PLANT_NAME;
 use hydraulics::ParamError;
+use serde::{Deserialize, Serialize};
 
 /// Names of the machine models, in the order of [`MachineKind`].
 pub const MACHINE_NAMES: [&str; 2] = [PLANT_NAME, COMPRESSIBLE_NAME];
@@ -77,9 +80,11 @@ impl SwingPlant for SwingCompressible {
     }
 }
 
-/// Which machine model.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+/// Which machine model (`paper-swing` or `swing-compressible` in TOML).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum MachineKind {
+    #[default]
     /// The reference plant of SPEC §6.
     PaperSwing,
     /// The compressible-oil machine of `plant/README.md`.
@@ -187,5 +192,66 @@ impl SwingPlant for Machine {
             Machine::PaperSwing(m) => m.state(),
             Machine::SwingCompressible(m) => m.state(),
         }
+    }
+}
+
+/// The machine a simulation runs: the `[machine]` table of a scenario (`excavlog sim
+/// --config`) or of a trial configuration (`record --bus sim`, `excavlog machine`).
+/// Absent: `paper-swing` built from the scenario's `[plant]`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MachineSpec {
+    /// The model: `paper-swing` (default) or `swing-compressible`.
+    pub model: MachineKind,
+    /// `swing-compressible`'s inertias: `simulation` (the paper's Section IV-A, default) or
+    /// `experiment` (Section V-A's ratios), in the scenario's pose. Ignored for
+    /// `paper-swing` and for the pose `custom` (then `compressible`'s `j_cab`, `j_up`).
+    pub inertia: InertiaPreset,
+    /// `swing-compressible`'s parameters (`plant/README.md`); its `j_cab` and `j_up` are
+    /// set by `inertia` and the pose unless the pose is `custom`.
+    pub compressible: CompressibleParams,
+}
+
+impl MachineSpec {
+    /// True for the default (`paper-swing`, nothing else set): logs then carry no
+    /// `[machine]` table, as before it existed.
+    pub fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
+
+    /// The log metadata of this machine in `pose` (`schema`'s key `machine`): `{"model":
+    /// NAME}` plus `"params"` for `swing-compressible` (those of `paper-swing` are the
+    /// log's `plant`).
+    pub fn metadata_json(&self, pose: Pose) -> String {
+        let v = match self.model {
+            MachineKind::PaperSwing => serde_json::json!({ "model": self.model.name() }),
+            MachineKind::SwingCompressible => serde_json::json!({
+                "model": self.model.name(),
+                "params": self.compressible_params(pose),
+            }),
+        };
+        v.to_string()
+    }
+
+    /// `swing-compressible`'s parameters with the inertias of `inertia` in `pose`.
+    pub fn compressible_params(&self, pose: Pose) -> CompressibleParams {
+        let mut p = self.compressible;
+        if let Some((j_cab, j_up)) = self.inertia.inertias(pose) {
+            p.j_cab = j_cab;
+            p.j_up = j_up;
+        }
+        p
+    }
+
+    /// Builds the machine: `paper-swing` from `plant` (the scenario's, pose applied), or
+    /// `swing-compressible` from [`MachineSpec::compressible_params`].
+    pub fn build(&self, plant: &PlantParams, pose: Pose, seed: u64) -> Result<Machine, ParamError> {
+        Ok(match self.model {
+            MachineKind::PaperSwing => Machine::PaperSwing(PaperSwing::new(*plant, seed)?),
+            MachineKind::SwingCompressible => Machine::SwingCompressible(SwingCompressible::new(
+                self.compressible_params(pose),
+                seed,
+            )?),
+        })
     }
 }

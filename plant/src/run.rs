@@ -4,7 +4,7 @@
 
 use crate::machine::SwingPlant;
 use crate::scenario::{Scenario, ScenarioError};
-use crate::swing::{PaperSwing, SwingState};
+use crate::swing::SwingState;
 use controller::{Controller, TickInput, TickOutput};
 
 /// Everything about one controller tick of a simulated run.
@@ -87,7 +87,7 @@ pub fn simulate_with(
 ) -> Result<Trace, ScenarioError> {
     scenario.validate()?;
     let mut ctl = scenario.build_controller()?;
-    let mut plant = PaperSwing::new(scenario.plant_params(), scenario.seed)?;
+    let mut plant = scenario.build_machine()?;
     Ok(run_closed_loop(
         &mut plant,
         &mut ctl,

@@ -3,6 +3,7 @@
 //! sets of the plant and the controller.
 
 use crate::limits;
+use crate::machine::{Machine, MachineKind, MachineSpec};
 use crate::swing::{PlantParams, J_CAB, J_UP_EXTENDED, J_UP_FLEXED};
 use controller::{registry, ControllerSpec, Smc, SmcParams};
 use hydraulics::{positive, ActuatorParams, ParamError};
@@ -128,8 +129,13 @@ pub struct Scenario {
     pub controller: String,
     /// The controller's nominal actuator model (Table 1 by default).
     pub controller_actuator: ActuatorParams,
-    /// The plant (its `j_up` is set by `pose` unless the pose is `custom`).
+    /// The plant (its `j_up` is set by `pose` unless the pose is `custom`): replay's
+    /// model of the machine, and the simulated machine itself unless `machine` says
+    /// otherwise.
     pub plant: PlantParams,
+    /// The simulated machine (`[machine]`); absent: `paper-swing` from `plant`.
+    #[serde(skip_serializing_if = "MachineSpec::is_default")]
+    pub machine: MachineSpec,
 }
 
 impl Default for Scenario {
@@ -154,6 +160,7 @@ impl Default for Scenario {
             controller: "smc@1".to_string(),
             controller_actuator: ActuatorParams::default(),
             plant: PlantParams::default(),
+            machine: MachineSpec::default(),
         }
     }
 }
@@ -200,6 +207,38 @@ impl Scenario {
             p.j_up = j;
         }
         p
+    }
+
+    /// Sets the machine's valve deadtime [s] in both models: `[plant] td` (also what replay
+    /// models) and `swing-compressible`'s spool deadtime.
+    pub fn set_deadtime(&mut self, td: f64) {
+        self.plant.td = td;
+        self.machine.compressible.td = td;
+    }
+
+    /// Sets the gyro's noise standard deviation [rad/s] in both models.
+    pub fn set_gyro_noise(&mut self, std: f64) {
+        self.plant.realism.gyro_noise_std = std;
+        self.machine.compressible.gyro_noise_std = std;
+    }
+
+    /// Sets the gyro's bias [rad/s] in both models.
+    pub fn set_gyro_bias(&mut self, bias: f64) {
+        self.plant.realism.gyro_bias = bias;
+        self.machine.compressible.gyro_bias = bias;
+    }
+
+    /// Sets the constant external torque on the cab [N m] in both models.
+    pub fn set_external_torque(&mut self, torque: f64) {
+        self.plant.realism.external_torque = torque;
+        self.machine.compressible.external_torque = torque;
+    }
+
+    /// The simulated machine ([`MachineSpec::build`]) seeded with `seed`.
+    pub fn build_machine(&self) -> Result<Machine, ScenarioError> {
+        Ok(self
+            .machine
+            .build(&self.plant_params(), self.pose, self.seed)?)
     }
 
     /// The controller's parameters before the spec's overrides.
@@ -320,6 +359,16 @@ impl Scenario {
             "must be between 0 and 10 s",
         )?;
         plant.validate()?;
+        if self.machine.model == MachineKind::SwingCompressible {
+            let m = self.machine.compressible_params(self.pose);
+            m.validate()?;
+            if m.step > self.period {
+                return Err(ScenarioError::Invalid(format!(
+                    "[machine.compressible] `step` = {} s: must not exceed the period {} s",
+                    m.step, self.period
+                )));
+            }
+        }
         for (k, v) in &self.controller_spec()?.overrides {
             if k == "t" && !(v.is_finite() && (limits::PERIOD_MIN..=limits::PERIOD_MAX).contains(v))
             {

@@ -146,9 +146,6 @@ pub enum MachineError {
     /// The scenario (plant, set-points) is invalid.
     #[error(transparent)]
     Scenario(#[from] plant::ScenarioError),
-    /// The plant's parameters are invalid.
-    #[error(transparent)]
-    Plant(#[from] hydraulics::ParamError),
     /// The roles do not fit the DBC.
     #[error(transparent)]
     Roles(#[from] RoleError),

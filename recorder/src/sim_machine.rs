@@ -1,5 +1,5 @@
-//! The simulated machine: the reference plant `paper-swing` behind the trial machine's CAN
-//! frames. It sends the swing gyro (with the DBC's quantisation, rolling counter and CRC)
+//! The simulated machine: the reference plant `paper-swing` (or `swing-compressible`, as the
+//! scenario's `[machine]` says) behind the trial machine's CAN frames. It sends the swing gyro (with the DBC's quantisation, rolling counter and CRC)
 //! at its period, plays the operator panel (enable, dead-man, set-point schedule), and
 //! consumes the spool command like the valve ECU does (CRC checked, enable bit honoured,
 //! watchdog). Deadtime and valve lag are inside the plant.
@@ -17,7 +17,7 @@ pub use crate::error::{InjectionError, MachineError};
 use crate::frame::Frame;
 use crate::integrity::RollingCounter;
 use crate::roles::{OperatorInput, RoleCodecs, Roles};
-use plant::{PaperSwing, Scenario, SwingState};
+use plant::{Machine, Scenario, SwingPlant, SwingState};
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -179,7 +179,7 @@ fn ns(seconds: f64) -> u64 {
 /// The reference plant behind CAN frames, on its own clock.
 pub struct SimMachine {
     cfg: MachineConfig,
-    plant: PaperSwing,
+    plant: Machine,
     codecs: RoleCodecs,
     substeps: u64,
     h_ns: u64,
@@ -219,8 +219,8 @@ impl SimMachine {
             }
         }
         let codecs = RoleCodecs::new(dbc, roles)?;
-        let plant = PaperSwing::new(cfg.scenario.plant_params(), cfg.scenario.seed)?;
-        let h_ns = ns(plant.params().step).max(1);
+        let plant = cfg.scenario.build_machine()?;
+        let h_ns = ns(plant.step()).max(1);
         Ok(Self {
             gyro_counter: RollingCounter::new(codecs.gyro.counter_bits()),
             op_counter: RollingCounter::new(codecs.operator.counter_bits().unwrap_or(4)),

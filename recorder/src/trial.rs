@@ -304,6 +304,10 @@ pub struct TrialConfig {
     pub controller: String,
     /// The controller's parameters before the spec's overrides.
     pub controller_params: SmcParams,
+    /// The simulated machine of `record --bus sim` and `excavlog machine`: `[machine]
+    /// model = "swing-compressible"` (with `inertia` and `[machine.compressible]`); absent:
+    /// `paper-swing` from `[model.plant]`. Set here, not in `[model]`.
+    pub machine: plant::MachineSpec,
     /// The built-in plant that models the machine and the set-point schedule the
     /// simulated operator follows.
     pub model: Scenario,
@@ -329,6 +333,7 @@ impl Default for TrialConfig {
             controller: "smc@1".into(),
             controller_params: SmcParams::default(),
             model: Scenario::default(),
+            machine: plant::MachineSpec::default(),
             sim: SimSettings::default(),
             log: LogSettings::default(),
             rt: RtSettings::default(),
@@ -403,6 +408,16 @@ impl LoadedTrial {
             source: Box::new(e),
         })?;
         let bad = |e: TrialError| e.in_file(origin);
+        if !config.model.machine.is_default() {
+            return Err(bad(TrialError::invalid(
+                "[model.machine]",
+                "absent: the simulated machine is the trial's `[machine]`",
+            )));
+        }
+        // The machine is part of the scenario the simulated machine runs (and the log's
+        // `scenario` metadata says which it was).
+        let mut config = config;
+        config.model.machine = config.machine;
         // The numbers first: cheap, and nothing below should see an absurd one.
         config.validate_numbers().map_err(bad)?;
         let (dbc, dbc_name) = match &config.dbc {

@@ -315,7 +315,11 @@ pub fn report_json(r: &SimReport) -> serde_json::Value {
 /// plant fidelity and the logs written.
 pub fn report_text(r: &SimReport) -> String {
     use scores::table::{num, render};
-    let mut s = format!("{}: closed-loop replay on the built-in plant\n", r.file);
+    let mut s = format!(
+        "{}: closed-loop replay on the built-in plant {}\n",
+        r.file,
+        plant::PLANT_NAME
+    );
     for w in &r.warnings {
         s.push_str(&format!("warning: {w}\n"));
     }

@@ -33,6 +33,11 @@ pub struct Recording {
     /// The `/fault` messages of the log (copied into counterfactual logs: a fault is the
     /// environment's, replayed as an override at the same tick).
     pub faults: Vec<pb::Fault>,
+    /// The model of the simulated machine the log was recorded on (metadata `machine`),
+    /// when it was simulated: closed-loop replay runs `paper-swing` whatever it is, so a
+    /// machine of another model makes the counterfactual's error the plant's misfit
+    /// (which the plant fidelity measures).
+    pub machine: Option<String>,
     /// Things the user should know (the run does not start at rest, at tick 0...).
     pub warnings: Vec<String>,
 }
@@ -114,6 +119,10 @@ impl Recording {
             }
         }
         let meta = log.metadata();
+        let machine = meta
+            .get(keys::MACHINE)
+            .and_then(|j| serde_json::from_str::<serde_json::Value>(j).ok())
+            .and_then(|v| v.get("model")?.as_str().map(str::to_string));
         let seed = match meta.get(SEED_KEY) {
             Some(s) => s.trim().parse::<u64>().map_err(|e| {
                 unusable(format!(
@@ -123,6 +132,12 @@ impl Recording {
             None => run.scenario.as_ref().map_or(0, |s| s.seed),
         };
         let mut warnings = Vec::new();
+        if let Some(m) = machine.as_deref().filter(|m| *m != PLANT_NAME) {
+            warnings.push(format!(
+                "the log was recorded on the simulated machine `{m}`; closed-loop replay runs \
+                 the plant `{PLANT_NAME}` (the plant fidelity below says how well it fits)"
+            ));
+        }
         let first = &run.ticks[0];
         if first.tick != 0 {
             warnings.push(format!(
@@ -169,6 +184,7 @@ impl Recording {
             period,
             p0,
             faults: log.faults().iter().map(|(_, f)| f.clone()).collect(),
+            machine,
             warnings,
             run,
         })

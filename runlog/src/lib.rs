@@ -78,6 +78,7 @@ pub fn sim_metadata(scenario: &Scenario, identity: &Identity, kind: RunKind) -> 
     m.set(keys::CONTROLLER, json(identity));
     m.set(keys::PLANT, json(&plant));
     m.set(keys::SCENARIO, json(scenario));
+    m.set(keys::MACHINE, scenario.machine.metadata_json(scenario.pose));
     m.set("seed", scenario.seed.to_string());
     m.set("scenario_name", scenario.name.clone());
     m

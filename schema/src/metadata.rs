@@ -25,6 +25,11 @@ pub mod keys {
     pub const PLANT: &str = "plant";
     /// The scenario (set-points, duration, options), as JSON.
     pub const SCENARIO: &str = "scenario";
+    /// The simulated machine the run was recorded on, as JSON `{"model": NAME, "params":
+    /// …}` (`params` for models other than `paper-swing`, whose are in [`PLANT`]): set
+    /// when the machine was simulated in the process (`sim`, `record --bus sim`); absent
+    /// for a real machine or one behind a bus.
+    pub const MACHINE: &str = "machine";
 }
 
 /// What produced a log.

@@ -94,10 +94,15 @@ pub struct MachineArgs {
     /// shipped example trial).
     #[arg(long)]
     config: Option<PathBuf>,
+    /// The machine model: paper-swing (the reference plant) or swing-compressible
+    /// (compressible oil, spool dynamics, friction; `plant/README.md`). Default: the trial
+    /// config's `[machine]`, else paper-swing.
+    #[arg(long, value_parser = plant::MachineKind::parse)]
+    machine: Option<plant::MachineKind>,
     /// Pose of the front attachment: extended or flexed.
     #[arg(long, value_parser = plant::Pose::parse)]
     pose: Option<plant::Pose>,
-    /// The plant's valve deadtime [s], 0 to 10.
+    /// The machine's valve deadtime [s], 0 to 10.
     #[arg(long = "plant-td", value_parser = super::args::deadtime)]
     plant_td: Option<f64>,
     /// Operator set-point [degrees], at most 5729 either way.
@@ -449,11 +454,14 @@ pub fn run_machine(a: MachineArgs) -> Result<ExitCode> {
     let trial = load_trial(&a.config)?;
     let mut cfg = control::machine_config(&trial);
     let s = &mut cfg.scenario;
+    if let Some(m) = a.machine {
+        s.machine.model = m;
+    }
     if let Some(p) = a.pose {
         s.pose = p;
     }
     if let Some(td) = a.plant_td {
-        s.plant.td = td;
+        s.set_deadtime(td);
     }
     if let Some(d) = a.pd_deg {
         s.setpoints = vec![plant::SetpointStep {
@@ -462,13 +470,13 @@ pub fn run_machine(a: MachineArgs) -> Result<ExitCode> {
         }];
     }
     if let Some(x) = a.gyro_noise {
-        s.plant.realism.gyro_noise_std = x;
+        s.set_gyro_noise(x);
     }
     if let Some(x) = a.gyro_bias {
-        s.plant.realism.gyro_bias = x;
+        s.set_gyro_bias(x);
     }
     if let Some(x) = a.external_torque {
-        s.plant.realism.external_torque = x;
+        s.set_external_torque(x);
     }
     if let Some(x) = a.seed {
         s.seed = x;

@@ -36,7 +36,11 @@ pub struct SimArgs {
     /// Duration [s], > 0 and at most 1 000 000 periods (the trace is kept in memory).
     #[arg(long, value_parser = duration_arg)]
     duration: Option<f64>,
-    /// The plant's true valve deadtime T_d [s], 0 to 10.
+    /// The simulated machine: paper-swing (the reference plant, default) or
+    /// swing-compressible (compressible oil, spool dynamics, friction; `plant/README.md`).
+    #[arg(long, value_parser = plant::MachineKind::parse)]
+    machine: Option<plant::MachineKind>,
+    /// The machine's true valve deadtime T_d [s], 0 to 10.
     #[arg(long = "plant-td", value_parser = super::args::deadtime)]
     plant_td: Option<f64>,
     /// Seed of the sensor noise (and of the robustness study's draws).
@@ -151,8 +155,11 @@ fn scenario_from(a: &SimArgs) -> Result<Scenario> {
     if let Some(x) = a.duration {
         s.duration = x;
     }
+    if let Some(m) = a.machine {
+        s.machine.model = m;
+    }
     if let Some(x) = a.plant_td {
-        s.plant.td = x;
+        s.set_deadtime(x);
     }
     if let Some(x) = a.seed {
         s.seed = x;
@@ -167,6 +174,9 @@ fn scenario_from(a: &SimArgs) -> Result<Scenario> {
             s.setting,
             s.td_hat * 1000.0
         );
+        if s.machine.model != plant::MachineKind::PaperSwing {
+            s.name = format!("{}-{}", s.name, s.machine.model.name());
+        }
     }
     s.validate().context("invalid scenario")?;
     Ok(s)
