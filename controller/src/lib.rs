@@ -82,7 +82,7 @@ pub mod faults {
 }
 
 /// The measured inputs of one controller tick.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct TickInput {
     /// Measured swing angle `p_k` [rad].
     pub p: f64,
@@ -93,7 +93,7 @@ pub struct TickInput {
 }
 
 /// Everything one tick computes: the command and every internal variable (SPEC §5).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct TickOutput {
     /// Command `u_k ∈ [-1, 1]` (0 on a fault).
     pub u: f64,

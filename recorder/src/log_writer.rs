@@ -16,6 +16,7 @@ use crate::error::chain;
 pub use crate::error::FileError;
 use crate::frame::Frame;
 use crossbeam_queue::ArrayQueue;
+pub use runlog::TickLog;
 use safety::{Cause, ShortText};
 use schema::{pb, LogWriter, RunMetadata, WriterOptions};
 use std::fs::{File, OpenOptions};
@@ -32,33 +33,6 @@ pub enum Dir {
     Rx,
     /// Sent by the recorder.
     Tx,
-}
-
-/// One controller tick as logged (a `Copy` mirror of `pb::Tick`).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-#[allow(missing_docs)]
-pub struct TickRec {
-    pub tick: u64,
-    pub t: f64,
-    pub p: f64,
-    pub v: f64,
-    pub p_d: f64,
-    pub u: f64,
-    pub u_ctrl: f64,
-    pub enabled: bool,
-    pub overridden: bool,
-    pub p_hat: f64,
-    pub v_hat: f64,
-    pub v_f: f64,
-    pub v_s: f64,
-    pub f_star: f64,
-    pub f_lo: f64,
-    pub f_hi: f64,
-    pub f: f64,
-    pub sigma: f64,
-    pub sigma_hat: f64,
-    pub fault: u32,
-    pub lateness: f64,
 }
 
 /// Recorder status as logged (a `Copy` mirror of `pb::RecorderStatus`).
@@ -81,7 +55,7 @@ pub struct StatusRec {
 #[derive(Debug, Clone, Copy)]
 pub enum Record {
     /// A controller tick.
-    Tick(TickRec),
+    Tick(TickLog),
     /// A CAN frame received or sent.
     Frame {
         /// Direction.
@@ -665,32 +639,7 @@ fn finish_file(writer: Sink, partial: &Path) -> Result<u64, FileError> {
 fn write_record(w: &mut Sink, s: &Stamped) -> Result<(), schema::SchemaError> {
     let ns = s.log_ns;
     match &s.rec {
-        Record::Tick(t) => w.write_tick(
-            ns,
-            &pb::Tick {
-                tick: t.tick,
-                t: t.t,
-                p: t.p,
-                v: t.v,
-                p_d: t.p_d,
-                u: t.u,
-                u_ctrl: t.u_ctrl,
-                enabled: t.enabled,
-                overridden: t.overridden,
-                p_hat: t.p_hat,
-                v_hat: t.v_hat,
-                v_f: t.v_f,
-                v_s: t.v_s,
-                f_star: t.f_star,
-                f_lo: t.f_lo,
-                f_hi: t.f_hi,
-                f: t.f,
-                sigma: t.sigma,
-                sigma_hat: t.sigma_hat,
-                fault: t.fault,
-                lateness: t.lateness,
-            },
-        ),
+        Record::Tick(t) => w.write_tick(ns, &t.to_pb()),
         Record::Frame { dir, frame } => {
             // A frame of a bus that does not name its interface (the in-process
             // hub) is logged on `can0`, as before.

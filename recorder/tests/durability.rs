@@ -7,7 +7,7 @@
 
 #![allow(clippy::unwrap_used)] // test helpers: a panic is how a test fails
 
-use recorder::log_writer::{Counters, LogQueue, Record, SinkConfig, TickRec, WriterHandle};
+use recorder::log_writer::{Counters, LogQueue, Record, SinkConfig, TickLog, WriterHandle};
 use schema::{RunKind, RunMetadata};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -47,10 +47,10 @@ fn record(
     let w = WriterHandle::start(&q, cfg).unwrap();
     before_first();
     for k in 0..ticks {
-        let rec = Record::Tick(TickRec {
+        let rec = Record::Tick(TickLog {
             tick: k,
             t: k as f64 * 1e-3,
-            ..TickRec::default()
+            ..TickLog::default()
         });
         while !q.try_push(t0_ns + k * MS, rec) {
             std::thread::sleep(Duration::from_micros(100));
@@ -203,7 +203,7 @@ fn the_final_rename_never_replaces_a_file() {
     let counters = Arc::new(Counters::default());
     let q = LogQueue::new(1024, counters.clone());
     let w = WriterHandle::start(&q, sink(&d, "trial")).unwrap();
-    q.push(0, Record::Tick(TickRec::default()));
+    q.push(0, Record::Tick(TickLog::default()));
     let partial = d.join("trial-000.mcap.partial");
     let deadline = Instant::now() + Duration::from_secs(10);
     while !partial.exists() {
@@ -237,7 +237,7 @@ fn a_dead_disk_does_not_leave_a_file_per_retry() {
     let q = LogQueue::new(1 << 16, counters.clone());
     let w = WriterHandle::start(&q, cfg).unwrap();
     for k in 0..5000u64 {
-        while !q.try_push(k * MS, Record::Tick(TickRec::default())) {
+        while !q.try_push(k * MS, Record::Tick(TickLog::default())) {
             std::thread::sleep(Duration::from_micros(100));
         }
     }

@@ -257,10 +257,15 @@ fn write_inner(
             )?;
             last_p_d = Some(r.input.p_d.to_bits());
         }
-        let mut msg = runlog::tick_message(r);
-        msg.enabled = t.enabled;
-        msg.overridden = t.overridden;
+        let mut msg = runlog::TickLog {
+            enabled: t.enabled,
+            overridden: t.overridden,
+            ..runlog::TickLog::simulated(r)
+        }
+        .to_pb();
         if t.overridden {
+            // The recording's fault bits as recorded (the safety layer's with the
+            // controller's that ran), not this controller's.
             msg.fault = t.fault;
         }
         w.write_tick(ns, &msg)?;

@@ -18,7 +18,7 @@
 use crate::error::{ReplayError, Result};
 use controller::{Controller, TickInput};
 use plant::{PaperSwing, Scenario, PLANT_NAME};
-use runlog::PlantInfo;
+use runlog::{PlantInfo, TickLog};
 use schema::{keys, pb, LogWriter, RunKind, RunMetadata};
 use std::path::{Path, PathBuf};
 
@@ -146,29 +146,20 @@ impl Trial {
                         out.u
                     }
                 });
-            log.ticks.push(pb::Tick {
-                tick: k,
-                t,
-                p,
-                v,
-                p_d,
-                u,
-                u_ctrl: out.u,
-                enabled,
-                overridden,
-                p_hat: out.p_hat,
-                v_hat: out.v_hat,
-                v_f: out.v_f,
-                v_s: out.v_s,
-                f_star: out.f_star,
-                f_lo: out.f_lo,
-                f_hi: out.f_hi,
-                f: out.f,
-                sigma: out.sigma,
-                sigma_hat: out.sigma_hat,
-                fault: fault_bits | out.fault,
-                lateness: 0.0,
-            });
+            log.ticks.push(
+                TickLog {
+                    tick: k,
+                    t,
+                    input: TickInput { p, v, p_d },
+                    out,
+                    u_sent: u,
+                    enabled,
+                    overridden,
+                    fault_extra: fault_bits,
+                    lateness: 0.0,
+                }
+                .to_pb(),
+            );
             if k < last {
                 plant.advance(u, period);
             }

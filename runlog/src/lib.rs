@@ -6,7 +6,7 @@
 //! (`schema`), so that the CLI, the recorder, replay and analysis all agree on what a log
 //! says.
 
-use controller::{Identity, TickOutput};
+use controller::{Identity, TickInput, TickOutput};
 use plant::{PlantParams, Scenario, TickRecord, Trace, PLANT_NAME};
 use schema::{keys, pb, Log, LogWriter, RunKind, RunMetadata, SchemaError};
 use scores::{SegmentScores, Series};
@@ -93,32 +93,83 @@ pub fn time_ns(t: f64) -> u64 {
     (t * 1e9).round().max(0.0) as u64
 }
 
-/// A tick record as the `/controller/tick` message.
-pub fn tick_message(rec: &TickRecord) -> pb::Tick {
-    let o: &TickOutput = &rec.out;
-    pb::Tick {
-        tick: rec.tick,
-        t: rec.t,
-        p: rec.input.p,
-        v: rec.input.v,
-        p_d: rec.input.p_d,
-        u: rec.u_sent,
-        u_ctrl: o.u,
-        enabled: true,
-        overridden: rec.u_sent.to_bits() != o.u.to_bits(),
-        p_hat: o.p_hat,
-        v_hat: o.v_hat,
-        v_f: o.v_f,
-        v_s: o.v_s,
-        f_star: o.f_star,
-        f_lo: o.f_lo,
-        f_hi: o.f_hi,
-        f: o.f,
-        sigma: o.sigma,
-        sigma_hat: o.sigma_hat,
-        fault: o.fault,
-        lateness: 0.0,
+/// One controller tick as every producer logs it (the recorder's loop, simulations,
+/// replays, synthetic trials): what the controller was given and computed, what the
+/// machine was sent, and who was in charge. [`TickLog::to_pb`] is the one conversion to
+/// the `/controller/tick` message.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct TickLog {
+    /// Tick index `k`.
+    pub tick: u64,
+    /// Time of the tick on the run's clock [s].
+    pub t: f64,
+    /// What the controller was given (measured `p`, `v`, the set-point).
+    pub input: TickInput,
+    /// What it computed (`u_ctrl` and every internal variable).
+    pub out: TickOutput,
+    /// The command sent to the machine (0 unless the controller is in charge).
+    pub u_sent: f64,
+    /// The operator's enable (and the machine's) was on.
+    pub enabled: bool,
+    /// Something other than the controller decided `u_sent` (safety layer, operator,
+    /// injected fault).
+    pub overridden: bool,
+    /// Fault bits raised outside the controller (safety verdict, injected fault); the
+    /// logged `fault` is these with the controller's own.
+    pub fault_extra: u32,
+    /// How late the tick ran [s] (0 in simulation).
+    pub lateness: f64,
+}
+
+impl TickLog {
+    /// The tick of a simulated closed-loop run: always enabled, overridden when the
+    /// command sent differs from the controller's.
+    pub fn simulated(rec: &TickRecord) -> Self {
+        Self {
+            tick: rec.tick,
+            t: rec.t,
+            input: rec.input,
+            out: rec.out,
+            u_sent: rec.u_sent,
+            enabled: true,
+            overridden: rec.u_sent.to_bits() != rec.out.u.to_bits(),
+            fault_extra: 0,
+            lateness: 0.0,
+        }
     }
+
+    /// The `/controller/tick` message.
+    pub fn to_pb(&self) -> pb::Tick {
+        let o: &TickOutput = &self.out;
+        pb::Tick {
+            tick: self.tick,
+            t: self.t,
+            p: self.input.p,
+            v: self.input.v,
+            p_d: self.input.p_d,
+            u: self.u_sent,
+            u_ctrl: o.u,
+            enabled: self.enabled,
+            overridden: self.overridden,
+            p_hat: o.p_hat,
+            v_hat: o.v_hat,
+            v_f: o.v_f,
+            v_s: o.v_s,
+            f_star: o.f_star,
+            f_lo: o.f_lo,
+            f_hi: o.f_hi,
+            f: o.f,
+            sigma: o.sigma,
+            sigma_hat: o.sigma_hat,
+            fault: self.fault_extra | o.fault,
+            lateness: self.lateness,
+        }
+    }
+}
+
+/// A simulated tick record as the `/controller/tick` message.
+pub fn tick_message(rec: &TickRecord) -> pb::Tick {
+    TickLog::simulated(rec).to_pb()
 }
 
 /// A tick record's plant state as the `/plant/state` message.

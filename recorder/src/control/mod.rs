@@ -18,7 +18,7 @@ pub use link::{arrival, Link, RealLink, Reopen, VirtualLink};
 use crate::frame::Frame;
 use crate::integrity::RollingCounter;
 use crate::log_writer::{
-    Counters, Dir, LogQueue, Record, SinkConfig, StatusRec, TickRec, WriterHandle, WriterReport,
+    Counters, Dir, LogQueue, Record, SinkConfig, StatusRec, TickLog, WriterHandle, WriterReport,
 };
 use crate::roles::{RecorderStatus, RoleCodecs};
 use crate::sim_machine::SimMachine;
@@ -518,7 +518,6 @@ impl ControlLoop<'_> {
             *last_p_d = Some(p_d);
         }
 
-        let fault = verdict.fault | out.fault;
         counters.state.store(
             u64::from(safety.current().heartbeat_state()),
             Ordering::Relaxed,
@@ -529,28 +528,16 @@ impl ControlLoop<'_> {
 
         queue.push(
             log_ns,
-            Record::Tick(TickRec {
+            Record::Tick(TickLog {
                 tick,
                 t,
-                p,
-                v: *v,
-                p_d,
-                u: cmd.u(),
-                u_ctrl: out.u,
+                input: TickInput { p, v: *v, p_d },
+                out,
+                u_sent: cmd.u(),
                 enabled: cmd.enable(),
                 // The safety layer is in charge unless engaged (and clamps even then).
                 overridden: !cmd.enable() || cmd.u().to_bits() != out.u.to_bits(),
-                p_hat: out.p_hat,
-                v_hat: out.v_hat,
-                v_f: out.v_f,
-                v_s: out.v_s,
-                f_star: out.f_star,
-                f_lo: out.f_lo,
-                f_hi: out.f_hi,
-                f: out.f,
-                sigma: out.sigma,
-                sigma_hat: out.sigma_hat,
-                fault,
+                fault_extra: verdict.fault,
                 lateness: lateness as f64 * 1e-9,
             }),
         );
