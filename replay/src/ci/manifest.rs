@@ -1,0 +1,597 @@
+//! The manifest (`manifest.toml`): expectations and tolerances, read with every number
+//! checked and named on error, and written back with its header comment.
+
+use crate::error::{ReplayError, Result};
+use scores::SegmentScores;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// Name of the manifest in a golden-log directory.
+pub const MANIFEST: &str = "manifest.toml";
+
+/// A tolerance: a difference is allowed up to `max(abs, rel*|expected|)`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Tol {
+    /// Relative part.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rel: Option<f64>,
+    /// Absolute part (in the score's unit).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub abs: Option<f64>,
+}
+
+/// Tolerances: a default and per-key overrides (`t_reach`, `sigma_rms`, ...,
+/// `fidelity_pos_rms`, `fidelity_vel_rms`).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Tolerances {
+    /// Relative part for every key without its own.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rel: Option<f64>,
+    /// Absolute part for every key without its own.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub abs: Option<f64>,
+    /// Per-key tolerances.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub keys: BTreeMap<String, Tol>,
+}
+
+/// Built-in tolerance of a key when the manifest says nothing: 1 % relative with small
+/// absolute floors; times to within 2 ticks; sign changes to within 2.
+pub fn builtin_tol(key: &str) -> (f64, f64) {
+    match key {
+        "p_d" => (0.0, 1e-12),
+        "t_reach" | "t_sliding" | "settle_time" => (0.0, 0.02),
+        "u_sign_changes" => (0.1, 2.0),
+        "penetration" | "overshoot" => (0.01, 1e-4),
+        "fidelity_pos_rms" => (0.05, 1e-6),
+        "fidelity_vel_rms" => (0.05, 1e-5),
+        _ => (0.01, 1e-9),
+    }
+}
+
+/// Keys a tolerance may name: the SPEC §7 scores and the two fidelity figures.
+pub fn tolerance_keys() -> Vec<&'static str> {
+    let mut k = SegmentScores::keys().to_vec();
+    k.extend(["fidelity_pos_rms", "fidelity_vel_rms"]);
+    k
+}
+
+/// The expected fidelity of a log.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExpectedFidelity {
+    /// Position RMS [rad].
+    pub pos_rms: f64,
+    /// Velocity RMS [rad/s].
+    pub vel_rms: f64,
+}
+
+/// One golden log and what it is expected to give.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Entry {
+    /// File name, relative to the manifest's directory.
+    pub file: String,
+    /// What the trial is and why it is in the set.
+    #[serde(default)]
+    pub description: String,
+    /// Tolerance of the open-loop check (0: bit-exact).
+    #[serde(default)]
+    pub open_loop_tol: f64,
+    /// Tolerances for this log (override the manifest's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tolerance: Option<Tolerances>,
+    /// Expected plant fidelity.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fidelity: Option<ExpectedFidelity>,
+    /// Expected scores of the run as recorded, per segment.
+    #[serde(serialize_with = "ser_segments")]
+    pub recorded: Vec<SegmentScores>,
+    /// Expected scores of the baseline on the built-in plant, per segment.
+    #[serde(serialize_with = "ser_segments")]
+    pub closed_loop: Vec<SegmentScores>,
+}
+
+/// How the manifest writes a score the run does not define (TOML has no null).
+pub const UNDEFINED: &str = "undefined";
+
+/// One expected segment as a TOML table: `segment`, `p_d`, `hold = true` for a hold
+/// (no scores), else every score key, `"undefined"` where the run does not define it.
+struct SegTable<'a>(&'a SegmentScores);
+
+impl Serialize for SegTable<'_> {
+    fn serialize<S: serde::Serializer>(&self, ser: S) -> std::result::Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        let s = self.0;
+        let mut m = ser.serialize_map(None)?;
+        m.serialize_entry("segment", &(s.segment as u64))?;
+        m.serialize_entry("p_d", &s.p_d)?;
+        if s.hold {
+            m.serialize_entry("hold", &true)?;
+            return m.end();
+        }
+        for (k, v) in s.fields() {
+            match (k, v) {
+                ("p_d", _) => {}
+                ("u_sign_changes", _) => m.serialize_entry(k, &s.u_sign_changes)?,
+                (_, Some(x)) => m.serialize_entry(k, &x)?,
+                (_, None) => m.serialize_entry(k, UNDEFINED)?,
+            }
+        }
+        m.end()
+    }
+}
+
+fn ser_segments<S: serde::Serializer>(
+    segs: &[SegmentScores],
+    ser: S,
+) -> std::result::Result<S::Ok, S::Error> {
+    ser.collect_seq(segs.iter().map(SegTable))
+}
+
+/// Largest relative tolerance a manifest may give (`rel`): 10 = 1000 %.
+pub const MAX_REL_TOL: f64 = 10.0;
+/// Largest absolute tolerance a manifest may give (`abs`, in the score's unit).
+pub const MAX_ABS_TOL: f64 = 1e3;
+/// Largest `open_loop_tol` a manifest may give (relative, with an absolute floor of the
+/// same size: see [`crate::check::differs`]).
+pub const MAX_OPEN_LOOP_TOL: f64 = 1e-3;
+
+/// Checks a manifest number: finite, and non-negative when `nonneg`.
+fn check_num(what: &str, x: f64, nonneg: bool) -> std::result::Result<(), String> {
+    if !x.is_finite() {
+        return Err(format!("{what} = {x} is not a finite number"));
+    }
+    if nonneg && x < 0.0 {
+        return Err(format!("{what} = {x} is negative"));
+    }
+    Ok(())
+}
+
+/// Checks a tolerance: finite, non-negative and at most `max`.
+fn check_tol(what: &str, x: f64, max: f64) -> std::result::Result<(), String> {
+    check_num(what, x, true)?;
+    if x > max {
+        return Err(format!(
+            "{what} = {} is above the largest tolerance allowed, {}",
+            crate::variants::short_num(x),
+            crate::variants::short_num(max)
+        ));
+    }
+    Ok(())
+}
+
+fn tol_max(k: &str) -> f64 {
+    if k == "rel" {
+        MAX_REL_TOL
+    } else {
+        MAX_ABS_TOL
+    }
+}
+
+fn check_tolerances(what: &str, t: &Tolerances) -> std::result::Result<(), String> {
+    for (k, x) in [("rel", t.rel), ("abs", t.abs)] {
+        if let Some(x) = x {
+            check_tol(&format!("{what} {k}"), x, tol_max(k))?;
+        }
+    }
+    let known = tolerance_keys();
+    for (key, kt) in &t.keys {
+        if !known.contains(&key.as_str()) {
+            return Err(format!(
+                "{what}: [keys.{key}] is not a score (known: {})",
+                known.join(", ")
+            ));
+        }
+        for (k, x) in [("rel", kt.rel), ("abs", kt.abs)] {
+            if let Some(x) = x {
+                check_tol(&format!("{what} keys.{key}.{k}"), x, tol_max(k))?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Reads one expected segment (see [`SegTable`]); `what` names it in errors.
+fn parse_segment(
+    what: &str,
+    index: usize,
+    t: &toml::Table,
+) -> std::result::Result<SegmentScores, String> {
+    let num = |key: &str| -> std::result::Result<Option<f64>, String> {
+        match t.get(key) {
+            None => Err(format!(
+                "{what}: key `{key}` is missing (write `{key} = \"{UNDEFINED}\"` for a score \
+                 the run does not define)"
+            )),
+            Some(toml::Value::Float(x)) => {
+                check_num(&format!("{what} {key}"), *x, false)?;
+                Ok(Some(*x))
+            }
+            Some(toml::Value::Integer(i)) => Ok(Some(*i as f64)),
+            Some(toml::Value::String(s)) if s == UNDEFINED => Ok(None),
+            Some(v) => Err(format!(
+                "{what} {key} = {v}: expected a number or \"{UNDEFINED}\""
+            )),
+        }
+    };
+    let defined = |key: &str| -> std::result::Result<f64, String> {
+        num(key)?.ok_or_else(|| format!("{what} {key}: this score is always defined"))
+    };
+    let segment = match t.get("segment") {
+        Some(toml::Value::Integer(i)) if *i == index as i64 => index,
+        Some(v) => {
+            return Err(format!(
+                "{what}: segment = {v}, expected {index} (segments in order from 0)"
+            ))
+        }
+        None => return Err(format!("{what}: key `segment` is missing")),
+    };
+    let hold = match t.get("hold") {
+        None => false,
+        Some(toml::Value::Boolean(b)) => *b,
+        Some(v) => return Err(format!("{what} hold = {v}: expected true or false")),
+    };
+    let p_d = defined("p_d")?;
+    let mut sc = SegmentScores::hold(segment, p_d);
+    sc.hold = hold;
+    let keys = SegmentScores::keys();
+    for k in t.keys() {
+        let allowed = matches!(k.as_str(), "segment" | "hold" | "p_d")
+            || (!hold && keys.contains(&k.as_str()));
+        if !allowed {
+            return Err(if hold {
+                format!("{what}: a hold has no scores, but `{k}` is given")
+            } else {
+                format!("{what}: unknown key `{k}`")
+            });
+        }
+    }
+    if hold {
+        return Ok(sc);
+    }
+    sc.t_reach = num("t_reach")?;
+    sc.t_sliding = num("t_sliding")?;
+    sc.sigma_rms = num("sigma_rms")?;
+    sc.sigma_max = num("sigma_max")?;
+    sc.penetration = num("penetration")?;
+    sc.final_error = defined("final_error")?;
+    sc.settle_time = num("settle_time")?;
+    sc.overshoot = defined("overshoot")?;
+    sc.u_tv = defined("u_tv")?;
+    sc.u_sign_changes = match t.get("u_sign_changes") {
+        Some(toml::Value::Integer(i)) if *i >= 0 => *i as u64,
+        Some(v) => {
+            return Err(format!(
+                "{what} u_sign_changes = {v}: expected a count (an integer >= 0)"
+            ))
+        }
+        None => return Err(format!("{what}: key `u_sign_changes` is missing")),
+    };
+    sc.pred_rmse = num("pred_rmse")?;
+    check_defined(what, &sc)?;
+    Ok(sc)
+}
+
+/// The scores measured from the first tick in the band (`scores::score`): defined exactly
+/// when `t_reach` is. None of them is better or worse for being defined: an expectation of
+/// `"undefined"` that is now defined is not an improvement.
+pub const REACH_DEPENDENT: [&str; 3] = ["sigma_rms", "sigma_max", "penetration"];
+
+/// Scores whose being defined says nothing good or bad by itself ([`REACH_DEPENDENT`],
+/// `t_sliding`, defined only for a run that reaches, and `pred_rmse`, defined when the
+/// predictor's horizon fits in the segment): "undefined -> defined" is not an improvement.
+pub const UNORDERED_WHEN_UNDEFINED: [&str; 5] = [
+    "sigma_rms",
+    "sigma_max",
+    "penetration",
+    "t_sliding",
+    "pred_rmse",
+];
+
+/// Refuses an expected segment no run can give (mirrors `scores::score`): the
+/// [`REACH_DEPENDENT`] scores defined exactly when `t_reach` is; `t_sliding` only when
+/// `t_reach` is, and not before it; `t_sliding` undefined (the last tick outside the
+/// band) only with `sigma_max > 0.01`; `settle_time` undefined exactly when `final_error`
+/// is outside the 0.5° settling band.
+fn check_defined(what: &str, sc: &SegmentScores) -> std::result::Result<(), String> {
+    let f = |v: Option<f64>| v.map_or(format!("\"{UNDEFINED}\""), |x| x.to_string());
+    let reach = sc.t_reach.is_some();
+    for (key, v) in [
+        ("sigma_rms", sc.sigma_rms),
+        ("sigma_max", sc.sigma_max),
+        ("penetration", sc.penetration),
+    ] {
+        if v.is_some() != reach {
+            return Err(format!(
+                "{what} {key} = {} with t_reach = {}: {key} is defined exactly when t_reach \
+                 is (it is measured from the first tick in the band), so no run gives this",
+                f(v),
+                f(sc.t_reach)
+            ));
+        }
+    }
+    match (sc.t_reach, sc.t_sliding) {
+        (None, Some(ts)) => {
+            return Err(format!(
+                "{what} t_sliding = {ts} with t_reach = \"{UNDEFINED}\": a run that never \
+                 reaches the band never slides, so no run gives this"
+            ))
+        }
+        (Some(tr), Some(ts)) if ts < tr => {
+            return Err(format!(
+                "{what} t_sliding = {ts} is before t_reach = {tr}: no run gives this"
+            ))
+        }
+        (Some(_), None) if sc.sigma_max.is_some_and(|m| m <= scores::REACH_BAND) => {
+            return Err(format!(
+                "{what} t_sliding = \"{UNDEFINED}\" (the last tick outside the band) with \
+                 sigma_max = {} <= {}: no run gives this",
+                f(sc.sigma_max),
+                scores::REACH_BAND
+            ))
+        }
+        _ => {}
+    }
+    let unsettled = sc.final_error > scores::SETTLE_BAND;
+    if sc.settle_time.is_none() != unsettled {
+        return Err(format!(
+            "{what} settle_time = {} with final_error = {}: settle_time is undefined exactly \
+             when the final error is outside the settling band ({} rad), so no run gives this",
+            f(sc.settle_time),
+            sc.final_error,
+            scores::SETTLE_BAND
+        ));
+    }
+    Ok(())
+}
+
+/// A manifest as written, before its numbers are checked.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawManifest {
+    version: u32,
+    #[serde(default)]
+    tolerance: Tolerances,
+    #[serde(default, rename = "log")]
+    logs: Vec<RawEntry>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawEntry {
+    file: String,
+    #[serde(default)]
+    description: String,
+    #[serde(default)]
+    open_loop_tol: f64,
+    tolerance: Option<Tolerances>,
+    fidelity: Option<ExpectedFidelity>,
+    #[serde(default)]
+    recorded: Vec<toml::Table>,
+    #[serde(default)]
+    closed_loop: Vec<toml::Table>,
+}
+
+impl RawEntry {
+    fn check(self) -> std::result::Result<Entry, String> {
+        let name = format!("log `{}`", self.file);
+        check_tol(
+            &format!("{name}: open_loop_tol"),
+            self.open_loop_tol,
+            MAX_OPEN_LOOP_TOL,
+        )?;
+        if let Some(t) = &self.tolerance {
+            check_tolerances(&format!("{name}: [log.tolerance]"), t)?;
+        }
+        if let Some(f) = &self.fidelity {
+            check_num(&format!("{name}: fidelity pos_rms"), f.pos_rms, true)?;
+            check_num(&format!("{name}: fidelity vel_rms"), f.vel_rms, true)?;
+        }
+        let segs = |what: &str, v: &[toml::Table]| {
+            v.iter()
+                .enumerate()
+                .map(|(i, t)| parse_segment(&format!("{name}: {what} segment {i}"), i, t))
+                .collect::<std::result::Result<Vec<_>, String>>()
+        };
+        Ok(Entry {
+            recorded: segs("recorded", &self.recorded)?,
+            closed_loop: segs("closed_loop", &self.closed_loop)?,
+            file: self.file,
+            description: self.description,
+            open_loop_tol: self.open_loop_tol,
+            tolerance: self.tolerance,
+            fidelity: self.fidelity,
+        })
+    }
+}
+
+impl Entry {
+    pub(super) fn new(file: &str, description: String) -> Self {
+        Self {
+            file: file.to_string(),
+            description,
+            open_loop_tol: 0.0,
+            tolerance: None,
+            fidelity: None,
+            recorded: Vec::new(),
+            closed_loop: Vec::new(),
+        }
+    }
+}
+
+/// The manifest format this build reads and writes. Version 1 left an undefined score
+/// implicit (an absent key), so a deleted key passed; version 2 spells it out.
+pub const MANIFEST_VERSION: u32 = 2;
+
+/// `logs/manifest.toml`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Manifest {
+    /// Format version of the manifest ([`MANIFEST_VERSION`]).
+    pub version: u32,
+    /// Default tolerances.
+    #[serde(default)]
+    pub tolerance: Tolerances,
+    /// The golden logs.
+    #[serde(default, rename = "log")]
+    pub logs: Vec<Entry>,
+}
+
+impl Default for Manifest {
+    fn default() -> Self {
+        Self {
+            version: MANIFEST_VERSION,
+            tolerance: Tolerances::default(),
+            logs: Vec::new(),
+        }
+    }
+}
+
+/// The comment written at the top of a blessed manifest.
+const MANIFEST_HEADER: &str = "\
+# Golden logs of `excavlog replay ci` and what they are expected to give (SPEC §7 scores
+# per set-point segment: of the run as recorded, and of the controller that ran replayed
+# closed loop on the built-in plant; plus the plant's fidelity).
+#
+# Regenerate logs and expectations with logs/make_golden.sh. Update expectations only on
+# purpose: `excavlog replay ci logs/ --bless` rewrites them and prints what changed.
+# A score regresses when it is worse than expected by more than max(abs, rel*|expected|);
+# [tolerance] is the default, [tolerance.keys.KEY] per key, [log.tolerance] per log.
+# Every score key is required: \"undefined\" where the run does not define the score (it
+# never reaches the sliding band, never settles...). A hold segment (the controller not in
+# charge: not engaged, or overridden, on every tick) has `hold = true` and no scores.
+";
+
+impl Manifest {
+    /// Parses a manifest; `name` is used in errors.
+    pub fn parse(text: &str, name: &str) -> Result<Self> {
+        // The version first, so that an old manifest gets a clear message.
+        let version = match toml::from_str::<toml::Table>(text)
+            .map_err(|e| ReplayError::input(name, e.to_string()))?
+            .get("version")
+        {
+            None => None,
+            Some(toml::Value::Integer(v)) => Some(*v),
+            Some(v) => {
+                return Err(ReplayError::input(
+                    name,
+                    format!(
+                        "version = {v}: the version must be an integer (this build reads \
+                         version = {MANIFEST_VERSION})"
+                    ),
+                ))
+            }
+        };
+        if version != Some(i64::from(MANIFEST_VERSION)) {
+            let v = version.map_or("missing".to_string(), |v| v.to_string());
+            return Err(ReplayError::input(
+                name,
+                format!(
+                    "manifest version {v} is not {MANIFEST_VERSION} (this build reads \
+                     {MANIFEST_VERSION}: every score key spelled out, \"{UNDEFINED}\" \
+                     where undefined)"
+                ),
+            ));
+        }
+        let raw: RawManifest =
+            toml::from_str(text).map_err(|e| ReplayError::input(name, e.to_string()))?;
+        check_tolerances("[tolerance]", &raw.tolerance).map_err(|e| ReplayError::input(name, e))?;
+        let m = Manifest {
+            version: raw.version,
+            tolerance: raw.tolerance,
+            logs: raw
+                .logs
+                .into_iter()
+                .map(RawEntry::check)
+                .collect::<std::result::Result<_, _>>()
+                .map_err(|e| ReplayError::input(name, e))?,
+        };
+        let mut seen = std::collections::BTreeSet::new();
+        for e in &m.logs {
+            if !seen.insert(e.file.as_str()) {
+                return Err(ReplayError::input(
+                    name,
+                    format!("log `{}` is listed twice", e.file),
+                ));
+            }
+            if e.file.contains('/') || e.file.contains('\\') {
+                return Err(ReplayError::input(
+                    name,
+                    format!(
+                        "log `{}`: give a file name in the manifest's directory",
+                        e.file
+                    ),
+                ));
+            }
+        }
+        Ok(m)
+    }
+
+    /// Reads `path`.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ReplayError::io(path, "reading the manifest", e))?;
+        Self::parse(&text, &path.display().to_string())
+    }
+
+    /// The manifest as TOML, with its header comment.
+    pub fn to_toml(&self) -> Result<String> {
+        let body = toml::to_string(self)
+            .map_err(|e| ReplayError::input("manifest", format!("cannot serialise: {e}")))?;
+        Ok(format!("{MANIFEST_HEADER}\n{body}"))
+    }
+
+    /// The tolerance of `key` for `entry`: the entry's key, the entry's default, the
+    /// manifest's key, the manifest's default, then [`builtin_tol`].
+    pub fn tol(&self, entry: &Entry, key: &str) -> (f64, f64) {
+        let (mut rel, mut abs) = builtin_tol(key);
+        let layers = [Some(&self.tolerance), entry.tolerance.as_ref()];
+        for t in layers.into_iter().flatten() {
+            if let Some(r) = t.rel {
+                rel = r;
+            }
+            if let Some(a) = t.abs {
+                abs = a;
+            }
+            if let Some(k) = t.keys.get(key) {
+                if let Some(r) = k.rel {
+                    rel = r;
+                }
+                if let Some(a) = k.abs {
+                    abs = a;
+                }
+            }
+        }
+        // p_d is the schedule, not a score: only an explicit per-key tolerance loosens it.
+        if key == "p_d" {
+            let explicit = layers
+                .into_iter()
+                .flatten()
+                .filter_map(|t| t.keys.get("p_d"))
+                .next_back();
+            return explicit.map_or(builtin_tol("p_d"), |k| {
+                (k.rel.unwrap_or(0.0), k.abs.unwrap_or(1e-12))
+            });
+        }
+        (rel, abs)
+    }
+}
+
+/// Writes `bytes` to `path` whole: into a temporary file beside it, then renamed, so a
+/// reader never sees a half-written report.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| ReplayError::io(dir, "creating the output directory", e))?;
+    }
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    std::fs::write(&tmp, bytes).map_err(|e| ReplayError::io(&tmp, "writing", e))?;
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        ReplayError::io(path, "renaming the finished file into place", e)
+    })
+}
