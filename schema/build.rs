@@ -49,8 +49,77 @@ fn main() -> Result<(), BoxError> {
         fs::write(fds_dir.join(format!("{stem}.bin")), set.encode_to_vec())?;
     }
 
+    // Each field's unit and description, from its comment (see `schema::field_doc`).
+    fs::write(out_dir.join("field_docs.rs"), field_docs(&fds.file)?)?;
+
     prost_build::Config::new().compile_fds(fds)?;
     Ok(())
+}
+
+/// The tag that gives a field's unit in its comment: `[unit: rad/s]`.
+const UNIT_TAG: &str = "[unit:";
+
+/// Rust source of `FIELD_DOCS`: one `FieldDoc` per field of every message (top-level
+/// messages only: the package has no nested ones), from the field's leading comment. The
+/// description is the comment without its unit tag, its lines joined; a comment without
+/// a tag gives `unit_tag: None` (a test of the crate refuses it), one with two tags is an
+/// error here.
+fn field_docs(files: &[FileDescriptorProto]) -> Result<String, BoxError> {
+    let mut out = String::from("/// Every field of the package, in `.proto` order.\n");
+    out.push_str("pub const FIELD_DOCS: &[FieldDoc] = &[\n");
+    for file in files {
+        let locations = file
+            .source_code_info
+            .as_ref()
+            .map(|s| s.location.as_slice())
+            .unwrap_or_default();
+        for (mi, message) in file.message_type.iter().enumerate() {
+            for (fi, field) in message.field.iter().enumerate() {
+                // Path of a field: message_type (4), index, field (2), index.
+                let path = [4, mi as i32, 2, fi as i32];
+                let comment = locations
+                    .iter()
+                    .find(|l| l.path == path)
+                    .map(|l| l.leading_comments())
+                    .unwrap_or_default();
+                let (unit, description) = split_unit_tag(comment).map_err(|e| {
+                    format!("{}: {}.{}: {e}", file.name(), message.name(), field.name())
+                })?;
+                out.push_str(&format!(
+                    "    FieldDoc {{ message: {:?}, field: {:?}, unit_tag: {:?}, description: {:?} }},\n",
+                    message.name(),
+                    field.name(),
+                    unit,
+                    description
+                ));
+            }
+        }
+    }
+    out.push_str("];\n");
+    Ok(out)
+}
+
+/// Splits a comment into its `[unit: U]` tag (`None` without one) and the rest, with the
+/// lines joined by single spaces.
+fn split_unit_tag(comment: &str) -> Result<(Option<String>, String), String> {
+    let mut unit = None;
+    let mut rest = comment.to_string();
+    if let Some(start) = rest.find(UNIT_TAG) {
+        let len = rest[start..]
+            .find(']')
+            .ok_or_else(|| format!("unclosed `{UNIT_TAG}` tag"))?;
+        let u = rest[start + UNIT_TAG.len()..start + len].trim().to_string();
+        if u.is_empty() {
+            return Err("empty unit tag".into());
+        }
+        unit = Some(u);
+        rest.replace_range(start..=start + len, "");
+        if rest.contains(UNIT_TAG) {
+            return Err("more than one unit tag".into());
+        }
+    }
+    let description = rest.split_whitespace().collect::<Vec<_>>().join(" ");
+    Ok((unit, description))
 }
 
 /// Appends `name` and, before it, its transitive imports, each once.

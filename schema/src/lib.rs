@@ -7,7 +7,7 @@
 //!   `/setpoint`, `/fault`, `/can/rx`, `/can/tx`, `/recorder/status`, `/operator/event`.
 //!   Every message is protobuf (message encoding `protobuf`); the messages are defined in
 //!   `schema/proto/excavlog/v1/*.proto` (package `excavlog.v1`, SI units, each field's unit
-//!   in its comment) and generated into [`pb`].
+//!   in its comment as a `[unit: …]` tag: [`field_doc()`]) and generated into [`pb`].
 //! - **Schemas**: encoding `protobuf`, name = the fully qualified message name (e.g.
 //!   `excavlog.v1.Tick`), data = a `FileDescriptorSet` of the defining `.proto` file with its
 //!   comments. Generic MCAP tools (Foxglove, Python `mcap-protobuf-support`) decode a log
@@ -43,6 +43,7 @@
 
 pub mod channel;
 pub mod error;
+pub mod field_doc;
 pub mod metadata;
 pub mod reader;
 pub mod recover;
@@ -58,6 +59,7 @@ pub mod pb {
 
 pub use channel::{topics, Channel, LogMessage, DESCRIPTOR_SET, MESSAGE_ENCODING, SCHEMA_ENCODING};
 pub use error::SchemaError;
+pub use field_doc::{field_doc, FieldDoc, FIELD_DOCS};
 pub use metadata::{keys, RunKind, RunMetadata, UnknownRunKind, METADATA_NAME};
 pub use reader::{Log, LogAttachment, Messages, TopicInfo};
 pub use recover::{recover, recover_bytes, RecoverReport, RECOVERY_METADATA_NAME};
