@@ -69,6 +69,10 @@ def test_units_and_run_metadata(campaign):
     schema = pq.read_schema(f)
     unit = lambda c: schema.field(c).metadata[b"unit"].decode()
     assert unit("p") == "rad" and unit("v") == "rad/s" and unit("f") == "N m" and unit("t") == "s"
+    # Unit and description of a protobuf field come from its .proto comment.
+    desc = lambda c: schema.field(c).metadata[b"description"].decode()
+    assert unit("sigma") == "rad" and desc("sigma").startswith("Switching function sigma = p - p_d + H v")
+    assert b"unit" not in schema.field("enabled").metadata
     kv = pq.read_metadata(f).metadata
     assert kv[b"excavlog.run_id"] == rid.encode()
     assert len(kv[b"excavlog.content_sha256"]) == 64

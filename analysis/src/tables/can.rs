@@ -64,7 +64,7 @@ pub fn all_frames(log: &schema::Log) -> Vec<(&'static str, u64, &pb::CanFrame)> 
     v
 }
 
-const FRAME_COLS: [Col; 16] = [
+pub(super) static FRAME_COLS: [Col; 16] = [
     LOG_TIME,
     col(
         "t",
@@ -78,33 +78,24 @@ const FRAME_COLS: [Col; 16] = [
         None,
         "rx: received by the recorder; tx: sent by it",
     ),
-    col("bus", Utf8, None, "bus (interface) name"),
-    col("id", UInt32, None, "arbitration identifier"),
-    col("extended", Boolean, None, "29-bit identifier"),
-    col("fd", Boolean, None, "CAN FD frame"),
-    col("brs", Boolean, None, "CAN FD bit-rate switch"),
-    col("esi", Boolean, None, "CAN FD error state indicator"),
-    col("rtr", Boolean, None, "remote transmission request"),
-    col("error", Boolean, None, "error frame"),
+    proto("CanFrame", "bus", Utf8),
+    proto("CanFrame", "id", UInt32),
+    proto("CanFrame", "extended", Boolean),
+    proto("CanFrame", "fd", Boolean),
+    proto("CanFrame", "brs", Boolean),
+    proto("CanFrame", "esi", Boolean),
+    proto("CanFrame", "rtr", Boolean),
+    proto("CanFrame", "error", Boolean),
+    // The frame's length in bytes (`frame_len`), not the record's `dlc` code: its own doc.
     col(
         "dlc",
         Int64,
         Some("bytes"),
         "payload length; for a remote frame the length it requests",
     ),
-    col("data", Binary, None, "payload bytes"),
-    col(
-        "hw_timestamp_ns",
-        Int64,
-        Some("ns"),
-        "hardware timestamp since the Unix epoch; 0 when absent",
-    ),
-    col(
-        "kernel_timestamp_ns",
-        Int64,
-        Some("ns"),
-        "kernel receive timestamp since the Unix epoch; 0 when absent",
-    ),
+    proto("CanFrame", "data", Binary),
+    proto("CanFrame", "hw_timestamp_ns", Int64),
+    proto("CanFrame", "kernel_timestamp_ns", Int64),
     ncol(
         "message",
         Utf8,
@@ -210,7 +201,7 @@ pub fn can_frames(log: &schema::Log, dbc: Option<&Dbc>) -> Result<RecordBatch> {
     )
 }
 
-const SIGNAL_COLS: [Col; 11] = [
+pub(super) static SIGNAL_COLS: [Col; 11] = [
     LOG_TIME,
     col(
         "t",
@@ -224,8 +215,8 @@ const SIGNAL_COLS: [Col; 11] = [
         None,
         "rx: received by the recorder; tx: sent by it",
     ),
-    col("bus", Utf8, None, "bus (interface) name"),
-    col("id", UInt32, None, "arbitration identifier"),
+    proto("CanFrame", "bus", Utf8),
+    proto("CanFrame", "id", UInt32),
     col("message", Utf8, None, "DBC message name"),
     col("signal", Utf8, None, "DBC signal name"),
     col(

@@ -15,10 +15,24 @@ pub(super) struct Col {
     pub(super) name: &'static str,
     dt: DataType,
     nullable: bool,
-    unit: Option<&'static str>,
-    desc: &'static str,
+    pub(super) doc: Doc,
 }
 
+/// Where a column's unit and description come from.
+pub(super) enum Doc {
+    /// A field of a protobuf message (`Tick`, ...) of the same name as the column: its
+    /// `.proto` comment ([`schema::field_doc`]), the one place they are written.
+    Proto(&'static str),
+    /// A column that is no protobuf field (derived, or run-level): written here.
+    Own {
+        /// Unit (None for non-quantities).
+        unit: Option<&'static str>,
+        /// One-line description.
+        desc: &'static str,
+    },
+}
+
+/// A column with its own unit and description.
 pub(super) const fn col(
     name: &'static str,
     dt: DataType,
@@ -29,11 +43,11 @@ pub(super) const fn col(
         name,
         dt,
         nullable: false,
-        unit,
-        desc,
+        doc: Doc::Own { unit, desc },
     }
 }
 
+/// A nullable column with its own unit and description.
 pub(super) const fn ncol(
     name: &'static str,
     dt: DataType,
@@ -44,17 +58,41 @@ pub(super) const fn ncol(
         name,
         dt,
         nullable: true,
-        unit,
-        desc,
+        doc: Doc::Own { unit, desc },
     }
 }
 
+/// The column of field `name` of protobuf message `message`: unit and description from
+/// the `.proto` comment.
+pub(super) const fn proto(message: &'static str, name: &'static str, dt: DataType) -> Col {
+    Col {
+        name,
+        dt,
+        nullable: false,
+        doc: Doc::Proto(message),
+    }
+}
+
+impl Col {
+    /// The column's unit (None for non-quantities) and description. A proto column whose
+    /// field does not exist has neither (a test of the tables refuses that).
+    pub(super) fn unit_and_description(&self) -> (Option<&'static str>, &'static str) {
+        match self.doc {
+            Doc::Own { unit, desc } => (unit, desc),
+            Doc::Proto(message) => schema::field_doc(message, self.name)
+                .map_or((None, ""), |d| (d.unit(), d.description)),
+        }
+    }
+}
+
+/// The Arrow field of a column, with `unit` (when it has one) and `description` metadata.
 pub(super) fn field(c: &Col) -> Field {
+    let (unit, desc) = c.unit_and_description();
     let mut md = HashMap::new();
-    if let Some(u) = c.unit {
+    if let Some(u) = unit {
         md.insert("unit".to_string(), u.to_string());
     }
-    md.insert("description".to_string(), c.desc.to_string());
+    md.insert("description".to_string(), desc.to_string());
     Field::new(c.name, c.dt.clone(), c.nullable).with_metadata(md)
 }
 

@@ -9,21 +9,11 @@ use schema::pb;
 
 use DataType::{Boolean, Float64, Int64, UInt32, Utf8};
 
-const SETPOINT_COLS: [Col; 4] = [
+pub(super) static SETPOINT_COLS: [Col; 4] = [
     LOG_TIME,
-    col(
-        "t",
-        Float64,
-        Some("s"),
-        "time from which the set-point holds",
-    ),
-    col("p_d", Float64, Some("rad"), "set-point swing angle"),
-    col(
-        "source",
-        Utf8,
-        None,
-        "who set it: scenario, operator, or a replay tag",
-    ),
+    proto("Setpoint", "t", Float64),
+    proto("Setpoint", "p_d", Float64),
+    proto("Setpoint", "source", Utf8),
 ];
 
 /// The `setpoints` table.
@@ -69,29 +59,14 @@ pub fn fault_names(code: u32) -> String {
     out.join("|")
 }
 
-const FAULT_COLS: [Col; 7] = [
+pub(super) static FAULT_COLS: [Col; 7] = [
     LOG_TIME,
-    col("t", Float64, Some("s"), "time of detection"),
-    col(
-        "tick",
-        Int64,
-        Some("1"),
-        "tick on which the fault was detected (u = 0 from it on)",
-    ),
-    col(
-        "code",
-        UInt32,
-        None,
-        "fault bits (FaultFlag OR); 0 marks the clearing of a latched fault",
-    ),
+    proto("Fault", "t", Float64),
+    proto("Fault", "tick", Int64),
+    proto("Fault", "code", UInt32),
     col("flags", Utf8, None, "names of the fault bits, |-separated"),
-    col("cause", Utf8, None, "human-readable cause"),
-    col(
-        "latched",
-        Boolean,
-        None,
-        "u stays 0 until the operator re-enables",
-    ),
+    proto("Fault", "cause", Utf8),
+    proto("Fault", "latched", Boolean),
 ];
 
 /// The `faults` table.
@@ -122,49 +97,19 @@ pub fn faults(log: &schema::Log) -> Result<RecordBatch> {
     )
 }
 
-const STATUS_COLS: [Col; 12] = [
+pub(super) static STATUS_COLS: [Col; 12] = [
     LOG_TIME,
-    col("t", Float64, Some("s"), "time of the report"),
-    col("ticks", Int64, Some("1"), "controller ticks run so far"),
-    col("frames_rx", Int64, Some("1"), "CAN frames received so far"),
-    col("frames_tx", Int64, Some("1"), "CAN frames sent so far"),
-    col(
-        "queue_depth",
-        Int64,
-        Some("1"),
-        "messages waiting in the logging queue",
-    ),
-    col(
-        "dropped",
-        Int64,
-        Some("1"),
-        "log messages dropped because the queue was full (cumulative)",
-    ),
-    col(
-        "deadline_misses",
-        Int64,
-        Some("1"),
-        "ticks that missed their deadline (cumulative)",
-    ),
-    col(
-        "lateness_last",
-        Float64,
-        Some("s"),
-        "lateness of the latest tick",
-    ),
-    col(
-        "lateness_max",
-        Float64,
-        Some("s"),
-        "largest lateness so far",
-    ),
-    col("faults", Int64, Some("1"), "faults raised so far"),
-    col(
-        "bytes_written",
-        Int64,
-        Some("bytes"),
-        "bytes written to the log so far",
-    ),
+    proto("RecorderStatus", "t", Float64),
+    proto("RecorderStatus", "ticks", Int64),
+    proto("RecorderStatus", "frames_rx", Int64),
+    proto("RecorderStatus", "frames_tx", Int64),
+    proto("RecorderStatus", "queue_depth", Int64),
+    proto("RecorderStatus", "dropped", Int64),
+    proto("RecorderStatus", "deadline_misses", Int64),
+    proto("RecorderStatus", "lateness_last", Float64),
+    proto("RecorderStatus", "lateness_max", Float64),
+    proto("RecorderStatus", "faults", Int64),
+    proto("RecorderStatus", "bytes_written", Int64),
 ];
 
 /// The `recorder_status` table.
@@ -191,18 +136,13 @@ pub fn recorder_status(log: &schema::Log) -> Result<RecordBatch> {
     )
 }
 
-const OPERATOR_COLS: [Col; 6] = [
+pub(super) static OPERATOR_COLS: [Col; 6] = [
     LOG_TIME,
-    col("t", Float64, Some("s"), "time of the event"),
-    col("enable", Boolean, None, "control enabled by the operator"),
-    col("deadman", Boolean, None, "dead-man switch held"),
-    col(
-        "p_d",
-        Float64,
-        Some("rad"),
-        "set-point requested by the operator",
-    ),
-    col("what", Utf8, None, "short description of the change"),
+    proto("OperatorEvent", "t", Float64),
+    proto("OperatorEvent", "enable", Boolean),
+    proto("OperatorEvent", "deadman", Boolean),
+    proto("OperatorEvent", "p_d", Float64),
+    proto("OperatorEvent", "what", Utf8),
 ];
 
 /// The `operator_events` table.

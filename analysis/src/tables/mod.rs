@@ -2,7 +2,9 @@
 //! and what a notebook would want in memory.
 //!
 //! Every column carries its unit in the Arrow field metadata (`unit`, SI as in the log
-//! format; `1` for dimensionless quantities) and a one-line `description`. Integers that
+//! format; `1` for dimensionless quantities) and a one-line `description`. A column that
+//! is a protobuf field takes both from the field's `.proto` comment
+//! ([`schema::field_doc()`]); derived and run-level columns have theirs here. Integers that
 //! the log holds as `u64` (tick counts, nanoseconds) are `Int64` so that every SQL engine
 //! reads them; fault bits and CAN identifiers are `UInt32`.
 //!
@@ -68,8 +70,92 @@ pub fn run_tables(run: &LoadedRun) -> Result<Vec<(&'static str, RecordBatch)>> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
 mod tests {
+    use super::columns::{field, Col, Doc};
     use super::*;
+
+    /// Every table built from protobuf messages, its columns and the message they read.
+    fn proto_tables() -> [(&'static str, &'static [Col], &'static str); 8] {
+        [
+            ("ticks", &ticks::TICK_COLS, "Tick"),
+            ("plant_state", &ticks::PLANT_COLS, "PlantState"),
+            ("setpoints", &events::SETPOINT_COLS, "Setpoint"),
+            ("faults", &events::FAULT_COLS, "Fault"),
+            ("recorder_status", &events::STATUS_COLS, "RecorderStatus"),
+            ("operator_events", &events::OPERATOR_COLS, "OperatorEvent"),
+            ("can_frames", &can::FRAME_COLS, "CanFrame"),
+            ("can_signals", &can::SIGNAL_COLS, "CanFrame"),
+        ]
+    }
+
+    #[test]
+    fn proto_columns_have_exactly_the_proto_unit_and_description() {
+        let mut n = 0;
+        for (table, cols, message) in proto_tables() {
+            for c in cols {
+                let Doc::Proto(m) = c.doc else { continue };
+                assert_eq!(m, message, "{table}.{}", c.name);
+                let d = schema::field_doc(m, c.name)
+                    .unwrap_or_else(|| panic!("{table}.{}: {m} has no field {}", c.name, c.name));
+                assert!(d.unit_tag.is_some(), "{m}.{}: no unit tag", c.name);
+                let f = field(c);
+                let md = f.metadata();
+                assert_eq!(
+                    md.get("unit").map(String::as_str),
+                    d.unit(),
+                    "{table}.{}",
+                    c.name
+                );
+                assert_eq!(md["description"], d.description, "{table}.{}", c.name);
+                n += 1;
+            }
+        }
+        assert!(n >= 60, "{n} proto columns");
+        // Every field of the messages the tables read documents its unit.
+        for d in schema::FIELD_DOCS
+            .iter()
+            .filter(|d| proto_tables().iter().any(|(_, _, m)| *m == d.message))
+        {
+            assert!(
+                d.unit_tag.is_some(),
+                "{}.{}: no `[unit: …]` tag",
+                d.message,
+                d.field
+            );
+        }
+    }
+
+    #[test]
+    fn tables_carry_their_columns_metadata() {
+        let w = schema::LogWriter::new(
+            std::io::Cursor::new(Vec::new()),
+            "mem",
+            &schema::RunMetadata::new(),
+        )
+        .unwrap();
+        let log = schema::Log::from_bytes(&w.finish_into_inner().unwrap().into_inner()).unwrap();
+        let built = [
+            ticks(&log).unwrap(),
+            plant_state(&log).unwrap(),
+            setpoints(&log).unwrap(),
+            faults(&log).unwrap(),
+            recorder_status(&log).unwrap(),
+            operator_events(&log).unwrap(),
+            can_frames(&log, None).unwrap(),
+            can_signals(&log, None).unwrap(),
+        ];
+        for ((table, cols, _), b) in proto_tables().into_iter().zip(&built) {
+            let want: Vec<_> = cols.iter().map(field).collect();
+            let got: Vec<_> = b
+                .schema()
+                .fields()
+                .iter()
+                .map(|f| f.as_ref().clone())
+                .collect();
+            assert_eq!(got, want, "{table}");
+        }
+    }
 
     #[test]
     fn fault_bits_have_names() {

@@ -9,129 +9,29 @@ use schema::pb;
 
 use DataType::{Boolean, Float64, Int64, UInt32};
 
-const TICK_COLS: [Col; 22] = [
+pub(super) static TICK_COLS: [Col; 22] = [
     LOG_TIME,
-    col(
-        "tick",
-        Int64,
-        Some("1"),
-        "tick index k, from 0 at the start of the run",
-    ),
-    col(
-        "t",
-        Float64,
-        Some("s"),
-        "time of the tick on the run's clock",
-    ),
-    col(
-        "p",
-        Float64,
-        Some("rad"),
-        "measured swing angle p_k the controller received",
-    ),
-    col(
-        "v",
-        Float64,
-        Some("rad/s"),
-        "measured swing angular velocity v_k the controller received",
-    ),
-    col("p_d", Float64, Some("rad"), "set-point in force this tick"),
-    col(
-        "u",
-        Float64,
-        Some("1"),
-        "spool command actually sent, after the safety layer, in [-1, 1]",
-    ),
-    col(
-        "u_ctrl",
-        Float64,
-        Some("1"),
-        "controller output u_k before any safety override",
-    ),
-    col(
-        "enabled",
-        Boolean,
-        None,
-        "operator had enabled control this tick",
-    ),
-    col(
-        "overridden",
-        Boolean,
-        None,
-        "the safety layer forced u = 0 this tick",
-    ),
-    col(
-        "p_hat",
-        Float64,
-        Some("rad"),
-        "predicted swing angle at the end of the look-ahead",
-    ),
-    col(
-        "v_hat",
-        Float64,
-        Some("rad/s"),
-        "predicted swing velocity at the end of the look-ahead",
-    ),
-    col(
-        "v_f",
-        Float64,
-        Some("rad/s"),
-        "free velocity v_hat + g_hat T / M_c",
-    ),
-    col(
-        "v_s",
-        Float64,
-        Some("rad/s"),
-        "velocity demanded by the sliding surface (p_d - p_hat)/(H + T)",
-    ),
-    col(
-        "f_star",
-        Float64,
-        Some("N m"),
-        "unclamped force f* = (v_s - v_f) M_c / T",
-    ),
-    col(
-        "f_lo",
-        Float64,
-        Some("N m"),
-        "lowest force the actuator can give, Gamma_s(T/M_c, v_f, -1)",
-    ),
-    col(
-        "f_hi",
-        Float64,
-        Some("N m"),
-        "highest force the actuator can give, Gamma_s(T/M_c, v_f, +1)",
-    ),
-    col(
-        "f",
-        Float64,
-        Some("N m"),
-        "commanded force clamp(f*, f_lo, f_hi)",
-    ),
-    col(
-        "sigma",
-        Float64,
-        Some("rad"),
-        "switching function p - p_d + H v (measured state)",
-    ),
-    col(
-        "sigma_hat",
-        Float64,
-        Some("rad"),
-        "switching function from the predicted state",
-    ),
-    col(
-        "fault",
-        UInt32,
-        None,
-        "fault bits active this tick (FaultFlag OR); 0 = none",
-    ),
-    col(
-        "lateness",
-        Float64,
-        Some("s"),
-        "how late the tick ran against its deadline (recorder; 0 in simulations)",
-    ),
+    proto("Tick", "tick", Int64),
+    proto("Tick", "t", Float64),
+    proto("Tick", "p", Float64),
+    proto("Tick", "v", Float64),
+    proto("Tick", "p_d", Float64),
+    proto("Tick", "u", Float64),
+    proto("Tick", "u_ctrl", Float64),
+    proto("Tick", "enabled", Boolean),
+    proto("Tick", "overridden", Boolean),
+    proto("Tick", "p_hat", Float64),
+    proto("Tick", "v_hat", Float64),
+    proto("Tick", "v_f", Float64),
+    proto("Tick", "v_s", Float64),
+    proto("Tick", "f_star", Float64),
+    proto("Tick", "f_lo", Float64),
+    proto("Tick", "f_hi", Float64),
+    proto("Tick", "f", Float64),
+    proto("Tick", "sigma", Float64),
+    proto("Tick", "sigma_hat", Float64),
+    proto("Tick", "fault", UInt32),
+    proto("Tick", "lateness", Float64),
 ];
 
 /// Columns of the `ticks` table built in one pass over the messages.
@@ -208,57 +108,17 @@ pub fn ticks(log: &schema::Log) -> Result<RecordBatch> {
     batch("ticks", &TICK_COLS, arrays)
 }
 
-const PLANT_COLS: [Col; 10] = [
+pub(super) static PLANT_COLS: [Col; 10] = [
     LOG_TIME,
-    col(
-        "tick",
-        Int64,
-        Some("1"),
-        "controller tick this state belongs to (sampled before u_k acts)",
-    ),
-    col("t", Float64, Some("s"), "plant time"),
-    col(
-        "x_c",
-        Float64,
-        Some("rad"),
-        "cab swing angle (what the sensors read as p)",
-    ),
-    col(
-        "w_c",
-        Float64,
-        Some("rad/s"),
-        "cab swing angular velocity (what the gyro reads as v)",
-    ),
-    col(
-        "x_l",
-        Float64,
-        Some("rad"),
-        "front attachment angle; 0 when absent",
-    ),
-    col(
-        "w_l",
-        Float64,
-        Some("rad/s"),
-        "front attachment angular velocity; 0 when absent",
-    ),
-    col(
-        "x_a",
-        Float64,
-        Some("rad"),
-        "actuator output angle at the swing axis",
-    ),
-    col(
-        "f_act",
-        Float64,
-        Some("N m"),
-        "torque delivered by the actuator",
-    ),
-    col(
-        "u_f",
-        Float64,
-        Some("1"),
-        "valve input after the deadtime and the second-order lag",
-    ),
+    proto("PlantState", "tick", Int64),
+    proto("PlantState", "t", Float64),
+    proto("PlantState", "x_c", Float64),
+    proto("PlantState", "w_c", Float64),
+    proto("PlantState", "x_l", Float64),
+    proto("PlantState", "w_l", Float64),
+    proto("PlantState", "x_a", Float64),
+    proto("PlantState", "f_act", Float64),
+    proto("PlantState", "u_f", Float64),
 ];
 
 /// The `plant_state` table: the simulated plant's true state per tick.
