@@ -9,7 +9,7 @@ pub mod registry;
 mod smc;
 
 pub use registry::{build, from_identity, parse_spec, ControllerSpec, RegistryError, VERSIONS};
-pub use smc::{Smc, SmcParams};
+pub use smc::{SetParamError, Smc, SmcParams};
 
 use serde::{Deserialize, Serialize};
 

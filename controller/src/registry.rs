@@ -202,9 +202,9 @@ pub fn build(spec: &ControllerSpec, base: &SmcParams) -> Result<Smc, RegistryErr
                 why: "`v_max` belongs to `smc-satvel`, not the paper's law".to_string(),
             });
         }
-        p.set(k, *v).map_err(|why| RegistryError::Key {
+        p.set(k, *v).map_err(|e| RegistryError::Key {
             name: spec.name.clone(),
-            why,
+            why: e.to_string(),
         })?;
     }
     Smc::new(p).map_err(|error| RegistryError::Param {

@@ -5,6 +5,14 @@ use crate::{faults, Controller, Identity, TickInput, TickOutput};
 use hydraulics::{positive, Actuator, ActuatorParams, ParamError};
 use serde::{Deserialize, Serialize};
 
+/// Why [`SmcParams::set`] refused a key.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum SetParamError {
+    /// Neither a controller nor an actuator parameter.
+    #[error("unknown controller parameter `{0}`")]
+    Unknown(String),
+}
+
 /// Parameters of the sliding-mode controller. Unknown TOML keys are rejected.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -87,7 +95,7 @@ impl SmcParams {
 
     /// Sets one parameter by key: a controller key (`t`, `h`, `m_c`, `m_p`, `td_hat`,
     /// `g_hat`, `v_max`) or an actuator key (`a_h`, ..., optionally `actuator.a_h`).
-    pub fn set(&mut self, key: &str, value: f64) -> Result<(), String> {
+    pub fn set(&mut self, key: &str, value: f64) -> Result<(), SetParamError> {
         let k = key.strip_prefix("actuator.").unwrap_or(key);
         let slot: &mut f64 = match k {
             "t" => &mut self.t,
@@ -105,12 +113,12 @@ impl SmcParams {
                 let idx = hydraulics::SYMBOLS
                     .iter()
                     .position(|s| *s == other)
-                    .ok_or_else(|| format!("unknown controller parameter `{key}`"))?;
+                    .ok_or_else(|| SetParamError::Unknown(key.to_string()))?;
                 self.actuator
                     .symbols_mut()
                     .into_iter()
                     .nth(idx)
-                    .ok_or_else(|| format!("unknown controller parameter `{key}`"))?
+                    .ok_or_else(|| SetParamError::Unknown(key.to_string()))?
             }
         };
         *slot = value;
@@ -357,7 +365,7 @@ mod tests {
             (p.td_hat, p.m_p, p.actuator.p_m, p.actuator.rho),
             (0.4, 5.66e4, 3e7, 900.0)
         );
-        assert!(p.set("nope", 1.0).unwrap_err().contains("nope"));
+        assert!(p.set("nope", 1.0).unwrap_err().to_string().contains("nope"));
     }
 
     #[test]
