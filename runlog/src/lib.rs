@@ -273,10 +273,10 @@ impl LogRun {
                 key: keys::CONTROLLER,
                 why: e.to_string(),
             })?;
-        check_identity(&identity).map_err(|why| RunLogError::BadMetadata {
+        check_identity(&identity).map_err(|e| RunLogError::BadMetadata {
             file: file.clone(),
             key: keys::CONTROLLER,
-            why,
+            why: e.to_string(),
         })?;
         let params: controller::SmcParams = serde_json::from_value(identity.params.clone())
             .map_err(|e| RunLogError::BadMetadata {
@@ -470,20 +470,33 @@ pub fn engaged(t: &pb::Tick) -> bool {
 
 /// Checks the shape of a controller identity read from a log: a name, and a parameter
 /// hash of 16 hex digits (what [`controller::Identity::new`] writes).
-pub fn check_identity(id: &Identity) -> Result<(), String> {
+pub fn check_identity(id: &Identity) -> Result<(), IdentityError> {
     if id.name.trim().is_empty() {
-        return Err("the controller name is empty".into());
+        return Err(IdentityError::EmptyName);
     }
     if id.params_hash.len() != 16 || !id.params_hash.bytes().all(|b| b.is_ascii_hexdigit()) {
-        return Err(format!(
-            "params_hash `{}` is not 16 hex digits",
-            id.params_hash.escape_debug()
+        return Err(IdentityError::BadHash(
+            id.params_hash.escape_debug().to_string(),
         ));
     }
     if !id.params.is_object() {
-        return Err("params is not an object".into());
+        return Err(IdentityError::ParamsNotObject);
     }
     Ok(())
+}
+
+/// What is wrong with a controller identity read from a log ([`check_identity`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum IdentityError {
+    /// The name is empty (or blank).
+    #[error("the controller name is empty")]
+    EmptyName,
+    /// The parameter hash is not 16 hex digits (the hash as found, escaped).
+    #[error("params_hash `{0}` is not 16 hex digits")]
+    BadHash(String),
+    /// `params` is not a JSON object.
+    #[error("params is not an object")]
+    ParamsNotObject,
 }
 
 /// Scores of a trace in memory (the plant's truth), as [`LogRun::scores`] would give
