@@ -209,11 +209,11 @@ impl<'a> Scanner<'a> {
         self.mode == Mode::Strict
     }
 
-    fn malformed(&self, offset: u64, what: impl Into<String>) -> SchemaError {
+    fn malformed(&self, offset: u64, what: impl std::fmt::Display) -> SchemaError {
         SchemaError::Malformed {
             file: self.file.into(),
             offset,
-            what: what.into(),
+            what: what.to_string(),
         }
     }
 
@@ -418,32 +418,34 @@ impl<'a> Scanner<'a> {
     }
 
     /// Whether a schema record agrees with any earlier one of the same id.
-    fn check_schema(&self, def: &SchemaDef) -> Result<(), String> {
+    fn check_schema(&self, def: &SchemaDef) -> Result<(), Defect> {
         if def.id == 0 {
-            return Err(format!("schema `{}` has the invalid id 0", def.name));
+            return Err(Defect::SchemaIdZero(def.name.clone()));
         }
         match self.schemas.get(&def.id) {
-            Some(old) if old != def => Err(format!(
-                "schema id {} is defined twice, as `{}` and as `{}`",
-                def.id, old.name, def.name
-            )),
+            Some(old) if old != def => Err(Defect::SchemaTwice {
+                id: def.id,
+                old: old.name.clone(),
+                new: def.name.clone(),
+            }),
             _ => Ok(()),
         }
     }
 
     /// Whether a channel record agrees with any earlier one and names a known schema.
-    fn check_channel(&self, def: &ChannelDef) -> Result<(), String> {
+    fn check_channel(&self, def: &ChannelDef) -> Result<(), Defect> {
         if def.schema_id != 0 && !self.schemas.contains_key(&def.schema_id) {
-            return Err(format!(
-                "channel {} uses schema id {}, which is not defined before it",
-                def.topic, def.schema_id
-            ));
+            return Err(Defect::UndefinedSchema {
+                topic: def.topic.clone(),
+                schema_id: def.schema_id,
+            });
         }
         match self.channels.get(&def.id) {
-            Some(old) if old != def => Err(format!(
-                "channel id {} is defined twice, as {} and as {}",
-                def.id, old.topic, def.topic
-            )),
+            Some(old) if old != def => Err(Defect::ChannelTwice {
+                id: def.id,
+                old: old.topic.clone(),
+                new: def.topic.clone(),
+            }),
             _ => Ok(()),
         }
     }
@@ -511,11 +513,11 @@ impl<'a> Scanner<'a> {
         let index = self.chunk_index;
         self.chunk_index += 1;
         let file = self.file;
-        let bad = |what: String| SchemaError::BadChunk {
+        let bad = |what: Defect| SchemaError::BadChunk {
             file: file.into(),
             chunk: index,
             offset,
-            what,
+            what: what.to_string(),
         };
         let records = match read_chunk(body) {
             Ok(r) => r,
@@ -534,9 +536,7 @@ impl<'a> Scanner<'a> {
                     self.check_schema(s)
                         .err()
                         .or_else(|| match schemas.insert(s.id, s) {
-                            Some(old) if old != s => {
-                                Some(format!("schema id {} is defined twice in the chunk", s.id))
-                            }
+                            Some(old) if old != s => Some(Defect::SchemaTwiceInChunk(s.id)),
                             _ => None,
                         })
                 }
@@ -545,20 +545,21 @@ impl<'a> Scanner<'a> {
                         && !self.schemas.contains_key(&c.schema_id)
                         && !schemas.contains_key(&c.schema_id)
                     {
-                        Some(format!(
-                            "channel {} uses schema id {}, which is not defined before it",
-                            c.topic, c.schema_id
-                        ))
+                        Some(Defect::UndefinedSchema {
+                            topic: c.topic.clone(),
+                            schema_id: c.schema_id,
+                        })
                     } else {
                         match self
                             .channels
                             .get(&c.id)
                             .or_else(|| channels.get(&c.id).copied())
                         {
-                            Some(old) if old != c => Some(format!(
-                                "channel id {} is defined twice, as {} and as {}",
-                                c.id, old.topic, c.topic
-                            )),
+                            Some(old) if old != c => Some(Defect::ChannelTwice {
+                                id: c.id,
+                                old: old.topic.clone(),
+                                new: c.topic.clone(),
+                            }),
                             _ => {
                                 channels.insert(c.id, c);
                                 None
@@ -606,7 +607,7 @@ fn channel_def(c: mcap::records::Channel) -> ChannelDef {
 
 /// Decompresses a chunk (given the body of its record) and returns its records. The CRC of
 /// the decompressed data is checked before any record is parsed.
-fn read_chunk(body: &[u8]) -> Result<Vec<Inner>, String> {
+fn read_chunk(body: &[u8]) -> Result<Vec<Inner>, Defect> {
     let options = LinearReaderOptions::default()
         .with_skip_start_magic(true)
         .with_skip_end_magic(true)
@@ -619,7 +620,7 @@ fn read_chunk(body: &[u8]) -> Result<Vec<Inner>, String> {
     let mut sources: [&[u8]; 2] = [&prefix, body];
     let mut out = Vec::new();
     while let Some(event) = reader.next_event() {
-        match event.map_err(|e| e.to_string())? {
+        match event? {
             LinearReadEvent::ReadRequest(want) => {
                 let src = if sources[0].is_empty() { 1 } else { 0 };
                 let n = want.min(sources[src].len());
@@ -629,7 +630,7 @@ fn read_chunk(body: &[u8]) -> Result<Vec<Inner>, String> {
             }
             LinearReadEvent::Record { opcode, data } => {
                 precheck(opcode, data)?;
-                match parse_record(opcode, data).map_err(|e| e.to_string())? {
+                match parse_record(opcode, data)? {
                     Record::Schema { header, data } => out.push(Inner::Schema(SchemaDef {
                         id: header.id,
                         name: header.name,
@@ -640,13 +641,7 @@ fn read_chunk(body: &[u8]) -> Result<Vec<Inner>, String> {
                     Record::Message { header, data } => {
                         out.push(Inner::Message(header, data.into_owned()))
                     }
-                    other => {
-                        return Err(format!(
-                            "a record of type {:#04x} is inside a chunk (only schemas, \
-                             channels and messages may be)",
-                            other.opcode()
-                        ))
-                    }
+                    other => return Err(Defect::RecordInChunk(other.opcode())),
                 }
             }
         }
@@ -654,9 +649,65 @@ fn read_chunk(body: &[u8]) -> Result<Vec<Inner>, String> {
     Ok(out)
 }
 
+/// What is wrong inside a record or a chunk: the `what` of [`SchemaError::Malformed`] and
+/// [`SchemaError::BadChunk`].
+#[derive(Debug, thiserror::Error)]
+enum Defect {
+    /// A schema record with id 0 (reserved for "no schema").
+    #[error("schema `{0}` has the invalid id 0")]
+    SchemaIdZero(String),
+    /// Two different schema records with one id.
+    #[error("schema id {id} is defined twice, as `{old}` and as `{new}`")]
+    SchemaTwice {
+        /// The id.
+        id: u16,
+        /// The earlier schema's name.
+        old: String,
+        /// The later one's.
+        new: String,
+    },
+    /// Two different schema records with one id in one chunk.
+    #[error("schema id {0} is defined twice in the chunk")]
+    SchemaTwiceInChunk(u16),
+    /// A channel names a schema not defined before it.
+    #[error("channel {topic} uses schema id {schema_id}, which is not defined before it")]
+    UndefinedSchema {
+        /// The channel's topic.
+        topic: String,
+        /// The schema id it names.
+        schema_id: u16,
+    },
+    /// Two different channel records with one id.
+    #[error("channel id {id} is defined twice, as {old} and as {new}")]
+    ChannelTwice {
+        /// The id.
+        id: u16,
+        /// The earlier channel's topic.
+        old: String,
+        /// The later one's.
+        new: String,
+    },
+    /// A length-prefixed field runs past the end of its record.
+    #[error("record of type {opcode:#04x} ({len} bytes) has a field longer than the record")]
+    FieldOverrun {
+        /// The record's opcode.
+        opcode: u8,
+        /// The record's length.
+        len: usize,
+    },
+    /// A record a chunk may not hold.
+    #[error(
+        "a record of type {0:#04x} is inside a chunk (only schemas, channels and messages may be)"
+    )]
+    RecordInChunk(u8),
+    /// The MCAP reader's own error (CRC, decompression, record).
+    #[error(transparent)]
+    Mcap(#[from] mcap::McapError),
+}
+
 /// Checks that every length-prefixed string (and map) of a record fits inside the record,
 /// and that an attachment's data and CRC do, before the MCAP crate parses it.
-fn precheck(opcode: u8, body: &[u8]) -> Result<(), String> {
+fn precheck(opcode: u8, body: &[u8]) -> Result<(), Defect> {
     let mut c = Cursor { body, pos: 0 };
     let r = match opcode {
         op::HEADER => c.string().and_then(|_| c.string()),
@@ -690,11 +741,9 @@ fn precheck(opcode: u8, body: &[u8]) -> Result<(), String> {
         op::METADATA_INDEX => c.skip(16).and_then(|_| c.string()),
         _ => Ok(()),
     };
-    r.map_err(|()| {
-        format!(
-            "record of type {opcode:#04x} ({} bytes) has a field longer than the record",
-            body.len()
-        )
+    r.map_err(|()| Defect::FieldOverrun {
+        opcode,
+        len: body.len(),
     })
 }
 
