@@ -63,6 +63,79 @@ pub struct CandumpError {
     pub reason: String,
 }
 
+/// What is wrong with one line or frame text ([`parse_line`], [`parse_frame`]); the
+/// `reason` of a [`CandumpError`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum LineError {
+    /// The line is longer than [`MAX_LINE_LEN`].
+    #[error("line longer than {MAX_LINE_LEN} bytes")]
+    TooLong,
+    /// Fewer than three fields.
+    #[error("expected \"(SEC.USEC) IFACE ID#DATA [R|T]\"")]
+    Fields,
+    /// Text after the frame that is not a direction.
+    #[error("unexpected text {0:?} after the frame (only a direction R or T may follow)")]
+    AfterFrame(String),
+    /// Text after the direction.
+    #[error("unexpected text after the direction")]
+    AfterDirection,
+    /// The timestamp is not `(SEC.USEC)`.
+    #[error("timestamp {0:?} is not (SEC.USEC)")]
+    Timestamp(String),
+    /// The timestamp does not fit in 64 bits of nanoseconds.
+    #[error("timestamp {0:?} out of range")]
+    TimestampRange(String),
+    /// The data bytes are malformed.
+    #[error("data {data:?}: {why}")]
+    Data {
+        /// The data text.
+        data: String,
+        /// What is wrong (`'.' splits a byte`, a non-hex digit, too many bytes...).
+        why: String,
+    },
+    /// The frame has no `#`.
+    #[error("frame {0:?} has no '#'")]
+    NoHash(String),
+    /// The identifier is not hex.
+    #[error("identifier {0:?} is not hex")]
+    IdNotHex(String),
+    /// The identifier has neither 3 nor 8 digits.
+    #[error("identifier {0:?} must have 3 (11-bit) or 8 (29-bit) hex digits")]
+    IdLength(String),
+    /// The identifier does not parse.
+    #[error("identifier {id:?}: {source}")]
+    IdParse {
+        /// The identifier text.
+        id: String,
+        /// The parse error.
+        source: std::num::ParseIntError,
+    },
+    /// An error-frame identifier with other flag bits.
+    #[error("identifier {0:?} mixes the error flag with others")]
+    IdMixedFlags(String),
+    /// A CAN FD (or FD-style error) frame without its flags digit after `##`.
+    #[error("{kind} {frame:?} lacks its flags digit after '##'")]
+    NoFlags {
+        /// `CAN FD frame` or `error frame`.
+        kind: &'static str,
+        /// The frame text.
+        frame: String,
+    },
+    /// Something else wrong with the frame text.
+    #[error("{kind} {frame:?}: {why}")]
+    Frame {
+        /// `frame` or `remote frame`.
+        kind: &'static str,
+        /// The frame text.
+        frame: String,
+        /// What is wrong.
+        why: String,
+    },
+    /// The frame (or interface name) is not a valid one.
+    #[error(transparent)]
+    Invalid(#[from] FrameError),
+}
+
 /// The value of one ASCII hex digit (either case).
 pub fn hex_nibble(b: u8) -> Option<u8> {
     match b {
@@ -73,11 +146,11 @@ pub fn hex_nibble(b: u8) -> Option<u8> {
     }
 }
 
-fn parse_timestamp(tok: &str) -> Result<u64, String> {
+fn parse_timestamp(tok: &str) -> Result<u64, LineError> {
     let inner = tok
         .strip_prefix('(')
         .and_then(|t| t.strip_suffix(')'))
-        .ok_or_else(|| format!("timestamp {tok:?} is not (SEC.USEC)"))?;
+        .ok_or_else(|| LineError::Timestamp(tok.into()))?;
     let (sec, frac) = inner.split_once('.').unwrap_or((inner, ""));
     if sec.is_empty()
         || sec.len() > 19
@@ -85,36 +158,40 @@ fn parse_timestamp(tok: &str) -> Result<u64, String> {
         || !frac.bytes().all(|b| b.is_ascii_digit())
         || frac.len() > 9
     {
-        return Err(format!("timestamp {tok:?} is not (SEC.USEC)"));
+        return Err(LineError::Timestamp(tok.into()));
     }
     let sec: u64 = sec
         .parse()
-        .map_err(|_| format!("timestamp {tok:?} out of range"))?;
+        .map_err(|_| LineError::TimestampRange(tok.into()))?;
     let mut ns = 0u64;
     for (i, b) in frac.bytes().enumerate() {
         ns += u64::from(b - b'0') * 10u64.pow(8 - i as u32);
     }
     sec.checked_mul(1_000_000_000)
         .and_then(|s| s.checked_add(ns))
-        .ok_or_else(|| format!("timestamp {tok:?} out of range"))
+        .ok_or_else(|| LineError::TimestampRange(tok.into()))
 }
 
-fn parse_data(s: &str, max: usize, out: &mut [u8; CANFD_MAX_LEN]) -> Result<usize, String> {
+fn parse_data(s: &str, max: usize, out: &mut [u8; CANFD_MAX_LEN]) -> Result<usize, LineError> {
+    let bad = |why: String| LineError::Data {
+        data: s.into(),
+        why,
+    };
     let mut n = 0usize;
     let mut hi: Option<u8> = None;
     for b in s.bytes() {
         if b == b'.' {
             if hi.is_some() {
-                return Err(format!("data {s:?}: '.' splits a byte"));
+                return Err(bad("'.' splits a byte".into()));
             }
             continue;
         }
-        let v = hex_nibble(b).ok_or_else(|| format!("data {s:?}: {:?} is not hex", b as char))?;
+        let v = hex_nibble(b).ok_or_else(|| bad(format!("{:?} is not hex", b as char)))?;
         match hi.take() {
             None => hi = Some(v),
             Some(h) => {
                 if n >= max {
-                    return Err(format!("data {s:?}: more than {max} bytes"));
+                    return Err(bad(format!("more than {max} bytes")));
                 }
                 out[n] = (h << 4) | v;
                 n += 1;
@@ -122,74 +199,87 @@ fn parse_data(s: &str, max: usize, out: &mut [u8; CANFD_MAX_LEN]) -> Result<usiz
         }
     }
     if hi.is_some() {
-        return Err(format!("data {s:?}: odd number of hex digits"));
+        return Err(bad("odd number of hex digits".into()));
     }
     Ok(n)
 }
 
 /// A `_X` raw-DLC suffix: one hex digit 9..=F.
-fn parse_len8_dlc(tok: &str, d: &str) -> Result<u8, String> {
+fn parse_len8_dlc(tok: &str, d: &str) -> Result<u8, LineError> {
     let mut b = d.bytes();
     match (b.next().and_then(hex_nibble), b.next()) {
         (Some(v), None) if v > 8 => Ok(v),
-        _ => Err(format!(
-            "frame {tok:?}: raw DLC suffix _{d} must be one hex digit 9..F"
-        )),
+        _ => Err(LineError::Frame {
+            kind: "frame",
+            frame: tok.into(),
+            why: format!("raw DLC suffix _{d} must be one hex digit 9..F"),
+        }),
     }
 }
 
 /// Parses the `ID#DATA` part (no timestamp, no interface).
-pub fn parse_frame(tok: &str) -> Result<Frame, String> {
+pub fn parse_frame(tok: &str) -> Result<Frame, LineError> {
     let (id_s, rest) = tok
         .split_once('#')
-        .ok_or_else(|| format!("frame {tok:?} has no '#'"))?;
+        .ok_or_else(|| LineError::NoHash(tok.into()))?;
     if id_s.is_empty() || !id_s.bytes().all(|b| b.is_ascii_hexdigit()) {
-        return Err(format!("identifier {id_s:?} is not hex"));
+        return Err(LineError::IdNotHex(id_s.into()));
     }
     if rest.contains('#') && !rest.starts_with('#') || rest.contains(':') {
-        return Err(format!("frame {tok:?}: CAN XL frames are not supported"));
+        return Err(LineError::Frame {
+            kind: "frame",
+            frame: tok.into(),
+            why: "CAN XL frames are not supported".into(),
+        });
     }
     let raw = match id_s.len() {
-        3 | 8 => u32::from_str_radix(id_s, 16).map_err(|e| format!("identifier {id_s:?}: {e}"))?,
-        _ => {
-            return Err(format!(
-                "identifier {id_s:?} must have 3 (11-bit) or 8 (29-bit) hex digits"
-            ))
-        }
+        3 | 8 => u32::from_str_radix(id_s, 16).map_err(|source| LineError::IdParse {
+            id: id_s.into(),
+            source,
+        })?,
+        _ => return Err(LineError::IdLength(id_s.into())),
     };
     let extended = id_s.len() == 8;
     let mut data = [0u8; CANFD_MAX_LEN];
-    let fe = |e: FrameError| e.to_string();
     if extended && raw & CAN_ERR_FLAG != 0 {
         if raw & !(CAN_ERR_FLAG | CAN_ERR_MASK) != 0 {
-            return Err(format!(
-                "identifier {id_s:?} mixes the error flag with others"
-            ));
+            return Err(LineError::IdMixedFlags(id_s.into()));
         }
         // python-can writes an FD error frame as `20000080##0…`: the flags
         // nibble is dropped (an error frame is a classic frame in SocketCAN).
         let payload = match rest.strip_prefix('#') {
             Some(fd) => {
                 let mut b = fd.bytes();
-                b.next().and_then(hex_nibble).ok_or_else(|| {
-                    format!("error frame {tok:?} lacks its flags digit after '##'")
-                })?;
+                b.next()
+                    .and_then(hex_nibble)
+                    .ok_or_else(|| LineError::NoFlags {
+                        kind: "error frame",
+                        frame: tok.into(),
+                    })?;
                 &fd[1..]
             }
             None => rest,
         };
         let n = parse_data(payload, CAN_MAX_LEN, &mut data)?;
-        return Frame::new_error(raw & CAN_ERR_MASK, &data[..n]).map_err(fe);
+        return Ok(Frame::new_error(raw & CAN_ERR_MASK, &data[..n])?);
     }
     if let Some(fd) = rest.strip_prefix('#') {
         let flags = fd
             .bytes()
             .next()
             .and_then(hex_nibble)
-            .ok_or_else(|| format!("CAN FD frame {tok:?} lacks its flags digit after '##'"))?;
+            .ok_or_else(|| LineError::NoFlags {
+                kind: "CAN FD frame",
+                frame: tok.into(),
+            })?;
         let n = parse_data(&fd[1..], CANFD_MAX_LEN, &mut data)?;
-        return Frame::new_fd(raw, extended, &data[..n], flags & 1 != 0, flags & 2 != 0)
-            .map_err(fe);
+        return Ok(Frame::new_fd(
+            raw,
+            extended,
+            &data[..n],
+            flags & 1 != 0,
+            flags & 2 != 0,
+        )?);
     }
     if let Some(r) = rest.strip_prefix(['R', 'r']) {
         let (len_s, dlc_s) = match r.split_once('_') {
@@ -197,25 +287,28 @@ pub fn parse_frame(tok: &str) -> Result<Frame, String> {
             None => (r, None),
         };
         let mut b = len_s.bytes();
+        let bad_len = || LineError::Frame {
+            kind: "remote frame",
+            frame: tok.into(),
+            why: format!("length {len_s:?} is not 0..8"),
+        };
         let len = match (b.next(), b.next()) {
             (None, _) => 0,
             (Some(c), None) => hex_nibble(c)
                 .map(usize::from)
                 .filter(|v| *v <= CAN_MAX_LEN)
-                .ok_or_else(|| format!("remote frame {tok:?}: length {len_s:?} is not 0..8"))?,
-            _ => {
-                return Err(format!(
-                    "remote frame {tok:?}: length {len_s:?} is not 0..8"
-                ))
-            }
+                .ok_or_else(bad_len)?,
+            _ => return Err(bad_len()),
         };
-        let f = Frame::new_remote(raw, extended, len).map_err(fe)?;
+        let f = Frame::new_remote(raw, extended, len)?;
         return match dlc_s {
             None => Ok(f),
-            Some(d) if len == CAN_MAX_LEN => f.with_raw_dlc(parse_len8_dlc(tok, d)?).map_err(fe),
-            Some(d) => Err(format!(
-                "remote frame {tok:?}: raw DLC suffix _{d} needs length 8"
-            )),
+            Some(d) if len == CAN_MAX_LEN => Ok(f.with_raw_dlc(parse_len8_dlc(tok, d)?)?),
+            Some(d) => Err(LineError::Frame {
+                kind: "remote frame",
+                frame: tok.into(),
+                why: format!("raw DLC suffix _{d} needs length 8"),
+            }),
         };
     }
     let (payload, dlc_s) = match rest.split_once('_') {
@@ -223,40 +316,38 @@ pub fn parse_frame(tok: &str) -> Result<Frame, String> {
         None => (rest, None),
     };
     let n = parse_data(payload, CAN_MAX_LEN, &mut data)?;
-    let f = Frame::new(raw, extended, &data[..n]).map_err(fe)?;
+    let f = Frame::new(raw, extended, &data[..n])?;
     match dlc_s {
         None => Ok(f),
-        Some(d) if n == CAN_MAX_LEN => f.with_raw_dlc(parse_len8_dlc(tok, d)?).map_err(fe),
-        Some(d) => Err(format!(
-            "frame {tok:?}: raw DLC suffix _{d} needs 8 data bytes"
-        )),
+        Some(d) if n == CAN_MAX_LEN => Ok(f.with_raw_dlc(parse_len8_dlc(tok, d)?)?),
+        Some(d) => Err(LineError::Frame {
+            kind: "frame",
+            frame: tok.into(),
+            why: format!("raw DLC suffix _{d} needs 8 data bytes"),
+        }),
     }
 }
 
 /// Parses one line (without the line number; see [`parse_log`]).
-pub fn parse_line(line: &str) -> Result<CandumpRecord, String> {
+pub fn parse_line(line: &str) -> Result<CandumpRecord, LineError> {
     if line.len() > MAX_LINE_LEN {
-        return Err(format!("line longer than {MAX_LINE_LEN} bytes"));
+        return Err(LineError::TooLong);
     }
     let mut t = line.split_ascii_whitespace();
     let (Some(ts), Some(iface), Some(frame)) = (t.next(), t.next(), t.next()) else {
-        return Err("expected \"(SEC.USEC) IFACE ID#DATA [R|T]\"".into());
+        return Err(LineError::Fields);
     };
     let direction = match t.next() {
         None => None,
         Some("R" | "r") => Some(Direction::Rx),
         Some("T" | "t") => Some(Direction::Tx),
-        Some(x) => {
-            return Err(format!(
-                "unexpected text {x:?} after the frame (only a direction R or T may follow)"
-            ))
-        }
+        Some(x) => return Err(LineError::AfterFrame(x.into())),
     };
     if t.next().is_some() {
-        return Err("unexpected text after the direction".into());
+        return Err(LineError::AfterDirection);
     }
     let ts = parse_timestamp(ts)?;
-    let iface = Iface::new(iface).map_err(|e| e.to_string())?;
+    let iface = Iface::new(iface)?;
     let frame = parse_frame(frame)?
         .with_timestamp_ns(Some(ts))
         .with_iface(iface);
@@ -281,7 +372,7 @@ pub fn parse_log(text: &str) -> Result<Vec<CandumpRecord>, CandumpError> {
         out.push(parse_line(line).map_err(|reason| CandumpError {
             line_no: i + 1,
             text: cut(line),
-            reason,
+            reason: reason.to_string(),
         })?);
     }
     Ok(out)
@@ -331,7 +422,7 @@ impl<R: BufRead> Iterator for CandumpReader<R> {
             return Some(parse_line(line).map_err(|reason| CandumpError {
                 line_no: self.line_no,
                 text: cut(line),
-                reason,
+                reason: reason.to_string(),
             }));
         }
     }

@@ -922,30 +922,23 @@ impl Dbc {
         let mut messages = Vec::with_capacity(ast.messages.len());
         let mut by_id = HashMap::new();
         for m in &ast.messages {
-            let def = match convert_message(&ast, m, mode, &mut warnings) {
+            let def = match convert_message(&ast, m, origin, mode, &mut warnings) {
                 Ok(d) => d,
-                Err(reason) => {
-                    let e = DbcError::Invalid {
-                        origin: origin.to_string(),
-                        message: m.name.clone(),
-                        reason,
-                    };
-                    match (mode, e) {
-                        (
-                            LoadMode::Lenient,
-                            DbcError::Invalid {
-                                message, reason, ..
-                            },
-                        ) => {
-                            warnings.push(DbcWarning {
-                                message,
-                                reason: format!("{reason}; message dropped"),
-                            });
-                            continue;
-                        }
-                        (_, e) => return Err(e),
+                Err(e) => match (mode, e) {
+                    (
+                        LoadMode::Lenient,
+                        DbcError::Invalid {
+                            message, reason, ..
+                        },
+                    ) => {
+                        warnings.push(DbcWarning {
+                            message,
+                            reason: format!("{reason}; message dropped"),
+                        });
+                        continue;
                     }
-                }
+                    (_, e) => return Err(e),
+                },
             };
             if by_id.contains_key(&(def.id, def.extended)) {
                 let reason = format!("identifier 0x{:X} is used by two messages", def.id);
@@ -1028,35 +1021,41 @@ impl Dbc {
     }
 }
 
-/// Converts one message of the syntax tree; `Err(reason)` when the message as
-/// a whole cannot be used. In lenient mode a bad signal is dropped with a
-/// warning instead (and so are the signals it multiplexes).
+/// Converts one message of the syntax tree; [`DbcError::Invalid`] when the message
+/// as a whole cannot be used (`origin` names the DBC). In lenient mode a bad signal is
+/// dropped with a warning instead (and so are the signals it multiplexes).
 fn convert_message(
     ast: &can_dbc::Dbc,
     m: &can_dbc::Message,
+    origin: &str,
     mode: LoadMode,
     warnings: &mut Vec<DbcWarning>,
-) -> Result<MessageDef, String> {
+) -> Result<MessageDef, DbcError> {
+    let invalid = |reason: String| DbcError::Invalid {
+        origin: origin.to_string(),
+        message: m.name.clone(),
+        reason,
+    };
     let (id, extended) = match m.id {
         MessageId::Standard(id) => (u32::from(id), false),
         MessageId::Extended(id) => (id, true),
     };
     if !extended && id > STANDARD_ID_MAX {
-        return Err(format!(
+        return Err(invalid(format!(
             "standard identifier {id} (0x{id:X}) does not fit in 11 bits; \
              extended identifiers are written with bit 31 set"
-        ));
+        )));
     }
     let size = usize::try_from(m.size).unwrap_or(usize::MAX);
     if size > CANFD_MAX_LEN || !is_valid_fd_len(size) {
-        return Err(format!(
+        return Err(invalid(format!(
             "size of {size} bytes is not a CAN / CAN FD payload length"
-        ));
+        )));
     }
     // A bad signal: an error (strict) or dropped with a warning (lenient).
-    let mut bad = |signal: &str, reason: String| -> Result<(), String> {
+    let mut bad = |signal: &str, reason: String| -> Result<(), DbcError> {
         match mode {
-            LoadMode::Strict => Err(format!("signal {signal}: {reason}")),
+            LoadMode::Strict => Err(invalid(format!("signal {signal}: {reason}"))),
             LoadMode::Lenient => {
                 warnings.push(DbcWarning {
                     message: m.name.clone(),
