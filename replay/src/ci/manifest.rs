@@ -2,6 +2,7 @@
 //! checked and named on error, and written back with its header comment.
 
 use crate::error::{ReplayError, Result};
+use crate::variants::short_num;
 use scores::SegmentScores;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -139,26 +140,221 @@ pub const MAX_ABS_TOL: f64 = 1e3;
 /// same size: see [`crate::check::differs`]).
 pub const MAX_OPEN_LOOP_TOL: f64 = 1e-3;
 
+/// What is wrong with a number or an expectation of the manifest; `what` names where it
+/// is (`log `a.mcap`: recorded segment 0`, `[tolerance] rel`...). Read into
+/// [`ReplayError::Input`] with the manifest's name.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ManifestError {
+    /// A number is NaN or infinite.
+    #[error("{what} = {x} is not a finite number")]
+    NotFinite {
+        /// Where.
+        what: String,
+        /// The number.
+        x: f64,
+    },
+    /// A number that must be non-negative is negative.
+    #[error("{what} = {x} is negative")]
+    Negative {
+        /// Where.
+        what: String,
+        /// The number.
+        x: f64,
+    },
+    /// A tolerance above its bound ([`MAX_REL_TOL`], [`MAX_ABS_TOL`], [`MAX_OPEN_LOOP_TOL`]).
+    #[error(
+        "{what} = {} is above the largest tolerance allowed, {}",
+        short_num(*.x),
+        short_num(*.max)
+    )]
+    TooLarge {
+        /// Where.
+        what: String,
+        /// The tolerance.
+        x: f64,
+        /// Its bound.
+        max: f64,
+    },
+    /// `[keys.KEY]` names no score.
+    #[error("{what}: [keys.{key}] is not a score (known: {known})")]
+    UnknownTolKey {
+        /// Where.
+        what: String,
+        /// The key.
+        key: String,
+        /// The keys a tolerance may name, comma-separated.
+        known: String,
+    },
+    /// A score key of an expectation is missing.
+    #[error(
+        "{what}: key `{key}` is missing (write `{key} = \"{UNDEFINED}\"` for a score the run \
+         does not define)"
+    )]
+    MissingScore {
+        /// Where.
+        what: String,
+        /// The key.
+        key: String,
+    },
+    /// A key that is no score (`segment`, `u_sign_changes`) is missing.
+    #[error("{what}: key `{key}` is missing")]
+    MissingKey {
+        /// Where.
+        what: String,
+        /// The key.
+        key: &'static str,
+    },
+    /// A score is neither a number nor `"undefined"`.
+    #[error("{what} {key} = {value}: expected a number or \"{UNDEFINED}\"")]
+    NotANumber {
+        /// Where.
+        what: String,
+        /// The key.
+        key: String,
+        /// The value as written.
+        value: String,
+    },
+    /// A score every run defines is `"undefined"`.
+    #[error("{what} {key}: this score is always defined")]
+    AlwaysDefined {
+        /// Where.
+        what: String,
+        /// The key.
+        key: String,
+    },
+    /// Segments out of order.
+    #[error("{what}: segment = {value}, expected {index} (segments in order from 0)")]
+    SegmentIndex {
+        /// Where.
+        what: String,
+        /// The value as written.
+        value: String,
+        /// The index expected.
+        index: usize,
+    },
+    /// `hold` is not a boolean.
+    #[error("{what} hold = {value}: expected true or false")]
+    HoldNotBool {
+        /// Where.
+        what: String,
+        /// The value as written.
+        value: String,
+    },
+    /// A hold segment with a score.
+    #[error("{what}: a hold has no scores, but `{key}` is given")]
+    HoldWithScore {
+        /// Where.
+        what: String,
+        /// The score given.
+        key: String,
+    },
+    /// A key that is no score.
+    #[error("{what}: unknown key `{key}`")]
+    UnknownKey {
+        /// Where.
+        what: String,
+        /// The key.
+        key: String,
+    },
+    /// `u_sign_changes` is not a count.
+    #[error("{what} u_sign_changes = {value}: expected a count (an integer >= 0)")]
+    NotACount {
+        /// Where.
+        what: String,
+        /// The value as written.
+        value: String,
+    },
+    /// A [`REACH_DEPENDENT`] score defined while `t_reach` is not, or the reverse.
+    #[error(
+        "{what} {key} = {value} with t_reach = {t_reach}: {key} is defined exactly when \
+         t_reach is (it is measured from the first tick in the band), so no run gives this"
+    )]
+    ReachDependent {
+        /// Where.
+        what: String,
+        /// The score.
+        key: &'static str,
+        /// Its value as the manifest writes it.
+        value: String,
+        /// `t_reach` as the manifest writes it.
+        t_reach: String,
+    },
+    /// `t_sliding` defined for a run that never reaches the band.
+    #[error(
+        "{what} t_sliding = {t_sliding} with t_reach = \"{UNDEFINED}\": a run that never \
+         reaches the band never slides, so no run gives this"
+    )]
+    SlidesWithoutReach {
+        /// Where.
+        what: String,
+        /// `t_sliding`.
+        t_sliding: f64,
+    },
+    /// `t_sliding` before `t_reach`.
+    #[error("{what} t_sliding = {t_sliding} is before t_reach = {t_reach}: no run gives this")]
+    SlidesBeforeReach {
+        /// Where.
+        what: String,
+        /// `t_sliding`.
+        t_sliding: f64,
+        /// `t_reach`.
+        t_reach: f64,
+    },
+    /// `t_sliding` undefined although `sigma_max` stays in the band.
+    #[error(
+        "{what} t_sliding = \"{UNDEFINED}\" (the last tick outside the band) with \
+         sigma_max = {sigma_max} <= {}: no run gives this",
+        scores::REACH_BAND
+    )]
+    NeverSlides {
+        /// Where.
+        what: String,
+        /// `sigma_max` as the manifest writes it.
+        sigma_max: String,
+    },
+    /// `settle_time` defined or not against what `final_error` says.
+    #[error(
+        "{what} settle_time = {settle_time} with final_error = {final_error}: settle_time is \
+         undefined exactly when the final error is outside the settling band ({} rad), so no \
+         run gives this",
+        scores::SETTLE_BAND
+    )]
+    SettleMismatch {
+        /// Where.
+        what: String,
+        /// `settle_time` as the manifest writes it.
+        settle_time: String,
+        /// `final_error`.
+        final_error: f64,
+    },
+}
+
 /// Checks a manifest number: finite, and non-negative when `nonneg`.
-fn check_num(what: &str, x: f64, nonneg: bool) -> std::result::Result<(), String> {
+fn check_num(what: &str, x: f64, nonneg: bool) -> std::result::Result<(), ManifestError> {
     if !x.is_finite() {
-        return Err(format!("{what} = {x} is not a finite number"));
+        return Err(ManifestError::NotFinite {
+            what: what.into(),
+            x,
+        });
     }
     if nonneg && x < 0.0 {
-        return Err(format!("{what} = {x} is negative"));
+        return Err(ManifestError::Negative {
+            what: what.into(),
+            x,
+        });
     }
     Ok(())
 }
 
 /// Checks a tolerance: finite, non-negative and at most `max`.
-fn check_tol(what: &str, x: f64, max: f64) -> std::result::Result<(), String> {
+fn check_tol(what: &str, x: f64, max: f64) -> std::result::Result<(), ManifestError> {
     check_num(what, x, true)?;
     if x > max {
-        return Err(format!(
-            "{what} = {} is above the largest tolerance allowed, {}",
-            crate::variants::short_num(x),
-            crate::variants::short_num(max)
-        ));
+        return Err(ManifestError::TooLarge {
+            what: what.into(),
+            x,
+            max,
+        });
     }
     Ok(())
 }
@@ -171,7 +367,7 @@ fn tol_max(k: &str) -> f64 {
     }
 }
 
-fn check_tolerances(what: &str, t: &Tolerances) -> std::result::Result<(), String> {
+fn check_tolerances(what: &str, t: &Tolerances) -> std::result::Result<(), ManifestError> {
     for (k, x) in [("rel", t.rel), ("abs", t.abs)] {
         if let Some(x) = x {
             check_tol(&format!("{what} {k}"), x, tol_max(k))?;
@@ -180,10 +376,11 @@ fn check_tolerances(what: &str, t: &Tolerances) -> std::result::Result<(), Strin
     let known = tolerance_keys();
     for (key, kt) in &t.keys {
         if !known.contains(&key.as_str()) {
-            return Err(format!(
-                "{what}: [keys.{key}] is not a score (known: {})",
-                known.join(", ")
-            ));
+            return Err(ManifestError::UnknownTolKey {
+                what: what.into(),
+                key: key.clone(),
+                known: known.join(", "),
+            });
         }
         for (k, x) in [("rel", kt.rel), ("abs", kt.abs)] {
             if let Some(x) = x {
@@ -199,40 +396,58 @@ fn parse_segment(
     what: &str,
     index: usize,
     t: &toml::Table,
-) -> std::result::Result<SegmentScores, String> {
-    let num = |key: &str| -> std::result::Result<Option<f64>, String> {
+) -> std::result::Result<SegmentScores, ManifestError> {
+    let w = || what.to_string();
+    let num = |key: &str| -> std::result::Result<Option<f64>, ManifestError> {
         match t.get(key) {
-            None => Err(format!(
-                "{what}: key `{key}` is missing (write `{key} = \"{UNDEFINED}\"` for a score \
-                 the run does not define)"
-            )),
+            None => Err(ManifestError::MissingScore {
+                what: w(),
+                key: key.into(),
+            }),
             Some(toml::Value::Float(x)) => {
                 check_num(&format!("{what} {key}"), *x, false)?;
                 Ok(Some(*x))
             }
             Some(toml::Value::Integer(i)) => Ok(Some(*i as f64)),
             Some(toml::Value::String(s)) if s == UNDEFINED => Ok(None),
-            Some(v) => Err(format!(
-                "{what} {key} = {v}: expected a number or \"{UNDEFINED}\""
-            )),
+            Some(v) => Err(ManifestError::NotANumber {
+                what: w(),
+                key: key.into(),
+                value: v.to_string(),
+            }),
         }
     };
-    let defined = |key: &str| -> std::result::Result<f64, String> {
-        num(key)?.ok_or_else(|| format!("{what} {key}: this score is always defined"))
+    let defined = |key: &str| -> std::result::Result<f64, ManifestError> {
+        num(key)?.ok_or_else(|| ManifestError::AlwaysDefined {
+            what: w(),
+            key: key.into(),
+        })
     };
     let segment = match t.get("segment") {
         Some(toml::Value::Integer(i)) if *i == index as i64 => index,
         Some(v) => {
-            return Err(format!(
-                "{what}: segment = {v}, expected {index} (segments in order from 0)"
-            ))
+            return Err(ManifestError::SegmentIndex {
+                what: w(),
+                value: v.to_string(),
+                index,
+            })
         }
-        None => return Err(format!("{what}: key `segment` is missing")),
+        None => {
+            return Err(ManifestError::MissingKey {
+                what: w(),
+                key: "segment",
+            })
+        }
     };
     let hold = match t.get("hold") {
         None => false,
         Some(toml::Value::Boolean(b)) => *b,
-        Some(v) => return Err(format!("{what} hold = {v}: expected true or false")),
+        Some(v) => {
+            return Err(ManifestError::HoldNotBool {
+                what: w(),
+                value: v.to_string(),
+            })
+        }
     };
     let p_d = defined("p_d")?;
     let mut sc = SegmentScores::hold(segment, p_d);
@@ -243,9 +458,15 @@ fn parse_segment(
             || (!hold && keys.contains(&k.as_str()));
         if !allowed {
             return Err(if hold {
-                format!("{what}: a hold has no scores, but `{k}` is given")
+                ManifestError::HoldWithScore {
+                    what: w(),
+                    key: k.clone(),
+                }
             } else {
-                format!("{what}: unknown key `{k}`")
+                ManifestError::UnknownKey {
+                    what: w(),
+                    key: k.clone(),
+                }
             });
         }
     }
@@ -264,11 +485,17 @@ fn parse_segment(
     sc.u_sign_changes = match t.get("u_sign_changes") {
         Some(toml::Value::Integer(i)) if *i >= 0 => *i as u64,
         Some(v) => {
-            return Err(format!(
-                "{what} u_sign_changes = {v}: expected a count (an integer >= 0)"
-            ))
+            return Err(ManifestError::NotACount {
+                what: w(),
+                value: v.to_string(),
+            })
         }
-        None => return Err(format!("{what}: key `u_sign_changes` is missing")),
+        None => {
+            return Err(ManifestError::MissingKey {
+                what: w(),
+                key: "u_sign_changes",
+            })
+        }
     };
     sc.pred_rmse = num("pred_rmse")?;
     check_defined(what, &sc)?;
@@ -296,7 +523,7 @@ pub const UNORDERED_WHEN_UNDEFINED: [&str; 5] = [
 /// `t_reach` is, and not before it; `t_sliding` undefined (the last tick outside the
 /// band) only with `sigma_max > 0.01`; `settle_time` undefined exactly when `final_error`
 /// is outside the 0.5° settling band.
-fn check_defined(what: &str, sc: &SegmentScores) -> std::result::Result<(), String> {
+fn check_defined(what: &str, sc: &SegmentScores) -> std::result::Result<(), ManifestError> {
     let f = |v: Option<f64>| v.map_or(format!("\"{UNDEFINED}\""), |x| x.to_string());
     let reach = sc.t_reach.is_some();
     for (key, v) in [
@@ -305,45 +532,43 @@ fn check_defined(what: &str, sc: &SegmentScores) -> std::result::Result<(), Stri
         ("penetration", sc.penetration),
     ] {
         if v.is_some() != reach {
-            return Err(format!(
-                "{what} {key} = {} with t_reach = {}: {key} is defined exactly when t_reach \
-                 is (it is measured from the first tick in the band), so no run gives this",
-                f(v),
-                f(sc.t_reach)
-            ));
+            return Err(ManifestError::ReachDependent {
+                what: what.into(),
+                key,
+                value: f(v),
+                t_reach: f(sc.t_reach),
+            });
         }
     }
     match (sc.t_reach, sc.t_sliding) {
         (None, Some(ts)) => {
-            return Err(format!(
-                "{what} t_sliding = {ts} with t_reach = \"{UNDEFINED}\": a run that never \
-                 reaches the band never slides, so no run gives this"
-            ))
+            return Err(ManifestError::SlidesWithoutReach {
+                what: what.into(),
+                t_sliding: ts,
+            })
         }
         (Some(tr), Some(ts)) if ts < tr => {
-            return Err(format!(
-                "{what} t_sliding = {ts} is before t_reach = {tr}: no run gives this"
-            ))
+            return Err(ManifestError::SlidesBeforeReach {
+                what: what.into(),
+                t_sliding: ts,
+                t_reach: tr,
+            })
         }
         (Some(_), None) if sc.sigma_max.is_some_and(|m| m <= scores::REACH_BAND) => {
-            return Err(format!(
-                "{what} t_sliding = \"{UNDEFINED}\" (the last tick outside the band) with \
-                 sigma_max = {} <= {}: no run gives this",
-                f(sc.sigma_max),
-                scores::REACH_BAND
-            ))
+            return Err(ManifestError::NeverSlides {
+                what: what.into(),
+                sigma_max: f(sc.sigma_max),
+            })
         }
         _ => {}
     }
     let unsettled = sc.final_error > scores::SETTLE_BAND;
     if sc.settle_time.is_none() != unsettled {
-        return Err(format!(
-            "{what} settle_time = {} with final_error = {}: settle_time is undefined exactly \
-             when the final error is outside the settling band ({} rad), so no run gives this",
-            f(sc.settle_time),
-            sc.final_error,
-            scores::SETTLE_BAND
-        ));
+        return Err(ManifestError::SettleMismatch {
+            what: what.into(),
+            settle_time: f(sc.settle_time),
+            final_error: sc.final_error,
+        });
     }
     Ok(())
 }
@@ -376,7 +601,7 @@ struct RawEntry {
 }
 
 impl RawEntry {
-    fn check(self) -> std::result::Result<Entry, String> {
+    fn check(self) -> std::result::Result<Entry, ManifestError> {
         let name = format!("log `{}`", self.file);
         check_tol(
             &format!("{name}: open_loop_tol"),
@@ -394,7 +619,7 @@ impl RawEntry {
             v.iter()
                 .enumerate()
                 .map(|(i, t)| parse_segment(&format!("{name}: {what} segment {i}"), i, t))
-                .collect::<std::result::Result<Vec<_>, String>>()
+                .collect::<std::result::Result<Vec<_>, ManifestError>>()
         };
         Ok(Entry {
             recorded: segs("recorded", &self.recorded)?,
@@ -497,7 +722,8 @@ impl Manifest {
         }
         let raw: RawManifest =
             toml::from_str(text).map_err(|e| ReplayError::input(name, e.to_string()))?;
-        check_tolerances("[tolerance]", &raw.tolerance).map_err(|e| ReplayError::input(name, e))?;
+        check_tolerances("[tolerance]", &raw.tolerance)
+            .map_err(|e| ReplayError::input(name, e.to_string()))?;
         let m = Manifest {
             version: raw.version,
             tolerance: raw.tolerance,
@@ -506,7 +732,7 @@ impl Manifest {
                 .into_iter()
                 .map(RawEntry::check)
                 .collect::<std::result::Result<_, _>>()
-                .map_err(|e| ReplayError::input(name, e))?,
+                .map_err(|e| ReplayError::input(name, e.to_string()))?,
         };
         let mut seen = std::collections::BTreeSet::new();
         for e in &m.logs {

@@ -38,9 +38,9 @@ mod report;
 mod tests;
 
 pub use manifest::{
-    builtin_tol, tolerance_keys, write_atomic, Entry, ExpectedFidelity, Manifest, Tol, Tolerances,
-    MANIFEST, MANIFEST_VERSION, MAX_ABS_TOL, MAX_OPEN_LOOP_TOL, MAX_REL_TOL, REACH_DEPENDENT,
-    UNDEFINED, UNORDERED_WHEN_UNDEFINED,
+    builtin_tol, tolerance_keys, write_atomic, Entry, ExpectedFidelity, Manifest, ManifestError,
+    Tol, Tolerances, MANIFEST, MANIFEST_VERSION, MAX_ABS_TOL, MAX_OPEN_LOOP_TOL, MAX_REL_TOL,
+    REACH_DEPENDENT, UNDEFINED, UNORDERED_WHEN_UNDEFINED,
 };
 pub use report::{report_junit, report_markdown, report_text};
 
