@@ -69,15 +69,175 @@ pub const GYRO_QUANTUM: f64 = 1e-6;
 /// twice that is the floor of the adequacy test's expected residual.
 pub const RECORDING_FLOOR: f64 = 5e-5;
 
+/// Why a deadtime cannot be estimated from the data at all (bad options, too little or
+/// unusable data, a fit that cannot run): [`estimate_deadtime`], [`check_level`] and the
+/// plant fit ([`plant_fit`]). A log that can be fitted but does not pin the delay down is
+/// not an error.
+#[derive(Debug, thiserror::Error)]
+pub enum IdentifyError {
+    /// The confidence level is outside [`LEVEL_RANGE`].
+    #[error(
+        "confidence level {level} must be between {} and {}",
+        LEVEL_RANGE[0],
+        LEVEL_RANGE[1]
+    )]
+    Level {
+        /// The level given.
+        level: f64,
+    },
+    /// The largest half-width asked for is not a positive number.
+    #[error("largest half-width {half_width} s must be a positive number")]
+    HalfWidth {
+        /// The half-width given [s].
+        half_width: f64,
+    },
+    /// The sample-to-valve latency is not in [0, 1) s.
+    #[error("sample-to-valve latency {latency} s out of range")]
+    Latency {
+        /// The latency [s].
+        latency: f64,
+    },
+    /// The delay range is empty (or not finite).
+    #[error("empty delay range [{lo}, {hi}] s")]
+    EmptyRange {
+        /// Lower end [s].
+        lo: f64,
+        /// Upper end [s].
+        hi: f64,
+    },
+    /// The delay grid would take more than [`MAX_GRID`] fits.
+    #[error(
+        "searching [{tau_min}, {tau_max:e}] s in steps of {step:e} s takes {grid:e} fits (at \
+         most {MAX_GRID})"
+    )]
+    GridTooLarge {
+        /// Lower end [s].
+        tau_min: f64,
+        /// Upper end [s].
+        tau_max: f64,
+        /// Grid step [s].
+        step: f64,
+        /// Number of fits it would take.
+        grid: f64,
+    },
+    /// The series (times, commands, velocities, mask) differ in length.
+    #[error("series of different lengths")]
+    Lengths,
+    /// A tick with a NaN or infinite value.
+    #[error("tick {tick} has a non-finite time, command or velocity")]
+    NonFinite {
+        /// Its index.
+        tick: usize,
+    },
+    /// Fewer than two ticks: no period.
+    #[error("fewer than two ticks")]
+    FewTicks,
+    /// The tick times do not increase.
+    #[error("tick times do not increase (median step {median} s)")]
+    NotIncreasing {
+        /// The median step [s].
+        median: f64,
+    },
+    /// More than 5 % of the tick intervals are off the period.
+    #[error(
+        "{irregular} of {intervals} tick intervals differ from the period {period} s by more \
+         than 25%"
+    )]
+    Irregular {
+        /// Intervals off by more than 25 %.
+        irregular: usize,
+        /// All intervals.
+        intervals: usize,
+        /// The median period [s].
+        period: f64,
+    },
+    /// Too few ticks for the largest delay searched.
+    #[error("{n} ticks are too few to search delays up to {tau_max:e} s (need at least {need:e})")]
+    TooFewForDelays {
+        /// Ticks in the data.
+        n: usize,
+        /// Largest delay searched [s].
+        tau_max: f64,
+        /// Ticks needed.
+        need: f64,
+    },
+    /// The command is zero throughout.
+    #[error("the command is zero throughout: nothing excites the plant")]
+    NoExcitation,
+    /// The measured velocity is constant.
+    #[error("the measured velocity never changes: the plant did not move")]
+    NoMotion,
+    /// A `--fit` name that is no parameter.
+    #[error("unknown parameter `{name}` (expected one of {expected})")]
+    UnknownParam {
+        /// The name given.
+        name: String,
+        /// The names known, comma-separated.
+        expected: String,
+    },
+    /// The deadtime is not among the free parameters.
+    #[error("the deadtime `td` must be free")]
+    TdNotFree,
+    /// A free parameter listed twice.
+    #[error("parameter `{name}` given twice")]
+    Twice {
+        /// Its name.
+        name: &'static str,
+    },
+    /// A free plant parameter that does not start positive.
+    #[error("parameter `{name}` starts at {start}: a free plant parameter must be positive")]
+    NotPositive {
+        /// Its name.
+        name: &'static str,
+        /// Its start value.
+        start: f64,
+    },
+    /// Too few usable (unmasked) ticks for the free parameters.
+    #[error("{samples} usable ticks are too few to fit")]
+    TooFewTicks {
+        /// Usable ticks.
+        samples: usize,
+    },
+    /// The model plant does not build from the parameters.
+    #[error(transparent)]
+    Plant(Box<dyn std::error::Error + Send + Sync>),
+    /// The period, the plant's integration step or the delay are out of range.
+    #[error("period {period} s / step {step} s or delay {tau} s out of range")]
+    DelayRange {
+        /// Controller period [s].
+        period: f64,
+        /// Integration step [s].
+        step: f64,
+        /// Delay [s].
+        tau: f64,
+    },
+    /// The substep trajectory would be too long.
+    #[error("period {period} s / step {step} s x {ticks} ticks out of range")]
+    TrajectoryRange {
+        /// Controller period [s].
+        period: f64,
+        /// Integration step [s].
+        step: f64,
+        /// Ticks.
+        ticks: usize,
+    },
+    /// Internal: the cached trajectory is missing.
+    #[error("no trajectory")]
+    NoTrajectory,
+    /// Internal: the delay grid is empty.
+    #[error("empty grid")]
+    EmptyGrid,
+    /// `J'J` is singular.
+    #[error("the parameters are not identifiable (singular J'J)")]
+    Singular,
+}
+
 /// Checks a confidence level: the one check of `--level` and the library.
-pub fn check_level(level: f64) -> std::result::Result<(), String> {
+pub fn check_level(level: f64) -> std::result::Result<(), IdentifyError> {
     if (LEVEL_RANGE[0]..=LEVEL_RANGE[1]).contains(&level) {
         Ok(())
     } else {
-        Err(format!(
-            "confidence level {level} must be between {} and {}",
-            LEVEL_RANGE[0], LEVEL_RANGE[1]
-        ))
+        Err(IdentifyError::Level { level })
     }
 }
 
@@ -253,22 +413,23 @@ pub struct Identification {
 }
 
 /// Median sampling period of `t`, checked to be uniform.
-fn period_of(t: &[f64]) -> std::result::Result<f64, String> {
+fn period_of(t: &[f64]) -> std::result::Result<f64, IdentifyError> {
     let mut d: Vec<f64> = t.windows(2).map(|w| w[1] - w[0]).collect();
     if d.is_empty() {
-        return Err("fewer than two ticks".into());
+        return Err(IdentifyError::FewTicks);
     }
     d.sort_by(f64::total_cmp);
     let med = d[d.len() / 2];
     if !(med.is_finite() && med > 0.0) {
-        return Err(format!("tick times do not increase (median step {med} s)"));
+        return Err(IdentifyError::NotIncreasing { median: med });
     }
     let irregular = d.iter().filter(|x| (**x - med).abs() > 0.25 * med).count();
     if irregular * 20 > d.len() {
-        return Err(format!(
-            "{irregular} of {} tick intervals differ from the period {med} s by more than 25%",
-            d.len()
-        ));
+        return Err(IdentifyError::Irregular {
+            irregular,
+            intervals: d.len(),
+            period: med,
+        });
     }
     Ok(med)
 }
@@ -334,54 +495,54 @@ pub fn estimate_deadtime(
     mask: &[bool],
     latency: f64,
     opts: &DeadtimeOptions,
-) -> std::result::Result<DeadtimeEstimate, String> {
+) -> std::result::Result<DeadtimeEstimate, IdentifyError> {
     let n = t.len();
     if u.len() != n || v.len() != n || mask.len() != n {
-        return Err("series of different lengths".into());
+        return Err(IdentifyError::Lengths);
     }
     if let Some(i) = (0..n).find(|&i| !(t[i].is_finite() && u[i].is_finite() && v[i].is_finite())) {
-        return Err(format!(
-            "tick {i} has a non-finite time, command or velocity"
-        ));
+        return Err(IdentifyError::NonFinite { tick: i });
     }
     check_level(opts.level)?;
     if !(opts.max_half_width.is_finite() && opts.max_half_width > 0.0) {
-        return Err(format!(
-            "largest half-width {} s must be a positive number",
-            opts.max_half_width
-        ));
+        return Err(IdentifyError::HalfWidth {
+            half_width: opts.max_half_width,
+        });
     }
     if !(latency.is_finite() && (0.0..1.0).contains(&latency)) {
-        return Err(format!("sample-to-valve latency {latency} s out of range"));
+        return Err(IdentifyError::Latency { latency });
     }
     // The period to the microsecond: tick times are k T in floating point.
     let period = (period_of(t)? * 1e6).round() / 1e6;
     let tau_min = opts.tau_min.unwrap_or(0.0).max(0.0);
     let tau_max = opts.tau_max;
     if !(opts.step > 0.0 && tau_max > tau_min && tau_min.is_finite()) {
-        return Err(format!("empty delay range [{tau_min}, {tau_max}] s"));
+        return Err(IdentifyError::EmptyRange {
+            lo: tau_min,
+            hi: tau_max,
+        });
     }
     // In floating point: a huge `tau_max` must not wrap into a small requirement.
     let need = (tau_max / period).ceil() * 3.0 + 50.0;
     if need.is_nan() || need > n as f64 {
-        return Err(format!(
-            "{n} ticks are too few to search delays up to {tau_max:e} s (need at least {need:e})"
-        ));
+        return Err(IdentifyError::TooFewForDelays { n, tau_max, need });
     }
     let grid = ((tau_max - tau_min) / opts.step).round();
     if grid.is_nan() || grid > MAX_GRID as f64 {
-        return Err(format!(
-            "searching [{tau_min}, {tau_max:e}] s in steps of {:e} s takes {grid:e} fits (at most {MAX_GRID})",
-            opts.step
-        ));
+        return Err(IdentifyError::GridTooLarge {
+            tau_min,
+            tau_max,
+            step: opts.step,
+            grid,
+        });
     }
     if u.iter().all(|x| x.abs() < 1e-9) {
-        return Err("the command is zero throughout: nothing excites the plant".into());
+        return Err(IdentifyError::NoExcitation);
     }
     let v_span = v.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b))
         - v.iter().fold(f64::INFINITY, |a, &b| a.min(b));
     if v_span.is_nan() || v_span <= 1e-9 {
-        return Err("the measured velocity never changes: the plant did not move".into());
+        return Err(IdentifyError::NoMotion);
     }
     let data = FitData {
         period,
@@ -399,7 +560,7 @@ pub fn estimate_deadtime(
     let fit = PlantFit::new(*base, &data, &fopts).fit()?;
     let td = fit
         .get(FitParam::Td)
-        .ok_or("the deadtime `td` must be free")?
+        .ok_or(IdentifyError::TdNotFree)?
         .clone();
     let z = normal_quantile(0.5 + 0.5 * opts.level);
     // The model resolves delays to its integration step h (the simulated plant's own
@@ -645,9 +806,9 @@ pub fn identify(run: &LoadedRun, opts: &DeadtimeOptions) -> Result<Identificatio
     let mask: Vec<bool> = r.ticks.iter().map(|m| m.fault == 0).collect();
     let latency = sample_to_valve_latency(run);
     let fit = estimate_deadtime(&plant_of(run), &r.t, &r.u, &v_meas, &mask, latency, opts)
-        .map_err(|why| AnalysisError::Identify {
+        .map_err(|e| AnalysisError::Identify {
             file: file.clone(),
-            why,
+            why: e.to_string(),
         })?;
     let predictor = predictor_error(&r.p_hat, &r.p, r.horizon, fit.period);
     Ok(Identification {
@@ -699,7 +860,7 @@ mod tests {
         (t, u, v)
     }
 
-    fn run(td: f64, noise: f64) -> std::result::Result<DeadtimeEstimate, String> {
+    fn run(td: f64, noise: f64) -> std::result::Result<DeadtimeEstimate, IdentifyError> {
         let (t, u, v) = synthetic(td, noise);
         let mask = vec![true; t.len()];
         let opts = DeadtimeOptions {
@@ -745,7 +906,8 @@ mod tests {
                 ..DeadtimeOptions::default()
             };
             let e = estimate_deadtime(&PlantParams::default(), &t, &u, &v, &m, 0.0, &opts)
-                .expect_err("refused");
+                .expect_err("refused")
+                .to_string();
             assert!(e.contains("too few") || e.contains("fits"), "{e}");
         }
     }

@@ -294,8 +294,20 @@ fn range(xs: impl Iterator<Item = f64>) -> (f64, f64) {
 
 type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
 
-fn err<E: std::fmt::Debug>(e: E) -> String {
-    format!("{e:?}")
+/// Why a figure could not be drawn or encoded.
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    /// The plotting library refused to draw (its error, as it prints it with `{:?}`: the
+    /// type is generic over the backend).
+    #[error("{0}")]
+    Draw(String),
+    /// The PNG encoder failed.
+    #[error(transparent)]
+    Png(#[from] png::EncodingError),
+}
+
+fn err<E: std::fmt::Debug>(e: E) -> PlotError {
+    PlotError::Draw(format!("{e:?}"))
 }
 
 fn text_size(s: &str, size: u32) -> (u32, u32) {
@@ -795,16 +807,16 @@ pub fn clip_polyline(pts: &[(f64, f64)], xr: (f64, f64), yr: (f64, f64)) -> Vec<
 }
 
 /// Encodes an RGB buffer as PNG.
-pub fn encode_png(rgb: &[u8], width: u32, height: u32) -> Result<Vec<u8>, String> {
+pub fn encode_png(rgb: &[u8], width: u32, height: u32) -> Result<Vec<u8>, PlotError> {
     let mut out = Vec::with_capacity(rgb.len() / 8);
     {
         let mut enc = png::Encoder::new(&mut out, width, height);
         enc.set_color(png::ColorType::Rgb);
         enc.set_depth(png::BitDepth::Eight);
         enc.set_compression(png::Compression::Fast);
-        let mut w = enc.write_header().map_err(|e| e.to_string())?;
-        w.write_image_data(rgb).map_err(|e| e.to_string())?;
-        w.finish().map_err(|e| e.to_string())?;
+        let mut w = enc.write_header()?;
+        w.write_image_data(rgb)?;
+        w.finish()?;
     }
     Ok(out)
 }
@@ -812,8 +824,8 @@ pub fn encode_png(rgb: &[u8], width: u32, height: u32) -> Result<Vec<u8>, String
 fn render(
     width: u32,
     height: u32,
-    draw: impl FnOnce(&Area) -> Result<(), String>,
-) -> Result<Vec<u8>, String> {
+    draw: impl FnOnce(&Area) -> Result<(), PlotError>,
+) -> Result<Vec<u8>, PlotError> {
     init_fonts();
     let mut buf = vec![255u8; width as usize * height as usize * 3];
     {
@@ -857,7 +869,7 @@ fn split_sharp(px: Vec<(i32, i32)>) -> Vec<Vec<(i32, i32)>> {
     out
 }
 
-fn draw_panel(root: &Area, p: &Panel) -> Result<(), String> {
+fn draw_panel(root: &Area, p: &Panel) -> Result<(), PlotError> {
     let area = sub(root, p.rect);
     let (x0, x1) = p.x_range;
     let (y0, y1) = p.y_range;
@@ -918,7 +930,7 @@ fn draw_panel(root: &Area, p: &Panel) -> Result<(), String> {
     Ok(())
 }
 
-fn draw_legend(root: &Area, plan: &Plan) -> Result<(), String> {
+fn draw_legend(root: &Area, plan: &Plan) -> Result<(), PlotError> {
     let l = plan.legend;
     root.draw(&Rectangle::new(
         [(l.x, l.y), (l.x + l.w as i32, l.y + l.h as i32)],
@@ -960,7 +972,7 @@ fn draw_legend(root: &Area, plan: &Plan) -> Result<(), String> {
 }
 
 /// Renders a [`Plan`] as PNG.
-pub fn render_plan(plan: &Plan) -> Result<Vec<u8>, String> {
+pub fn render_plan(plan: &Plan) -> Result<Vec<u8>, PlotError> {
     render(plan.width, plan.height, |root| {
         root.draw_text(
             &plan.title,
@@ -978,7 +990,7 @@ pub fn render_plan(plan: &Plan) -> Result<Vec<u8>, String> {
 }
 
 /// The paper's figure for one or several runs (overlaid, one style each), as PNG.
-pub fn runs_figure(runs: &[RunSeries], title: &str) -> Result<Vec<u8>, String> {
+pub fn runs_figure(runs: &[RunSeries], title: &str) -> Result<Vec<u8>, PlotError> {
     render_plan(&runs_plan(runs, title))
 }
 
@@ -1005,7 +1017,7 @@ pub fn predictor_grid(n: usize) -> (u32, u32, Vec<Rect>) {
 
 /// A histogram of the predictor's realised error, one panel per run (every run given,
 /// four to a row), as PNG; `(index, label, error)`, the index choosing the run's colour.
-pub fn predictor_figure(runs: &[(usize, &str, &PredictorError)]) -> Result<Vec<u8>, String> {
+pub fn predictor_figure(runs: &[(usize, &str, &PredictorError)]) -> Result<Vec<u8>, PlotError> {
     let (w, h, cells) = predictor_grid(runs.len());
     render(w, h, |root| {
         for ((i, label, e), cell) in runs.iter().zip(cells) {

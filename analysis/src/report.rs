@@ -264,12 +264,12 @@ style-src 'unsafe-inline'; script-src 'unsafe-inline'\">\
     // Scores.
     html.push_str(&score_table(runs));
     // Identification and predictor.
-    let idents: Vec<(String, std::result::Result<Identification, String>)> = runs
+    let idents: Vec<(String, Result<Identification>)> = runs
         .iter()
         .map(|r| {
             (
                 r.label.clone(),
-                identify::identify(r, &DeadtimeOptions::default()).map_err(|e| e.to_string()),
+                identify::identify(r, &DeadtimeOptions::default()),
             )
         })
         .collect();
@@ -316,7 +316,7 @@ style-src 'unsafe-inline'; script-src 'unsafe-inline'\">\
                     html,
                     "<tr><td class=l>{}</td><td class=l colspan=13>{}</td></tr>",
                     esc(id),
-                    esc(e)
+                    esc(&e.to_string())
                 );
             }
         }
@@ -344,9 +344,9 @@ style-src 'unsafe-inline'; script-src 'unsafe-inline'\">\
         );
         Ok(())
     };
-    let plot_err = |name: &str, why: String| AnalysisError::Plot {
+    let plot_err = |name: &str, why: plot::PlotError| AnalysisError::Plot {
         path: dir.join(name),
-        why,
+        why: why.to_string(),
     };
     if !preds.is_empty() {
         let png = plot::predictor_figure(&preds).map_err(|w| plot_err("predictor.png", w))?;

@@ -300,6 +300,9 @@ fn level_has_one_range_and_prints_short() {
         ..DeadtimeOptions::default()
     };
     let e = identify(&run, &opts).expect_err("refused").to_string();
-    assert!(e.contains(&check_level(0.9994).unwrap_err()), "{e}");
+    assert!(
+        e.contains(&check_level(0.9994).unwrap_err().to_string()),
+        "{e}"
+    );
     drop(dir);
 }

@@ -33,6 +33,7 @@
 //! The standard error is never taken below the white-noise figure (a short log's long-run
 //! variance estimate is itself noisy and errs low).
 
+use super::IdentifyError;
 use plant::{PaperSwing, PlantParams, Realism};
 use serde::Serialize;
 
@@ -90,16 +91,16 @@ impl FitParam {
     }
 
     /// Parses a name of [`FitParam::name`].
-    pub fn parse(s: &str) -> Result<Self, String> {
+    pub fn parse(s: &str) -> Result<Self, IdentifyError> {
         Self::ALL
             .into_iter()
             .find(|p| p.name() == s.trim())
             .ok_or_else(|| {
                 let names: Vec<&str> = Self::ALL.iter().map(|p| p.name()).collect();
-                format!(
-                    "unknown parameter `{s}` (expected one of {})",
-                    names.join(", ")
-                )
+                IdentifyError::UnknownParam {
+                    name: s.to_string(),
+                    expected: names.join(", "),
+                }
             })
     }
 
@@ -231,7 +232,7 @@ pub fn simulate_velocity(
     u: &[f64],
     period: f64,
     out: &mut Vec<f64>,
-) -> Result<(), String> {
+) -> Result<(), IdentifyError> {
     let mut p = *params;
     p.td = 0.0;
     p.realism = Realism {
@@ -240,13 +241,14 @@ pub fn simulate_velocity(
         external_torque: params.realism.external_torque,
         ..Realism::default()
     };
-    let mut plant = PaperSwing::new(p, 0).map_err(|e| e.to_string())?;
+    let mut plant = PaperSwing::new(p, 0).map_err(|e| IdentifyError::Plant(Box::new(e)))?;
     let sub = (period / p.step).round();
     if !((1.0..=1e6).contains(&sub) && tau.is_finite() && tau >= 0.0) {
-        return Err(format!(
-            "period {period} s / step {} s or delay {tau} s out of range",
-            p.step
-        ));
+        return Err(IdentifyError::DelayRange {
+            period,
+            step: p.step,
+            tau,
+        });
     }
     let sub = sub as usize;
     // A delay within 1e-9 substeps of a whole number is that number (0.3 / 1e-4 is
@@ -278,7 +280,11 @@ pub fn simulate_velocity(
 /// own `td` is ignored). The plant is time-invariant and at rest before the first command,
 /// so the response to the command delayed by `tau` is this trajectory shifted by `tau`
 /// ([`shifted`]): one simulation serves every delay.
-pub fn substep_velocity(params: &PlantParams, u: &[f64], period: f64) -> Result<Vec<f64>, String> {
+pub fn substep_velocity(
+    params: &PlantParams,
+    u: &[f64],
+    period: f64,
+) -> Result<Vec<f64>, IdentifyError> {
     let mut p = *params;
     p.td = 0.0;
     p.realism = Realism {
@@ -286,14 +292,14 @@ pub fn substep_velocity(params: &PlantParams, u: &[f64], period: f64) -> Result<
         viscous_friction: params.realism.viscous_friction,
         ..Realism::default()
     };
-    let mut plant = PaperSwing::new(p, 0).map_err(|e| e.to_string())?;
+    let mut plant = PaperSwing::new(p, 0).map_err(|e| IdentifyError::Plant(Box::new(e)))?;
     let sub = (period / p.step).round();
     if !(1.0..=1e6).contains(&sub) || (u.len() as f64) * sub > 1e9 {
-        return Err(format!(
-            "period {period} s / step {} s x {} ticks out of range",
-            p.step,
-            u.len()
-        ));
+        return Err(IdentifyError::TrajectoryRange {
+            period,
+            step: p.step,
+            ticks: u.len(),
+        });
     }
     let sub = sub as usize;
     let mut out = Vec::with_capacity(u.len() * sub + 1);
@@ -412,7 +418,7 @@ impl<'a> PlantFit<'a> {
     }
 
     /// Model velocity for parameter vector `theta` (in the order of `opts.free`).
-    fn model(&mut self, theta: &[f64], out: &mut Vec<f64>) -> Result<(), String> {
+    fn model(&mut self, theta: &[f64], out: &mut Vec<f64>) -> Result<(), IdentifyError> {
         let mut p = self.base;
         let mut tau = p.td;
         let mut bias = 0.0;
@@ -437,7 +443,7 @@ impl<'a> PlantFit<'a> {
                 self.cache = Some((p, traj));
             }
             let Some((_, traj)) = &self.cache else {
-                return Err("no trajectory".into());
+                return Err(IdentifyError::NoTrajectory);
             };
             shifted(traj, p.step, self.data.period, self.data.u.len(), tau, out);
         }
@@ -455,31 +461,31 @@ impl<'a> PlantFit<'a> {
     }
 
     /// Runs the fit.
-    pub fn fit(&mut self) -> Result<FitResult, String> {
+    pub fn fit(&mut self) -> Result<FitResult, IdentifyError> {
         let d = self.data;
         let n = d.u.len();
         if d.v.len() != n || d.mask.len() != n {
-            return Err("series of different lengths".into());
+            return Err(IdentifyError::Lengths);
         }
         let free = self.opts.free.clone();
         let td_i = free
             .iter()
             .position(|p| *p == FitParam::Td)
-            .ok_or("the deadtime `td` must be free")?;
+            .ok_or(IdentifyError::TdNotFree)?;
         let bias_i = free.iter().position(|p| *p == FitParam::Bias);
         for (i, p) in free.iter().enumerate() {
             if free[..i].contains(p) {
-                return Err(format!("parameter `{}` given twice", p.name()));
+                return Err(IdentifyError::Twice { name: p.name() });
             }
         }
         let [lo, hi] = self.opts.td_range;
         let step = self.opts.grid_step;
         if !(lo.is_finite() && hi.is_finite() && lo >= 0.0 && hi > lo && step > 0.0) {
-            return Err(format!("empty delay range [{lo}, {hi}] s"));
+            return Err(IdentifyError::EmptyRange { lo, hi });
         }
         let samples = d.mask.iter().filter(|m| **m).count();
         if samples < 10 * (free.len() + 1) {
-            return Err(format!("{samples} usable ticks are too few to fit"));
+            return Err(IdentifyError::TooFewTicks { samples });
         }
         // Start values.
         let mut theta: Vec<f64> = free.iter().map(|p| p.get(&self.base)).collect();
@@ -506,7 +512,7 @@ impl<'a> PlantFit<'a> {
             .iter()
             .enumerate()
             .min_by(|a, b| a.1 .1.total_cmp(&b.1 .1))
-            .ok_or("empty grid")?;
+            .ok_or(IdentifyError::EmptyGrid)?;
         let _ = g_best;
         theta[td_i] = td0;
         if let Some(b) = bias_i {
@@ -530,10 +536,10 @@ impl<'a> PlantFit<'a> {
         // that is not positive is refused, so no step can reach 0 and fail the plant).
         for (p, s) in free.iter().zip(&start) {
             if !matches!(p, FitParam::Td | FitParam::Bias) && (!s.is_finite() || *s <= 0.0) {
-                return Err(format!(
-                    "parameter `{}` starts at {s}: a free plant parameter must be positive",
-                    p.name()
-                ));
+                return Err(IdentifyError::NotPositive {
+                    name: p.name(),
+                    start: *s,
+                });
             }
         }
         let bounds = |p: FitParam, s: f64, x: f64| -> f64 { clamp_param(p, s, x, lo, hi) };
@@ -584,7 +590,7 @@ impl<'a> PlantFit<'a> {
         // Covariance: sandwich with a Newey-West meat.
         let m = cur.len();
         let (a, _) = normal_equations(&jac, &cur);
-        let ainv = inverse(&a).ok_or("the parameters are not identifiable (singular J'J)")?;
+        let ainv = inverse(&a).ok_or(IdentifyError::Singular)?;
         let sigma2 = rss / (m as f64 - p as f64).max(1.0);
         let mean_r = cur.iter().sum::<f64>() / m as f64;
         let var_r = cur.iter().map(|x| (x - mean_r).powi(2)).sum::<f64>() / m as f64;
@@ -684,7 +690,7 @@ impl<'a> PlantFit<'a> {
         theta: &[f64],
         scale: &[f64],
         bias_i: Option<usize>,
-    ) -> Result<Vec<Vec<f64>>, String> {
+    ) -> Result<Vec<Vec<f64>>, IdentifyError> {
         let mut cols = Vec::with_capacity(theta.len());
         let (mut a, mut b) = (Vec::new(), Vec::new());
         let [lo, _] = self.opts.td_range;
@@ -768,7 +774,7 @@ mod tests {
     #[test]
     fn names_round_trip() {
         for p in FitParam::ALL {
-            assert_eq!(FitParam::parse(p.name()), Ok(p));
+            assert_eq!(FitParam::parse(p.name()).ok(), Some(p));
         }
         assert!(FitParam::parse("nope").is_err());
     }
