@@ -101,7 +101,7 @@ fn field_docs(files: &[FileDescriptorProto]) -> Result<String, BoxError> {
 
 /// Splits a comment into its `[unit: U]` tag (`None` without one) and the rest, with the
 /// lines joined by single spaces.
-fn split_unit_tag(comment: &str) -> Result<(Option<String>, String), String> {
+fn split_unit_tag(comment: &str) -> Result<(Option<String>, String), BoxError> {
     let mut unit = None;
     let mut rest = comment.to_string();
     if let Some(start) = rest.find(UNIT_TAG) {

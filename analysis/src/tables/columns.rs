@@ -21,7 +21,7 @@ pub(super) struct Col {
 /// Where a column's unit and description come from.
 pub(super) enum Doc {
     /// A field of a protobuf message (`Tick`, ...) of the same name as the column: its
-    /// `.proto` comment ([`schema::field_doc`]), the one place they are written.
+    /// `.proto` comment ([`schema::field_doc()`]), the one place they are written.
     Proto(&'static str),
     /// A column that is no protobuf field (derived, or run-level): written here.
     Own {

@@ -5,7 +5,7 @@ use super::{write_atomic, Case, CiOptions, Entry, ExpectedFidelity, LogResult, M
 use crate::error::Result;
 use std::path::Path;
 
-/// What `--bless` did (see [`CiReport`]).
+/// What `--bless` did (see [`CiReport`](super::CiReport)).
 #[derive(Debug, Default)]
 pub(super) struct Blessing {
     /// Every expectation that changed.
