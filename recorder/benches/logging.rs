@@ -5,6 +5,11 @@
 //! * then (printed after criterion's groups) the control loop's lateness p50/p99/max and
 //!   the process CPU while the bus carries 0 and 100 000 extra frames/s that are all
 //!   logged, in real time for a few seconds each.
+#![allow(
+    clippy::disallowed_methods,
+    clippy::disallowed_macros,
+    reason = "tests, benches and examples drive the recorder from outside its control loop"
+)]
 
 use criterion::{Criterion, Throughput};
 use recorder::bus::hub::{Hub, HubConfig};

@@ -13,6 +13,11 @@
 //! built-in DBC (yaw rate `0.5 sin(t)` rad/s, rolling counter, CRC) N times a
 //! second. Stops when stdin closes or after `--max-seconds`, then prints the
 //! server's counters on stderr.
+#![allow(
+    clippy::disallowed_methods,
+    clippy::disallowed_macros,
+    reason = "tests, benches and examples drive the recorder from outside its control loop"
+)]
 
 use std::io::{BufRead, Write};
 use std::time::{Duration, Instant};

@@ -12,6 +12,12 @@
 //! continues after the highest `STEM-NNN` already in the directory, files are created with
 //! `create_new`, and the rename refuses an existing target.
 
+#![allow(
+    clippy::disallowed_methods,
+    clippy::disallowed_macros,
+    reason = "the writer thread is the one place that does file I/O, off the control loop"
+)]
+
 use crate::error::chain;
 pub use crate::error::FileError;
 use crate::frame::Frame;

@@ -223,6 +223,10 @@ impl Roles {
     }
 
     /// Reads a TOML role table.
+    #[allow(
+        clippy::disallowed_methods,
+        reason = "configuration is read at start, before the control loop"
+    )]
     pub fn from_file(path: impl AsRef<Path>) -> Result<Self, RoleError> {
         let path = path.as_ref();
         let text = std::fs::read_to_string(path).map_err(|cause| RoleError::Io {

@@ -10,6 +10,12 @@
 //! The same machine runs in virtual time (in-process, deterministic, as fast as the CPU
 //! allows) or in real time behind a socketcand server ([`serve`]).
 
+#![allow(
+    clippy::disallowed_methods,
+    clippy::disallowed_macros,
+    reason = "the simulated machine runs on its own clock and thread (or process), not in the recorder's loop"
+)]
+
 use crate::bus::socketcand::SocketcandServer;
 use crate::bus::{Bus, BusError};
 use crate::dbc::Dbc;

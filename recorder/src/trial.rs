@@ -527,6 +527,10 @@ impl LoadedTrial {
     }
 
     /// Loads a trial configuration file.
+    #[allow(
+        clippy::disallowed_methods,
+        reason = "configuration is read at start, before the control loop"
+    )]
     pub fn from_file(path: &Path) -> Result<Self, TrialError> {
         let text = std::fs::read_to_string(path).map_err(|source| TrialError::Read {
             path: path.to_path_buf(),

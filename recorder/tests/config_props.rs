@@ -3,7 +3,11 @@
 //! it either fails with an error that names the file and the field, or gives a
 //! configuration that a short virtual recording runs without panicking, in bounded time,
 //! with a bounded queue and the expected number of ticks.
-
+#![allow(
+    clippy::disallowed_methods,
+    clippy::disallowed_macros,
+    reason = "tests, benches and examples drive the recorder from outside its control loop"
+)]
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a panic is how a test fails
 
 use proptest::prelude::*;

@@ -4,7 +4,11 @@
 //! engaging edge (Enable 0 then 1 in consecutive good operator frames, dead-man held, a
 //! fresh gyro), with no fault since, a fresh gyro (≤ 2 periods) and operator frame
 //! (≤ 5 periods), and the dead-man and Enable held in the newest operator frame.
-
+#![allow(
+    clippy::disallowed_methods,
+    clippy::disallowed_macros,
+    reason = "tests, benches and examples drive the recorder from outside its control loop"
+)]
 #![allow(clippy::unwrap_used)]
 
 use proptest::prelude::*;

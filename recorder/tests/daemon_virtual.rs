@@ -1,7 +1,11 @@
 //! The recorder's loop against the simulated machine in virtual time: a whole trial, its
 //! scores against `excavlog sim`'s, the safety layer on injected faults, the allow-list,
 //! listen-only, and a failing disk.
-
+#![allow(
+    clippy::disallowed_methods,
+    clippy::disallowed_macros,
+    reason = "tests, benches and examples drive the recorder from outside its control loop"
+)]
 #![allow(clippy::unwrap_used)] // test helpers: a panic is how a test fails
 
 use recorder::control::{record_virtual, RecordOptions};

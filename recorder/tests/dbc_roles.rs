@@ -1,6 +1,10 @@
 //! The shipped DBC and role table: layout, scalings, encode/decode round trips
 //! of every role signal within its resolution, CRC and fault detection.
-
+#![allow(
+    clippy::disallowed_methods,
+    clippy::disallowed_macros,
+    reason = "tests, benches and examples drive the recorder from outside its control loop"
+)]
 #![allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
 
 use std::path::PathBuf;

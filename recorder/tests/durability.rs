@@ -4,7 +4,11 @@
 //! overwrites a file; no `SinkConfig` value makes the writer panic, spin or allocate
 //! without bound. The counts come from the writer's report; `durability_strace` checks
 //! the same counts on the release binary's system calls.
-
+#![allow(
+    clippy::disallowed_methods,
+    clippy::disallowed_macros,
+    reason = "tests, benches and examples drive the recorder from outside its control loop"
+)]
 #![allow(clippy::unwrap_used)] // test helpers: a panic is how a test fails
 
 use recorder::log_writer::{Counters, LogQueue, Record, SinkConfig, TickLog, WriterHandle};

@@ -1,7 +1,11 @@
 //! SPEC §8.1 freshness on a bus whose frames carry this host's kernel receive
 //! timestamps (SocketCAN): the control loop dates a frame by when it arrived, not by
 //! when it was read, so a frame that waited in a queue is as old as it is.
-
+#![allow(
+    clippy::disallowed_methods,
+    clippy::disallowed_macros,
+    reason = "tests, benches and examples drive the recorder from outside its control loop"
+)]
 #![allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
 
 use recorder::control::{arrival, Link, RealLink};

@@ -1,7 +1,11 @@
 //! Logs of schema version 1 (the golden logs in `logs/`, written before the frame record
 //! kept a remote frame's DLC and each frame's interface) still read with this build, and
 //! their frame records convert to frames as they did.
-
+#![allow(
+    clippy::disallowed_methods,
+    clippy::disallowed_macros,
+    reason = "tests, benches and examples drive the recorder from outside its control loop"
+)]
 #![allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
 
 use std::path::Path;

@@ -5,7 +5,11 @@
 //!
 //! Needs `target/release/excavlog` (built by `cargo build --release`, as `scripts/test.sh`
 //! does); without it the test prints why and passes, unless `EXCAVLOG_STRICT=1`.
-
+#![allow(
+    clippy::disallowed_methods,
+    clippy::disallowed_macros,
+    reason = "tests, benches and examples drive the recorder from outside its control loop"
+)]
 #![allow(clippy::unwrap_used)] // test helpers: a panic is how a test fails
 
 use schema::{LogWriter, RunKind, RunMetadata};

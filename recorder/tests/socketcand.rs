@@ -1,7 +1,11 @@
 //! socketcand client ↔ server over loopback TCP: round trips, several
 //! clients, in-process injection, python-can's exact handshake reads, split
 //! segments, bad input, limits and shutdown.
-
+#![allow(
+    clippy::disallowed_methods,
+    clippy::disallowed_macros,
+    reason = "tests, benches and examples drive the recorder from outside its control loop"
+)]
 #![allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
 
 use std::io::{Read, Write};

@@ -3,7 +3,11 @@
 //! stays whole), one that sends garbage (`Protocol`, never a panic, bounded memory), one
 //! that closes mid-stream (`Closed`), and a server restarted on the same port (opening
 //! again works). Also the allow-list and listen-only guard on an opened bus.
-
+#![allow(
+    clippy::disallowed_methods,
+    clippy::disallowed_macros,
+    reason = "tests, benches and examples drive the recorder from outside its control loop"
+)]
 #![allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
 
 use std::io::{Read, Write};

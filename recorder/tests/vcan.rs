@@ -3,7 +3,11 @@
 //! Runs only where one exists; elsewhere it prints why it skipped and passes, unless
 //! `EXCAVLOG_VCAN_REQUIRED=1` (the kernel test, `tests/kernel/`, runs it in a guest
 //! that has one), where not running is a failure.
-
+#![allow(
+    clippy::disallowed_methods,
+    clippy::disallowed_macros,
+    reason = "tests, benches and examples drive the recorder from outside its control loop"
+)]
 #![allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
 #![cfg(target_os = "linux")]
 

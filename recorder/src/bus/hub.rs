@@ -11,6 +11,11 @@
 //! [`HubEndpoint::dropped`] counter goes up (a slow node loses frames, it does
 //! not stall the bus).
 
+#![allow(
+    clippy::disallowed_methods,
+    reason = "the in-process hub is the simulated machine's bus (record --bus sim, tests): its lock is held only to copy a frame to each endpoint; a machine's bus is SocketCAN or socketcand"
+)]
+
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TryRecvError, TrySendError};
 use std::sync::{Arc, Mutex, MutexGuard};

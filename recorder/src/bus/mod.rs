@@ -218,6 +218,10 @@ pub struct Reopening {
     pub reopened: u64,
 }
 
+#[allow(
+    clippy::disallowed_methods,
+    reason = "the simulated machine's bus (excavlog machine): it waits between attempts to re-open its interface; the recorder's loop re-opens through RealLink without blocking"
+)]
 impl Reopening {
     /// Least time between two attempts to open the bus again.
     pub const RETRY: Duration = Duration::from_millis(200);
@@ -262,6 +266,10 @@ impl Reopening {
     }
 }
 
+#[allow(
+    clippy::disallowed_methods,
+    reason = "the simulated machine's bus (excavlog machine): it waits between attempts to re-open its interface; the recorder's loop re-opens through RealLink without blocking"
+)]
 impl Bus for Reopening {
     fn send(&mut self, f: &Frame) -> Result<(), BusError> {
         let Some(b) = self.bus() else {
@@ -392,6 +400,10 @@ impl<B: Bus> Bus for AllowedIds<B> {
 
 #[cfg(test)]
 #[allow(clippy::unwrap_used)] // Tests: a failed unwrap is a failed test.
+#[allow(
+    clippy::disallowed_methods,
+    reason = "tests wait for the re-open interval"
+)]
 mod tests {
     use super::*;
 

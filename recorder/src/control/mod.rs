@@ -635,7 +635,13 @@ pub fn record(
         rt_results.push(crate::control::rt::set_fifo(cfg.rt.fifo_priority));
     }
     for w in rt_results.into_iter().filter_map(Result::err) {
-        eprintln!("warning: {w}");
+        #[allow(
+            clippy::disallowed_macros,
+            reason = "set-up, before the first tick: the warning must show now, not at the end"
+        )]
+        {
+            eprintln!("warning: {w}");
+        }
         summary.warnings.push(w.to_string());
     }
 

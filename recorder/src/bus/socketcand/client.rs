@@ -253,6 +253,10 @@ impl SocketcandClient {
     }
 
     /// Waits for one segment during the handshake and checks it.
+    #[allow(
+        clippy::disallowed_methods,
+        reason = "a receive timeout measured on the monotonic clock; the loop's own time is not read here"
+    )]
     fn expect(
         &mut self,
         deadline: Instant,
@@ -362,6 +366,10 @@ impl SocketcandClient {
 }
 
 /// `now + timeout`, saturating (a huge timeout means about a century).
+#[allow(
+    clippy::disallowed_methods,
+    reason = "a receive timeout measured on the monotonic clock; the loop's own time is not read here"
+)]
 fn deadline_after(timeout: Duration) -> Instant {
     let now = Instant::now();
     now.checked_add(timeout)
@@ -430,6 +438,10 @@ impl Bus for SocketcandClient {
         }
     }
 
+    #[allow(
+        clippy::disallowed_methods,
+        reason = "a receive timeout measured on the monotonic clock; the loop's own time is not read here"
+    )]
     fn recv(&mut self, timeout: Duration) -> Result<Option<Frame>, BusError> {
         let deadline = deadline_after(timeout);
         self.flush_tx()?;

@@ -22,6 +22,12 @@
 //! server, or a [`ShutdownHandle`]) stops everything within about one
 //! [`ServerConfig::poll_interval`].
 
+#![allow(
+    clippy::disallowed_methods,
+    clippy::disallowed_macros,
+    reason = "the socketcand server is the peer's side (the simulated machine, tests), not the control loop"
+)]
+
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream, ToSocketAddrs};
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
