@@ -24,7 +24,7 @@ pub use compressible::{
 };
 pub use machine::{Machine, MachineError, MachineKind, MachineSpec, SwingPlant, MACHINE_NAMES};
 pub use run::{run_closed_loop, run_open_loop, simulate, simulate_with, TickRecord, Trace};
-pub use scenario::{Pose, Scenario, ScenarioError, SetpointStep, Setting};
+pub use scenario::{Pose, Scenario, ScenarioError, SetpointStep, Setting, UnknownName};
 pub use swing::{PaperSwing, PlantParams, Realism, SwingState, J_CAB, J_UP_EXTENDED, J_UP_FLEXED};
 
 /// Name of the reference plant, as logs carry it.

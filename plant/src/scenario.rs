@@ -33,14 +33,16 @@ impl Pose {
     }
 
     /// Parses `extended` or `flexed` (or `custom`).
-    pub fn parse(s: &str) -> Result<Self, String> {
+    pub fn parse(s: &str) -> Result<Self, UnknownName> {
         match s {
             "extended" => Ok(Pose::Extended),
             "flexed" => Ok(Pose::Flexed),
             "custom" => Ok(Pose::Custom),
-            other => Err(format!(
-                "unknown pose `{other}` (expected extended or flexed)"
-            )),
+            other => Err(UnknownName {
+                what: "pose",
+                given: other.to_string(),
+                expected: "extended or flexed",
+            }),
         }
     }
 
@@ -76,14 +78,30 @@ impl Setting {
     }
 
     /// Parses `A`, `B` or `C`.
-    pub fn parse(s: &str) -> Result<Self, String> {
+    pub fn parse(s: &str) -> Result<Self, UnknownName> {
         match s {
             "A" | "a" => Ok(Setting::A),
             "B" | "b" => Ok(Setting::B),
             "C" | "c" => Ok(Setting::C),
-            other => Err(format!("unknown setting `{other}` (expected A, B or C)")),
+            other => Err(UnknownName {
+                what: "setting",
+                given: other.to_string(),
+                expected: "A, B or C",
+            }),
         }
     }
+}
+
+/// A name that is not one of a choice's ([`Pose::parse`], [`Setting::parse`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown {what} `{given}` (expected {expected})")]
+pub struct UnknownName {
+    /// What was being named (`pose`, `setting`).
+    pub what: &'static str,
+    /// The name given.
+    pub given: String,
+    /// The names there are.
+    pub expected: &'static str,
 }
 
 /// One step of the set-point schedule: from time `t` on, the set-point is `p_d`.
