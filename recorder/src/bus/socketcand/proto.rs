@@ -262,15 +262,24 @@ fn parse_timestamp(tok: &str) -> Option<u64> {
 
 use crate::candump::hex_nibble;
 
+/// The identifier token that opens a `< frame … >` or `< send … >` (`what`), parsed.
+fn take_id<'a>(
+    tokens: &mut impl Iterator<Item = &'a str>,
+    what: &str,
+    segment: &str,
+) -> Result<(u32, bool), ProtoError> {
+    let tok = tokens
+        .next()
+        .ok_or_else(|| ProtoError::new(format!("{what} without an identifier"), segment))?;
+    parse_id(tok).map_err(|e| ProtoError::new(e.to_string(), segment))
+}
+
 fn parse_frame<'a>(
     mut tokens: impl Iterator<Item = &'a str>,
     segment: &str,
 ) -> Result<Frame, ProtoError> {
     let err = |r: String| ProtoError::new(r, segment);
-    let id_tok = tokens
-        .next()
-        .ok_or_else(|| err("frame without an identifier".into()))?;
-    let (id, extended) = parse_id(id_tok).map_err(|e| err(e.to_string()))?;
+    let (id, extended) = take_id(&mut tokens, "frame", segment)?;
     let ts_tok = tokens
         .next()
         .ok_or_else(|| err("frame without a timestamp".into()))?;
@@ -304,10 +313,7 @@ fn parse_send<'a>(
     segment: &str,
 ) -> Result<Frame, ProtoError> {
     let err = |r: String| ProtoError::new(r, segment);
-    let id_tok = tokens
-        .next()
-        .ok_or_else(|| err("send without an identifier".into()))?;
-    let (id, extended) = parse_id(id_tok).map_err(|e| err(e.to_string()))?;
+    let (id, extended) = take_id(&mut tokens, "send", segment)?;
     let dlc_tok = tokens
         .next()
         .ok_or_else(|| err("send without a DLC".into()))?;
