@@ -1,15 +1,36 @@
-//! Benchmarks of the reference plant: simulated seconds per wall second (one core), one
-//! closed-loop reference trial, and the 200-trial robustness study on all cores.
+//! Benchmarks of the reference plant: simulated seconds per wall second (one core) of the
+//! plant alone and of a 60 s closed-loop run (criterion's throughput, in "elem/s" = x real
+//! time), one closed-loop reference trial, and the 200-trial robustness study on all cores.
 
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use plant::{simulate, study, PaperSwing, PlantParams, Scenario};
 use rayon::prelude::*;
 use std::hint::black_box;
 
 fn bench(c: &mut Criterion) {
+    // One 60 s closed-loop run (reference scenario, 6 001 ticks, 600 000 substeps): the
+    // unit of a replay campaign. Throughput: simulated seconds per wall second.
+    let mut g = c.benchmark_group("x_real_time");
+    g.throughput(Throughput::Elements(60));
+    g.bench_function("closed_loop_60s", |b| {
+        let sc = Scenario {
+            duration: 60.0,
+            ..Scenario::default()
+        };
+        b.iter(|| {
+            black_box(
+                simulate(black_box(&sc))
+                    .expect("valid scenario")
+                    .ticks
+                    .len(),
+            )
+        })
+    });
+
     // One simulated second of the plant alone (10 000 substeps), with a moving command so
     // the actuator is never trivially at rest.
-    c.bench_function("plant_one_simulated_second", |b| {
+    g.throughput(Throughput::Elements(1));
+    g.bench_function("plant_one_simulated_second", |b| {
         let mut plant = PaperSwing::new(PlantParams::default(), 0).expect("valid plant");
         let mut k = 0u32;
         b.iter(|| {
@@ -21,6 +42,7 @@ fn bench(c: &mut Criterion) {
             black_box(plant.state().x_c)
         })
     });
+    g.finish();
 
     c.bench_function("closed_loop_reference_trial_12s", |b| {
         let sc = Scenario::default();
