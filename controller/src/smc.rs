@@ -2,7 +2,7 @@
 //! exactly as SPEC §5, and its saturated-velocity variant.
 
 use crate::{faults, Controller, Identity, TickInput, TickOutput};
-use hydraulics::{positive, Actuator, ActuatorParams, ParamError};
+use hydraulics::{positive, Actuator, ActuatorParams, GammaS, ParamError};
 use serde::{Deserialize, Serialize};
 
 /// Parameters of the sliding-mode controller. Unknown TOML keys are rejected.
@@ -133,6 +133,9 @@ pub struct Smc {
     u_prev: f64,
     eta_p: f64,
     eta_c: f64,
+    /// The model's Γ_s at `eta_p` and at `eta_c` (bit for bit `model.gamma_s(eta, ..)`).
+    gamma_p: GammaS,
+    gamma_c: GammaS,
 }
 
 impl Smc {
@@ -150,6 +153,8 @@ impl Smc {
         let json = serde_json::to_value(params).unwrap_or(serde_json::Value::Null);
         Ok(Self {
             identity: Identity::new(name, 1, json),
+            gamma_p: model.with_eta(params.t / params.m_p),
+            gamma_c: model.with_eta(params.t / params.m_c),
             model,
             buf: vec![0.0; n],
             head: 0,
@@ -207,7 +212,7 @@ impl Controller for Smc {
         let g_step = g_hat * eta;
         let (newer, older) = self.buf.split_at(self.head);
         for &u in older.iter().chain(newer) {
-            let f = self.model.gamma_s(eta, v + g_step, u);
+            let f = self.gamma_p.eval(v + g_step, u);
             v += (f + g_hat) * eta;
             p += v * t;
         }
@@ -219,8 +224,8 @@ impl Controller for Smc {
             v_s = v_s.clamp(-vm, vm);
         }
         let f_star = (v_s - v_f) * m_c / t;
-        let f_lo = self.model.gamma_s(self.eta_c, v_f, -1.0);
-        let f_hi = self.model.gamma_s(self.eta_c, v_f, 1.0);
+        let f_lo = self.gamma_c.eval(v_f, -1.0);
+        let f_hi = self.gamma_c.eval(v_f, 1.0);
         // max/min, not clamp: never panics, whatever the bounds (same value when
         // f_lo <= f_hi, which Γ_s guarantees).
         let f = f_star.max(f_lo).min(f_hi);

@@ -59,6 +59,56 @@ struct Side {
     f_hm: f64,
     f_rm: f64,
     f_hp: f64,
+    /// `F_hM - F_rM` and `F_hP - F_rM`, as the pieces use them.
+    f_hm_rm: f64,
+    f_hp_rm: f64,
+    /// Γ+(0+, u) for every `u > 0` (it does not depend on `u` there: `w/u = 0`).
+    rest: f64,
+}
+
+/// One side's constants multiplied by a given `η`, as the closed form of Γ_s forms them:
+/// once for a fixed `η` ([`GammaS`]), or per call ([`Actuator::gamma_s`]). Each product
+/// is the same expression, in the same order, as it was inside the root formulas, so
+/// forming it ahead changes no bit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct SideEta {
+    eta: f64,
+    /// `4 η`, `2 η`.
+    four_eta: f64,
+    two_eta: f64,
+    /// `η F_hM`, `η (F_hM - F_rM)`, `η 0`, `η (-F_rM)`, `η F_hP`, `η (F_hP - F_rM)`.
+    e_hm: f64,
+    e_hm_rm: f64,
+    e_zero: f64,
+    e_mrm: f64,
+    e_hp: f64,
+    e_hp_rm: f64,
+    /// Bleed-off piece on `[0, V_h]`: `η C_hb V_h V_h`, `b = 1 + 2 η C_hb V_h` and `b b`.
+    hb_c: f64,
+    hb_b: f64,
+    hb_b2: f64,
+}
+
+impl SideEta {
+    #[inline]
+    fn new(s: &Side, eta: f64) -> Self {
+        let vh = s.v_h;
+        let hb_b = 1.0 + 2.0 * eta * s.c_hb * vh;
+        SideEta {
+            eta,
+            four_eta: 4.0 * eta,
+            two_eta: 2.0 * eta,
+            e_hm: eta * s.f_hm,
+            e_hm_rm: eta * s.f_hm_rm,
+            e_zero: eta * 0.0,
+            e_mrm: eta * -s.f_rm,
+            e_hp: eta * s.f_hp,
+            e_hp_rm: eta * s.f_hp_rm,
+            hb_c: eta * s.c_hb * vh * vh,
+            hb_b,
+            hb_b2: hb_b * hb_b,
+        }
+    }
 }
 
 /// The actuator model with its derived constants, built once from validated parameters.
@@ -104,7 +154,7 @@ impl Side {
         let k_tr = (a_r.powi(3) / (c_tr * c_tr)).sqrt();
         let k_hr = (k_ph * k_ph + k_tr * k_tr).sqrt();
         let cbu = c_b * u_b;
-        Side {
+        let mut side = Side {
             c_tr: k_tr,
             c_tr2: k_tr * k_tr,
             c_hr: k_hr,
@@ -116,6 +166,23 @@ impl Side {
             f_hm: a_h * p_hm,
             f_rm: a_r * p_rm,
             f_hp: a_h * p_m,
+            f_hm_rm: 0.0,
+            f_hp_rm: 0.0,
+            rest: 0.0,
+        };
+        side.f_hm_rm = side.f_hm - side.f_rm;
+        side.f_hp_rm = side.f_hp - side.f_rm;
+        side.rest = side.gamma_plus(0.0, 1.0);
+        side
+    }
+
+    /// Γ+(0+, u): [`Side::gamma_plus`]`(0, u)`, which depends only on whether `u > 0`.
+    #[inline]
+    fn rest_plus(&self, u: f64) -> f64 {
+        if u > 0.0 {
+            self.rest
+        } else {
+            -self.f_rm
         }
     }
 
@@ -159,78 +226,102 @@ impl Side {
     ///
     /// `h(w) = w - v - η Γ+(w, u)` is increasing; the root of a max of pieces is the max
     /// of the pieces' roots, of a min the min, each clamped to `w >= 0`. Each piece also
-    /// returns its force at its root, evaluated in the better-conditioned of the two forms
+    /// gives its force at its root, evaluated in the better-conditioned of the two forms
     /// `piece(w)` and `(w - v)/η`, so the result stays exact for tiny `u` (steep pieces)
-    /// and for tiny `η` alike.
+    /// and for tiny `η` alike; the division of the second form is done once, for the
+    /// winning piece only ([`Root::force`]). `e` holds this side's products with `η`.
     #[inline]
-    fn root_plus(&self, eta: f64, v: f64, u: f64) -> Root {
+    fn root_plus(&self, e: &SideEta, v: f64, u: f64) -> Root {
         if !(u > 0.0) {
-            return const_root(eta, v, -self.f_rm);
+            return const_root(v, e.e_mrm, -self.f_rm);
         }
         let iu2 = 1.0 / (u * u);
         let (k_tr, k_hr, k_ph) = (self.c_tr2 * iu2, self.c_hr2 * iu2, self.c_ph2 * iu2);
-        let r0 = quad_root(eta, v, k_tr, self.f_hm).max(const_root(eta, v, self.f_hm - self.f_rm));
+        let r0 =
+            quad_root(e, v, k_tr, self.f_hm, e.e_hm).max(const_root(v, e.e_hm_rm, self.f_hm_rm));
         let r1 = self
-            .bleed_root(eta, v, k_hr, 0.0)
-            .max(self.bleed_root(eta, v, k_ph, -self.f_rm));
-        let r2 =
-            quad_root(eta, v, k_hr, self.f_hp).max(quad_root(eta, v, k_ph, self.f_hp - self.f_rm));
+            .bleed_root(e, v, k_hr, 0.0, e.e_zero)
+            .max(self.bleed_root(e, v, k_ph, -self.f_rm, e.e_mrm));
+        let r2 = quad_root(e, v, k_hr, self.f_hp, e.e_hp).max(quad_root(
+            e,
+            v,
+            k_ph,
+            self.f_hp_rm,
+            e.e_hp_rm,
+        ));
         r0.min(r1)
             .min(r2)
-            .max(quad_root(eta, v, k_tr, 0.0))
-            .max(const_root(eta, v, -self.f_rm))
+            .max(quad_root(e, v, k_tr, 0.0, e.e_zero))
+            .max(const_root(v, e.e_mrm, -self.f_rm))
     }
 
     /// Root of `w - v - η (a0 - C_hb S(w - V_h) - k w^2) = 0` on `w >= 0`: the bleed-off
-    /// piece, a quadratic on each side of `w = V_h`.
+    /// piece, a quadratic on each side of `w = V_h`. `ea0 = η a0`.
     #[inline]
-    fn bleed_root(&self, eta: f64, v: f64, k: f64, a0: f64) -> Root {
+    fn bleed_root(&self, e: &SideEta, v: f64, k: f64, a0: f64, ea0: f64) -> Root {
         let vh = self.v_h;
+        let eta = e.eta;
         // h(V_h): which side of V_h the root is on.
-        let h_vh = vh - v - eta * a0 + eta * k * vh * vh;
+        let h_vh = vh - v - ea0 + eta * k * vh * vh;
         let (w, slope) = if h_vh >= 0.0 {
             // On [0, V_h]: h = η(k - C_hb) w^2 + (1 + 2 η C_hb V_h) w - (v + η a0 + η C_hb V_h^2).
-            let c = v + eta * a0 + eta * self.c_hb * vh * vh;
+            let c = v + ea0 + e.hb_c;
             if !(c > 0.0) {
-                return Root::clamped(eta, v);
+                return Root::clamped(v);
             }
             let a = eta * (k - self.c_hb);
-            let b = 1.0 + 2.0 * eta * self.c_hb * vh;
-            let s = (b * b + 4.0 * a * c).max(0.0).sqrt();
-            ((2.0 * c / (b + s)).min(vh), s)
+            let s = (e.hb_b2 + 4.0 * a * c).max(0.0).sqrt();
+            ((2.0 * c / (e.hb_b + s)).min(vh), s)
         } else {
             // On [V_h, inf), with z = w - V_h:
             // h = η(C_hb + k) z^2 + (1 + 2 η k V_h) z + h(V_h).
             let c = -h_vh;
             let a = eta * (self.c_hb + k);
-            let b = 1.0 + 2.0 * eta * k * vh;
+            let b = 1.0 + e.two_eta * k * vh;
             let s = (b * b + 4.0 * a * c).sqrt();
             (vh + 2.0 * c / (b + s), s)
         };
         // `slope` is h'(w) = 1 + η |piece'(w)| at the root.
-        let f = if slope < 2.0 {
-            a0 - self.c_hb * s_sq(w - vh) - k * w * w
+        if slope < 2.0 {
+            Root::value(w, a0 - self.c_hb * s_sq(w - vh) - k * w * w)
         } else {
-            (w - v) / eta
-        };
-        Root { w, f }
+            Root::divided(w, w - v)
+        }
     }
 }
 
-/// A root velocity `w` of one piece (or of a composition of pieces) and the force there.
+/// A root velocity `w` of one piece (or of a composition of pieces) and the force there:
+/// `x` itself, or `x / η` when `div` (evaluated by [`Root::force`] for the winner only).
 #[derive(Debug, Clone, Copy)]
 struct Root {
     w: f64,
-    f: f64,
+    x: f64,
+    div: bool,
 }
 
 impl Root {
-    /// The root of a piece whose `h` is already nonnegative at `w = 0`.
+    /// The root of a piece whose `h` is already nonnegative at `w = 0`: force `-v/η`.
     #[inline]
-    fn clamped(eta: f64, v: f64) -> Self {
-        Root {
-            w: 0.0,
-            f: -v / eta,
+    fn clamped(v: f64) -> Self {
+        Root::divided(0.0, -v)
+    }
+    /// A root whose force is `x`.
+    #[inline]
+    fn value(w: f64, x: f64) -> Self {
+        Root { w, x, div: false }
+    }
+    /// A root whose force is `x / η`.
+    #[inline]
+    fn divided(w: f64, x: f64) -> Self {
+        Root { w, x, div: true }
+    }
+    /// The force at the root.
+    #[inline]
+    fn force(self, eta: f64) -> f64 {
+        if self.div {
+            self.x / eta
+        } else {
+            self.x
         }
     }
     /// The root of the max of two pieces: the larger root.
@@ -253,34 +344,33 @@ impl Root {
     }
 }
 
-/// Root of `w - v - η a = 0` on `w >= 0` (a constant piece `a`).
+/// Root of `w - v - η a = 0` on `w >= 0` (a constant piece `a`; `ea = η a`).
 #[inline]
-fn const_root(eta: f64, v: f64, a: f64) -> Root {
-    let w = v + eta * a;
+fn const_root(v: f64, ea: f64, a: f64) -> Root {
+    let w = v + ea;
     if w > 0.0 {
-        Root { w, f: a }
+        Root::value(w, a)
     } else {
-        Root::clamped(eta, v)
+        Root::clamped(v)
     }
 }
 
-/// Root of `η k w^2 + w - (v + η a) = 0` on `w >= 0` (a piece `a - k w^2`), in the form
-/// that does not cancel.
+/// Root of `η k w^2 + w - (v + η a) = 0` on `w >= 0` (a piece `a - k w^2`; `ea = η a`),
+/// in the form that does not cancel.
 #[inline]
-fn quad_root(eta: f64, v: f64, k: f64, a: f64) -> Root {
-    let c = v + eta * a;
+fn quad_root(e: &SideEta, v: f64, k: f64, a: f64, ea: f64) -> Root {
+    let c = v + ea;
     if !(c > 0.0) {
-        return Root::clamped(eta, v);
+        return Root::clamped(v);
     }
     // s = h'(w) = 1 + 2 η k w at the root.
-    let s = (1.0 + 4.0 * eta * k * c).sqrt();
+    let s = (1.0 + e.four_eta * k * c).sqrt();
     let w = 2.0 * c / (1.0 + s);
-    let f = if s < 2.0 {
-        a - k * w * w
+    if s < 2.0 {
+        Root::value(w, a - k * w * w)
     } else {
-        (w - v) / eta
-    };
-    Root { w, f }
+        Root::divided(w, w - v)
+    }
 }
 
 impl Actuator {
@@ -341,8 +431,8 @@ impl Actuator {
     #[inline]
     pub fn gamma_at_rest(&self, u: f64) -> Interval {
         Interval {
-            lo: self.pos.gamma_plus(0.0, u),
-            hi: -self.neg.gamma_plus(0.0, -u),
+            lo: self.pos.rest_plus(u),
+            hi: -self.neg.rest_plus(-u),
         }
     }
 
@@ -373,20 +463,83 @@ impl Actuator {
     /// solution (`w = v + η f` up to rounding; exactly 0 at rest).
     #[inline]
     pub fn gamma_s_with_velocity(&self, eta: f64, v: f64, u: f64) -> (f64, f64) {
-        let rest = self.gamma_at_rest(u);
-        let f0 = -v / eta;
-        let (f, w) = if f0 < rest.lo {
-            let r = self.pos.root_plus(eta, v, u);
-            (r.f, r.w)
-        } else if f0 > rest.hi {
-            let r = self.neg.root_plus(eta, -v, -u);
-            (-r.f, -r.w)
-        } else {
-            (f0, 0.0)
-        };
-        // Γ is bounded by [-F_rM, F_hM]; for physically impossible inputs (|v| near
-        // f64::MAX) the quadratics overflow, and the bound is the exact answer there.
-        (f.max(-self.pos.f_rm).min(self.pos.f_hm), w)
+        solve(
+            &self.pos,
+            &self.neg,
+            &SideEta::new(&self.pos, eta),
+            &SideEta::new(&self.neg, eta),
+            v,
+            u,
+        )
+    }
+
+    /// Γ_s(η, ·, ·) for one fixed `η`, with the products of `η` and the model's constants
+    /// formed once: [`GammaS::eval`]`(v, u)` gives the same bits as
+    /// [`Actuator::gamma_s`]`(η, v, u)`, in fewer operations. For a caller whose `η` does
+    /// not change (a plant's actuator coupling, a controller's predictor).
+    pub fn with_eta(&self, eta: f64) -> GammaS {
+        GammaS {
+            pos: self.pos,
+            neg: self.neg,
+            pos_eta: SideEta::new(&self.pos, eta),
+            neg_eta: SideEta::new(&self.neg, eta),
+        }
+    }
+}
+
+/// The closed form of SPEC §4, shared by [`Actuator::gamma_s_with_velocity`] and
+/// [`GammaS`]: the actuator is at rest when `-v/η` lies in Γ(0, u); otherwise the root
+/// on the side of motion.
+#[inline]
+fn solve(pos: &Side, neg: &Side, pe: &SideEta, ne: &SideEta, v: f64, u: f64) -> (f64, f64) {
+    let eta = pe.eta;
+    let f0 = -v / eta;
+    let (f, w) = if f0 < pos.rest_plus(u) {
+        let r = pos.root_plus(pe, v, u);
+        (r.force(eta), r.w)
+    } else if f0 > -neg.rest_plus(-u) {
+        let r = neg.root_plus(ne, -v, -u);
+        (-r.force(eta), -r.w)
+    } else {
+        (f0, 0.0)
+    };
+    // Γ is bounded by [-F_rM, F_hM]; for physically impossible inputs (|v| near
+    // f64::MAX) the quadratics overflow, and the bound is the exact answer there. Strictly
+    // inside, `max`/`min` return `f` itself: the (predicted) branch keeps the bound off the
+    // dependency chain of a simulation, which is what limits its speed.
+    if f > -pos.f_rm && f < pos.f_hm {
+        (f, w)
+    } else {
+        (f.max(-pos.f_rm).min(pos.f_hm), w)
+    }
+}
+
+/// Γ_s(η, v, u) of an [`Actuator`] for one fixed `η` ([`Actuator::with_eta`]): the same
+/// bits as [`Actuator::gamma_s`], with the products of `η` formed once.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GammaS {
+    pos: Side,
+    neg: Side,
+    pos_eta: SideEta,
+    neg_eta: SideEta,
+}
+
+impl GammaS {
+    /// The fixed `η` [rad/s per N m].
+    pub fn eta(&self) -> f64 {
+        self.pos_eta.eta
+    }
+
+    /// Γ_s(η, v, u): [`Actuator::gamma_s`]`(η, v, u)` for this `η`.
+    #[inline]
+    pub fn eval(&self, v: f64, u: f64) -> f64 {
+        self.eval_with_velocity(v, u).0
+    }
+
+    /// [`Actuator::gamma_s_with_velocity`]`(η, v, u)` for this `η`.
+    #[inline]
+    pub fn eval_with_velocity(&self, v: f64, u: f64) -> (f64, f64) {
+        solve(&self.pos, &self.neg, &self.pos_eta, &self.neg_eta, v, u)
     }
 }
 

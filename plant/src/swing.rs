@@ -3,7 +3,7 @@
 //! actuator, with valve deadtime and second-order lag; plus the realism options.
 
 use crate::rng::Rng;
-use hydraulics::{positive, Actuator, ActuatorParams, ParamError};
+use hydraulics::{positive, Actuator, ActuatorParams, GammaS, ParamError};
 use serde::{Deserialize, Serialize};
 
 /// Cab inertia `J_cab` [kg m^2].
@@ -195,11 +195,46 @@ pub struct SwingState {
     pub u_f: f64,
 }
 
+/// Constants of the substep, formed once from the parameters. Each is the very expression
+/// the substep evaluated per substep before (same operands, same order), so forming it
+/// ahead changes no bit of the trajectory.
+#[derive(Debug, Clone, Copy)]
+struct Consts {
+    /// `w0 w0` and `2 zeta w0` of the valve lag.
+    w0_sq: f64,
+    two_zeta_w0: f64,
+    /// `b = k_s h + d_s` of the actuator coupling.
+    b: f64,
+    /// Whether the cab has swing friction (`coulomb_friction` or `viscous_friction` set).
+    friction: bool,
+    /// `h F_c / J_cab` and `1 + h d_v / J_cab` of the implicit friction.
+    stick: f64,
+    visc_den: f64,
+}
+
+impl Consts {
+    fn new(p: &PlantParams) -> Self {
+        let h = p.step;
+        let r = &p.realism;
+        Consts {
+            w0_sq: p.w0 * p.w0,
+            two_zeta_w0: 2.0 * p.zeta * p.w0,
+            b: p.k_s * h + p.d_s,
+            friction: !(r.coulomb_friction == 0.0 && r.viscous_friction == 0.0),
+            stick: h * r.coulomb_friction / p.j_cab,
+            visc_den: 1.0 + h * r.viscous_friction / p.j_cab,
+        }
+    }
+}
+
 /// The `paper-swing` plant: state, deadtime line and sensor model.
 #[derive(Debug, Clone)]
 pub struct PaperSwing {
     params: PlantParams,
-    act: Actuator,
+    /// The actuator's Γ_s at the coupling's fixed `η = 1/b` (bit for bit
+    /// `Actuator::gamma_s(1/b, ...)`).
+    gamma_s: GammaS,
+    k: Consts,
     state: SwingState,
     /// Deadtime line of `nd` substeps; `line[pos]` is the command of `nd` substeps ago.
     line: Vec<f64>,
@@ -219,9 +254,11 @@ impl PaperSwing {
         let act = Actuator::new(params.actuator)?;
         let nd = (params.td / params.step).round() as usize;
         let j_l = params.j_up - params.j_cab;
+        let k = Consts::new(&params);
         Ok(Self {
             params,
-            act,
+            gamma_s: act.with_eta(1.0 / k.b),
+            k,
             state: SwingState::default(),
             line: vec![0.0; nd],
             pos: 0,
@@ -246,6 +283,7 @@ impl PaperSwing {
     #[inline]
     pub fn substep(&mut self, u_cmd: f64) {
         let p = &self.params;
+        let k = &self.k;
         let h = p.step;
         let s = &mut self.state;
         let u_d = if self.line.is_empty() {
@@ -259,12 +297,12 @@ impl PaperSwing {
             }
             out
         };
-        s.y2 += h * (p.w0 * p.w0 * (u_d - s.y1) - 2.0 * p.zeta * p.w0 * s.y2);
+        s.y2 += h * (k.w0_sq * (u_d - s.y1) - k.two_zeta_w0 * s.y2);
         s.y1 += h * s.y2;
         s.u_f = s.y1.clamp(-1.0, 1.0);
         let a0 = p.k_s * (s.x_a - s.x_c) - p.d_s * s.w_c;
-        let b = p.k_s * h + p.d_s;
-        let f = self.act.gamma_s(1.0 / b, -a0 / b, s.u_f);
+        let b = k.b;
+        let f = self.gamma_s.eval(-a0 / b, s.u_f);
         s.x_a += h * (f - a0) / b;
         s.f_act = f;
         let tl = if self.inv_jl.is_some() {
@@ -273,17 +311,16 @@ impl PaperSwing {
             0.0
         };
         let g = p.realism.external_torque;
-        let r = &p.realism;
-        if r.coulomb_friction == 0.0 && r.viscous_friction == 0.0 {
+        if !k.friction {
             s.w_c += h * (f - tl + g) / p.j_cab;
         } else {
             // Implicit friction: w_new (1 + h d_v/J) + (h/J) F_c sgn(w_new) = z.
             let z = s.w_c + h * (f - tl + g) / p.j_cab;
-            let stick = h * r.coulomb_friction / p.j_cab;
+            let stick = k.stick;
             s.w_c = if z.abs() <= stick {
                 0.0
             } else {
-                (z - stick.copysign(z)) / (1.0 + h * r.viscous_friction / p.j_cab)
+                (z - stick.copysign(z)) / k.visc_den
             };
         }
         s.x_c += h * s.w_c;
