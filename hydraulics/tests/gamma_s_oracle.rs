@@ -345,7 +345,7 @@ fn velocity(m: &mut Mix) -> f64 {
         0 => SPECIAL[(m.next() % 14) as usize],
         1 => m.range(-1e-5, 1e-5),
         2 => m.range(-30.0, 30.0),
-        3 => 1.388 * if m.next() % 2 == 0 { 1.0 } else { -1.0 } + m.range(-1e-9, 1e-9),
+        3 => 1.388 * if m.next().is_multiple_of(2) { 1.0 } else { -1.0 } + m.range(-1e-9, 1e-9),
         _ => m.range(-2.0, 2.0),
     }
 }
@@ -379,7 +379,7 @@ fn actuator(m: &mut Mix, i: usize) -> ActuatorParams {
     }
     let mut f = [1.0; 18];
     for x in &mut f {
-        *x = if i % 2 == 0 {
+        *x = if i.is_multiple_of(2) {
             [0.85, 1.0, 1.15][(m.next() % 3) as usize]
         } else {
             m.log(0.3, 3.0)

@@ -1,9 +1,10 @@
 //! Benchmarks of the reference plant: simulated seconds per wall second (one core) of the
-//! plant alone and of a 60 s closed-loop run (criterion's throughput, in "elem/s" = x real
-//! time), one closed-loop reference trial, and the 200-trial robustness study on all cores.
+//! plant alone, of a 60 s closed-loop run and of four such runs one after the other and
+//! batched (criterion's throughput, in "elem/s" = x real time), one closed-loop reference
+//! trial, and the 200-trial robustness study on all cores.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use plant::{simulate, study, PaperSwing, PlantParams, Scenario};
+use plant::{simulate, simulate_batch, study, PaperSwing, PlantParams, Pose, Scenario, Setting};
 use rayon::prelude::*;
 use std::hint::black_box;
 
@@ -24,6 +25,43 @@ fn bench(c: &mut Criterion) {
                     .ticks
                     .len(),
             )
+        })
+    });
+
+    // Four different 60 s runs (Settings A/B/C extended, B flexed) on one core: one after
+    // the other, and through `simulate_batch`, which interleaves their plants (a campaign's
+    // throughput per core).
+    let four: Vec<Scenario> = [
+        (Pose::Extended, Setting::A),
+        (Pose::Extended, Setting::B),
+        (Pose::Extended, Setting::C),
+        (Pose::Flexed, Setting::B),
+    ]
+    .into_iter()
+    .map(|(pose, setting)| Scenario {
+        pose,
+        setting,
+        duration: 60.0,
+        ..Scenario::default()
+    })
+    .collect();
+    g.throughput(Throughput::Elements(240));
+    g.bench_function("closed_loop_60s_x4_one_after_the_other", |b| {
+        b.iter(|| {
+            let n: usize = four
+                .iter()
+                .map(|sc| simulate(black_box(sc)).expect("valid").ticks.len())
+                .sum();
+            black_box(n)
+        })
+    });
+    g.bench_function("closed_loop_60s_x4_batch", |b| {
+        b.iter(|| {
+            let n: usize = simulate_batch(black_box(&four))
+                .into_iter()
+                .map(|r| r.expect("valid").ticks.len())
+                .sum();
+            black_box(n)
         })
     });
 

@@ -23,7 +23,10 @@ pub use compressible::{
     COMPRESSIBLE_NAME, EXPERIMENT_RATIO_EXTENDED, EXPERIMENT_RATIO_FLEXED, J_CAB_EXPERIMENT,
 };
 pub use machine::{Machine, MachineError, MachineKind, MachineSpec, SwingPlant, MACHINE_NAMES};
-pub use run::{run_closed_loop, run_open_loop, simulate, simulate_with, TickRecord, Trace};
+pub use run::{
+    run_closed_loop, run_open_loop, simulate, simulate_batch, simulate_with, TickRecord, Trace,
+    BATCH_WIDTH,
+};
 pub use scenario::{Pose, Scenario, ScenarioError, SetpointStep, Setting};
 pub use swing::{PaperSwing, PlantParams, Realism, SwingState, J_CAB, J_UP_EXTENDED, J_UP_FLEXED};
 

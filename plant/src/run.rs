@@ -2,10 +2,10 @@
 //! of every input, output, internal variable and plant state; and open-loop runs of a
 //! recorded command sequence (plant fidelity).
 
-use crate::machine::SwingPlant;
+use crate::machine::{Machine, SwingPlant};
 use crate::scenario::{Scenario, ScenarioError};
-use crate::swing::SwingState;
-use controller::{Controller, TickInput, TickOutput};
+use crate::swing::{PaperSwing, SwingState};
+use controller::{Controller, Smc, TickInput, TickOutput};
 
 /// Everything about one controller tick of a simulated run.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -95,6 +95,122 @@ pub fn simulate_with(
         |k| scenario.setpoint_at(k),
         on_tick,
     ))
+}
+
+/// How many runs [`simulate_batch`] interleaves on one thread: enough to hide the latency
+/// of one substep's chain of divisions and square roots behind the others' work.
+pub const BATCH_WIDTH: usize = 4;
+
+/// One run of a batch: its controller, plant and records so far.
+struct Lane {
+    index: usize,
+    ctl: Smc,
+    plant: PaperSwing,
+    last_tick: u64,
+    substeps: usize,
+    /// Command and substeps of the current period.
+    u: f64,
+    n_now: usize,
+    ticks: Vec<TickRecord>,
+}
+
+/// Runs scenarios on the calling thread, [`BATCH_WIDTH`] at a time in lockstep, each
+/// period advancing their `paper-swing` plants substep by substep in turn, so the
+/// processor overlaps their (independent) dependency chains: several times the
+/// throughput of one run after the other on one core, for a campaign of many runs.
+///
+/// Each result is bit for bit what [`simulate`] gives for that scenario (each run's own
+/// operations are the same, in the same order); a scenario on another machine model runs
+/// alone, through [`simulate`].
+pub fn simulate_batch(scenarios: &[Scenario]) -> Vec<Result<Trace, ScenarioError>> {
+    let mut out: Vec<Option<Result<Trace, ScenarioError>>> =
+        (0..scenarios.len()).map(|_| None).collect();
+    let mut lanes = Vec::with_capacity(BATCH_WIDTH);
+    for (index, sc) in scenarios.iter().enumerate() {
+        let built = sc.validate().and_then(|()| {
+            let ctl = sc.build_controller()?;
+            let machine = sc.build_machine()?;
+            Ok((ctl, machine))
+        });
+        match built {
+            Err(e) => out[index] = Some(Err(e)),
+            Ok((ctl, Machine::PaperSwing(plant))) => {
+                let last_tick = sc.last_tick();
+                lanes.push(Lane {
+                    index,
+                    substeps: (ctl.period() / plant.params().step).round() as usize,
+                    ctl,
+                    plant,
+                    last_tick,
+                    u: 0.0,
+                    n_now: 0,
+                    ticks: Vec::with_capacity(last_tick as usize + 1),
+                });
+                if lanes.len() == BATCH_WIDTH {
+                    run_lanes(&mut lanes, scenarios, &mut out);
+                }
+            }
+            Ok(_) => out[index] = Some(simulate(sc)),
+        }
+    }
+    run_lanes(&mut lanes, scenarios, &mut out);
+    out.into_iter()
+        .map(|r| r.unwrap_or_else(|| Err(ScenarioError::Invalid("not run".to_string()))))
+        .collect()
+}
+
+/// Runs the lanes to their ends in lockstep (as [`run_closed_loop`] runs one), moves their
+/// traces to `out` and empties `lanes`.
+fn run_lanes(
+    lanes: &mut Vec<Lane>,
+    scenarios: &[Scenario],
+    out: &mut [Option<Result<Trace, ScenarioError>>],
+) {
+    let end = lanes.iter().map(|l| l.last_tick).max().unwrap_or(0);
+    for k in 0..=end {
+        let mut most = 0;
+        for l in lanes.iter_mut() {
+            if k > l.last_tick {
+                l.n_now = 0;
+                continue;
+            }
+            let period = l.ctl.period();
+            let (p, v) = l.plant.read_sensors(period);
+            let input = TickInput {
+                p,
+                v,
+                p_d: scenarios[l.index].setpoint_at(k),
+            };
+            let out = l.ctl.tick(&input);
+            l.ticks.push(TickRecord {
+                tick: k,
+                t: k as f64 * period,
+                input,
+                out,
+                u_sent: out.u,
+                plant: *l.plant.state(),
+            });
+            l.u = out.u;
+            l.n_now = if k < l.last_tick { l.substeps } else { 0 };
+            most = most.max(l.n_now);
+        }
+        // The plants' periods, substep by substep in turn: each plant sees exactly the
+        // substeps `PaperSwing::advance` would give it.
+        for j in 0..most {
+            for l in lanes.iter_mut() {
+                if j < l.n_now {
+                    l.plant.substep(l.u);
+                }
+            }
+        }
+    }
+    for l in lanes.drain(..) {
+        out[l.index] = Some(Ok(Trace {
+            ticks: l.ticks,
+            horizon: l.ctl.horizon(),
+            period: l.ctl.period(),
+        }));
+    }
 }
 
 /// Feeds a command sequence open loop into `plant` (command `k` held for period `k`),

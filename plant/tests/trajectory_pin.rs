@@ -12,11 +12,16 @@
 //! Regenerate (only from code known to be right): `PIN_WRITE=1 cargo test --release -p
 //! plant --test trajectory_pin`.
 
-#![allow(clippy::unwrap_used)] // a panic is how a test fails
+// A panic is how a test fails; the fixture writer writes a file; the report prints.
+#![allow(
+    clippy::unwrap_used,
+    clippy::disallowed_methods,
+    clippy::disallowed_macros
+)]
 
 use plant::{
-    run_open_loop, simulate, study, PaperSwing, PlantParams, Pose, Scenario, SetpointStep, Setting,
-    SwingState, J_CAB,
+    run_open_loop, simulate, simulate_batch, study, MachineKind, PaperSwing, PlantParams, Pose,
+    Scenario, SetpointStep, Setting, SwingState, Trace, J_CAB,
 };
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
@@ -85,7 +90,10 @@ fn pin(name: &str, states: &[(SwingState, [f64; 3])]) -> Pinned {
 }
 
 fn closed(name: &str, sc: &Scenario) -> Pinned {
-    let tr = simulate(sc).unwrap();
+    pin_trace(name, &simulate(sc).unwrap())
+}
+
+fn pin_trace(name: &str, tr: &Trace) -> Pinned {
     let states: Vec<_> = tr
         .ticks
         .iter()
@@ -101,8 +109,10 @@ fn open(name: &str, params: PlantParams, seed: u64, commands: &[f64]) -> Pinned 
     pin(name, &states)
 }
 
-/// The pinned runs, built from today's public API only.
-fn runs() -> Vec<Pinned> {
+/// The pinned closed-loop runs, built from today's public API only (90° written 1.5708 on
+/// purpose, as in the golden logs).
+#[allow(clippy::approx_constant)]
+fn scenarios() -> Vec<(String, Scenario)> {
     let mut out = Vec::new();
     // The grid: both poses, Settings A/B/C, Td_hat 0 / 0.3 / 0.6, 12 s each.
     for pose in [Pose::Extended, Pose::Flexed] {
@@ -114,9 +124,9 @@ fn runs() -> Vec<Pinned> {
                     td_hat,
                     ..Scenario::default()
                 };
-                out.push(closed(
-                    &format!("{}-{setting:?}-td{:.0}", pose.name(), td_hat * 1000.0),
-                    &sc,
+                out.push((
+                    format!("{}-{setting:?}-td{:.0}", pose.name(), td_hat * 1000.0),
+                    sc,
                 ));
             }
         }
@@ -139,7 +149,7 @@ fn runs() -> Vec<Pinned> {
     sc.plant.realism.coulomb_friction = 2000.0;
     sc.plant.realism.viscous_friction = 5000.0;
     sc.plant.realism.external_torque = 3000.0;
-    out.push(closed("realism-all", &sc));
+    out.push(("realism-all".to_string(), sc));
     // Noise alone (seeded), flexed, Setting A.
     let mut sc = Scenario {
         pose: Pose::Flexed,
@@ -148,11 +158,11 @@ fn runs() -> Vec<Pinned> {
         ..Scenario::default()
     };
     sc.plant.realism.gyro_noise_std = 1e-3;
-    out.push(closed("noise-flexed-A", &sc));
+    out.push(("noise-flexed-A".to_string(), sc));
     // Friction strong enough to stick, without the gyro options.
     let mut sc = Scenario::default();
     sc.plant.realism.coulomb_friction = 3.0e4;
-    out.push(closed("coulomb-stick", &sc));
+    out.push(("coulomb-stick".to_string(), sc));
     // A saturating command: large steps both ways, the controller at ±1.
     let sc = Scenario {
         setting: Setting::C,
@@ -164,7 +174,7 @@ fn runs() -> Vec<Pinned> {
         ],
         ..Scenario::default()
     };
-    out.push(closed("saturating", &sc));
+    out.push(("saturating".to_string(), sc));
     // A long run: 60 s, set-points changing every 10 s.
     let sc = Scenario {
         duration: 60.0,
@@ -176,22 +186,28 @@ fn runs() -> Vec<Pinned> {
             .collect(),
         ..Scenario::default()
     };
-    out.push(closed("long-60s", &sc));
+    out.push(("long-60s".to_string(), sc));
     // No valve deadtime (empty line) and no attachment (J_up = J_cab).
     let mut sc = Scenario::default();
     sc.plant.td = 0.0;
-    out.push(closed("no-deadtime", &sc));
+    out.push(("no-deadtime".to_string(), sc));
     let mut sc = Scenario {
         pose: Pose::Custom,
         setting: Setting::A,
         ..Scenario::default()
     };
     sc.plant.j_up = J_CAB;
-    out.push(closed("no-attachment", &sc));
+    out.push(("no-attachment".to_string(), sc));
     // Perturbed actuators of the robustness study (asymmetric sides), 20 s.
     for (sc, _) in study::robustness(2, 0) {
-        out.push(closed(&sc.name, &sc));
+        out.push((sc.name.clone(), sc));
     }
+    out
+}
+
+/// The pinned runs: the closed-loop scenarios, then two open-loop runs.
+fn runs() -> Vec<Pinned> {
+    let mut out: Vec<Pinned> = scenarios().iter().map(|(n, sc)| closed(n, sc)).collect();
     // Open loop: a sine beyond full stroke (the valve clamps), and a slow square wave.
     let sine: Vec<f64> = (0..1000)
         .map(|k| 1.3 * (f64::from(k) * 0.013).sin())
@@ -257,4 +273,41 @@ fn trajectories_equal_the_pinned_ones_within_1e_12() {
         now.len(),
         now.len()
     );
+}
+
+#[test]
+fn a_batch_gives_each_run_the_bits_of_simulate() {
+    let mut named = scenarios();
+    // A run on the other machine model (run alone) and an invalid one (an error) in between.
+    let mut other = Scenario::default();
+    other.machine.model = MachineKind::SwingCompressible;
+    named.insert(5, ("compressible".to_string(), other));
+    named.insert(
+        9,
+        (
+            "invalid".to_string(),
+            Scenario {
+                duration: -1.0,
+                ..Scenario::default()
+            },
+        ),
+    );
+    let scs: Vec<Scenario> = named.iter().map(|(_, sc)| sc.clone()).collect();
+    let batch = simulate_batch(&scs);
+    assert_eq!(batch.len(), scs.len());
+    for ((name, sc), got) in named.iter().zip(&batch) {
+        match (simulate(sc), got) {
+            (Ok(want), Ok(got)) => {
+                assert_eq!(
+                    pin_trace(name, &want).hash,
+                    pin_trace(name, got).hash,
+                    "{name}"
+                );
+                assert_eq!(want.ticks, got.ticks, "{name}");
+                assert_eq!((want.horizon, want.period), (got.horizon, got.period));
+            }
+            (Err(want), Err(got)) => assert_eq!(&want, got, "{name}"),
+            (want, got) => panic!("{name}: {want:?} vs {got:?}"),
+        }
+    }
 }
