@@ -345,7 +345,15 @@ fn velocity(m: &mut Mix) -> f64 {
         0 => SPECIAL[(m.next() % 14) as usize],
         1 => m.range(-1e-5, 1e-5),
         2 => m.range(-30.0, 30.0),
-        3 => 1.388 * if m.next().is_multiple_of(2) { 1.0 } else { -1.0 } + m.range(-1e-9, 1e-9),
+        3 => {
+            1.388
+                * if m.next().is_multiple_of(2) {
+                    1.0
+                } else {
+                    -1.0
+                }
+                + m.range(-1e-9, 1e-9)
+        }
         _ => m.range(-2.0, 2.0),
     }
 }
