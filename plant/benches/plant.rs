@@ -1,15 +1,74 @@
-//! Benchmarks of the reference plant: simulated seconds per wall second (one core), one
-//! closed-loop reference trial, and the 200-trial robustness study on all cores.
+//! Benchmarks of the reference plant: simulated seconds per wall second (one core) of the
+//! plant alone, of a 60 s closed-loop run and of four such runs one after the other and
+//! batched (criterion's throughput, in "elem/s" = x real time), one closed-loop reference
+//! trial, and the 200-trial robustness study on all cores.
 
-use criterion::{criterion_group, criterion_main, Criterion};
-use plant::{simulate, study, PaperSwing, PlantParams, Scenario};
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use plant::{simulate, simulate_batch, study, PaperSwing, PlantParams, Pose, Scenario, Setting};
 use rayon::prelude::*;
 use std::hint::black_box;
 
 fn bench(c: &mut Criterion) {
+    // One 60 s closed-loop run (reference scenario, 6 001 ticks, 600 000 substeps): the
+    // unit of a replay campaign. Throughput: simulated seconds per wall second.
+    let mut g = c.benchmark_group("x_real_time");
+    g.throughput(Throughput::Elements(60));
+    g.bench_function("closed_loop_60s", |b| {
+        let sc = Scenario {
+            duration: 60.0,
+            ..Scenario::default()
+        };
+        b.iter(|| {
+            black_box(
+                simulate(black_box(&sc))
+                    .expect("valid scenario")
+                    .ticks
+                    .len(),
+            )
+        })
+    });
+
+    // Four different 60 s runs (Settings A/B/C extended, B flexed) on one core: one after
+    // the other, and through `simulate_batch`, which interleaves their plants (a campaign's
+    // throughput per core).
+    let four: Vec<Scenario> = [
+        (Pose::Extended, Setting::A),
+        (Pose::Extended, Setting::B),
+        (Pose::Extended, Setting::C),
+        (Pose::Flexed, Setting::B),
+    ]
+    .into_iter()
+    .map(|(pose, setting)| Scenario {
+        pose,
+        setting,
+        duration: 60.0,
+        ..Scenario::default()
+    })
+    .collect();
+    g.throughput(Throughput::Elements(240));
+    g.bench_function("closed_loop_60s_x4_one_after_the_other", |b| {
+        b.iter(|| {
+            let n: usize = four
+                .iter()
+                .map(|sc| simulate(black_box(sc)).expect("valid").ticks.len())
+                .sum();
+            black_box(n)
+        })
+    });
+    g.bench_function("closed_loop_60s_x4_batch", |b| {
+        b.iter(|| {
+            let n: usize = simulate_batch(black_box(&four))
+                .into_iter()
+                .map(|r| r.expect("valid").ticks.len())
+                .sum();
+            black_box(n)
+        })
+    });
+
     // One simulated second of the plant alone (10 000 substeps), with a moving command so
     // the actuator is never trivially at rest.
-    c.bench_function("plant_one_simulated_second", |b| {
+    g.throughput(Throughput::Elements(1));
+    g.bench_function("plant_one_simulated_second", |b| {
         let mut plant = PaperSwing::new(PlantParams::default(), 0).expect("valid plant");
         let mut k = 0u32;
         b.iter(|| {
@@ -21,6 +80,7 @@ fn bench(c: &mut Criterion) {
             black_box(plant.state().x_c)
         })
     });
+    g.finish();
 
     c.bench_function("closed_loop_reference_trial_12s", |b| {
         let sc = Scenario::default();
