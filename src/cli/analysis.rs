@@ -161,6 +161,11 @@ pub fn run_export(a: ExportArgs) -> Result<ExitCode> {
 
 /// `excavlog view`.
 pub fn run_view(a: ViewArgs) -> Result<ExitCode> {
+    if let Some(save) = &a.save {
+        for f in &a.files {
+            super::distinct_output(f, save, "view --save")?;
+        }
+    }
     let runs = load_strict(&a.files)?;
     let sink = match a.save {
         Some(p) => Sink::Save(p),

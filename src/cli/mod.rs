@@ -75,3 +75,24 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Cmd::Identify(a) => analysis::run_identify(a),
     }
 }
+
+/// Refuses an output path that is the input file itself (the same path, a symbolic or a
+/// hard link to it): writing it would destroy the input before it is read whole.
+pub fn distinct_output(
+    input: &std::path::Path,
+    output: &std::path::Path,
+    cmd: &str,
+) -> anyhow::Result<()> {
+    use std::os::unix::fs::MetadataExt;
+    let same = match (std::fs::metadata(input), std::fs::metadata(output)) {
+        (Ok(a), Ok(b)) => a.dev() == b.dev() && a.ino() == b.ino(),
+        _ => input == output,
+    };
+    if same {
+        anyhow::bail!(
+            "{}: {cmd} would overwrite its own input; give another output path",
+            output.display()
+        );
+    }
+    Ok(())
+}

@@ -565,6 +565,7 @@ pub fn run_recover(a: RecoverArgs) -> Result<ExitCode> {
 /// to `/can/rx`, each with its own interface. The DBC (any encoding cantools reads) is
 /// checked to load and attached as it is.
 pub fn run_import_candump(a: ImportCandumpArgs) -> Result<ExitCode> {
+    super::distinct_output(&a.input, &a.output, "import-candump")?;
     let text = std::fs::read_to_string(&a.input)
         .with_context(|| format!("reading {}", a.input.display()))?;
     let records =
@@ -610,6 +611,7 @@ pub fn run_import_candump(a: ImportCandumpArgs) -> Result<ExitCode> {
 /// `excavlog export-candump`: the CAN frames of a log (received and sent, in log-time
 /// order) as a `candump -L` file.
 pub fn run_export_candump(a: ExportCandumpArgs) -> Result<ExitCode> {
+    super::distinct_output(&a.input, &a.output, "export-candump")?;
     let log = schema::Log::open(&a.input)?;
     let mut frames: Vec<(u64, Direction, &pb::CanFrame)> = log
         .can_rx()
