@@ -176,3 +176,112 @@ fn a_trial_config_picks_the_simulated_machine() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("bulk_modulus"), "{err}");
 }
+
+/// The adversary's cases: what the model cannot integrate, a step that does not divide the
+/// period, machine settings that would be ignored, and a study that would ignore the
+/// machine are all refused, naming what is wrong, and leave no log.
+#[test]
+fn machine_settings_that_cannot_mean_what_they_say_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let run = |name: &str, toml: &str, extra: &[&str]| -> Output {
+        let cfg = d.join(format!("{name}.toml"));
+        std::fs::write(&cfg, format!("name = \"{name}\"\n{toml}")).unwrap();
+        excavlog()
+            .arg("sim")
+            .arg("--config")
+            .arg(&cfg)
+            .args(extra)
+            .arg("--out")
+            .arg(d.join(format!("{name}.mcap")))
+            .output()
+            .unwrap()
+    };
+    for (name, toml, says) in [
+        (
+            "nan",
+            "[machine]\nmodel = \"swing-compressible\"\n[machine.compressible.actuator]\ngear_ratio = 1e50\n",
+            "not finite from t = ",
+        ),
+        ("step", "period = 0.0015\n[plant]\nstep = 1e-3\n", "must divide the period"),
+        (
+            "cstep",
+            "period = 0.0015\n[machine]\nmodel = \"swing-compressible\"\n[machine.compressible]\nstep = 7e-4\n",
+            "[machine.compressible] `step`",
+        ),
+        (
+            "ignored",
+            "[machine]\ninertia = \"experiment\"\n[machine.compressible]\nbulk_modulus = 1e3\n",
+            "apply to model = \"swing-compressible\" only",
+        ),
+        (
+            "inf",
+            "[machine]\nmodel = \"swing-compressible\"\n[machine.compressible]\nj_cab = inf\n",
+            "j_cab",
+        ),
+    ] {
+        let o = run(name, toml, &[]);
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{name}: {e}");
+        assert!(e.contains(says), "{name}: {e}");
+        assert!(!d.join(format!("{name}.mcap")).exists(), "{name}");
+    }
+
+    // A study runs on the machine it is given, or refuses.
+    let o = run(
+        "rob",
+        "",
+        &[
+            "--machine",
+            "swing-compressible",
+            "--study",
+            "robustness",
+            "--trials",
+            "1",
+        ],
+    );
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{e}");
+    assert!(e.contains("paper-swing only"), "{e}");
+    let out = d.join("settings");
+    let o = excavlog()
+        .args([
+            "sim",
+            "--machine",
+            "swing-compressible",
+            "--study",
+            "settings",
+            "--duration",
+            "2",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let logs: Vec<_> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .collect();
+    assert!(logs.len() >= 6, "{logs:?}");
+    for l in &logs {
+        assert_eq!(
+            machine_meta(l).unwrap()["model"],
+            "swing-compressible",
+            "{}",
+            l.display()
+        );
+    }
+
+    // `replay check` is open loop: no word about the closed-loop plant.
+    let comp = sim(d, "comp", &["--machine", "swing-compressible"]);
+    let o = excavlog()
+        .args(["replay", "check"])
+        .arg(&comp)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout).to_string() + &String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{text}");
+    assert!(!text.contains("closed-loop replay runs"), "{text}");
+}

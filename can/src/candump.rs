@@ -103,12 +103,12 @@ pub enum LineError {
     #[error("identifier {0:?} must have 3 (11-bit) or 8 (29-bit) hex digits")]
     IdLength(String),
     /// The identifier does not parse.
-    #[error("identifier {id:?}: {source}")]
+    #[error("identifier {id:?}: {cause}")]
     IdParse {
         /// The identifier text.
         id: String,
-        /// The parse error.
-        source: std::num::ParseIntError,
+        /// The parse error (in the message, so not also a `source()`).
+        cause: std::num::ParseIntError,
     },
     /// An error-frame identifier with other flag bits.
     #[error("identifier {0:?} mixes the error flag with others")]
@@ -233,9 +233,9 @@ pub fn parse_frame(tok: &str) -> Result<Frame, LineError> {
         });
     }
     let raw = match id_s.len() {
-        3 | 8 => u32::from_str_radix(id_s, 16).map_err(|source| LineError::IdParse {
+        3 | 8 => u32::from_str_radix(id_s, 16).map_err(|cause| LineError::IdParse {
             id: id_s.into(),
-            source,
+            cause,
         })?,
         _ => return Err(LineError::IdLength(id_s.into())),
     };

@@ -88,13 +88,33 @@ pub fn simulate_with(
     scenario.validate()?;
     let mut ctl = scenario.build_controller()?;
     let mut plant = scenario.build_machine()?;
-    Ok(run_closed_loop(
+    finite(run_closed_loop(
         &mut plant,
         &mut ctl,
         scenario.last_tick(),
         |k| scenario.setpoint_at(k),
         on_tick,
     ))
+}
+
+/// The trace, or an error when the machine's state stopped being finite (parameters that
+/// pass their ranges but that the model cannot integrate, e.g. a gear ratio of 1e50): a
+/// simulated run of NaN is not a result.
+fn finite(trace: Trace) -> Result<Trace, ScenarioError> {
+    let bad = trace.ticks.iter().find(|r| {
+        let s = &r.plant;
+        ![s.x_c, s.w_c, s.x_l, s.w_l, s.x_a]
+            .iter()
+            .all(|x| x.is_finite())
+    });
+    match bad {
+        None => Ok(trace),
+        Some(r) => Err(ScenarioError::Invalid(format!(
+            "the machine's state is not finite from t = {} s (tick {}) on: its parameters are \
+             outside what the model can integrate",
+            r.t, r.tick
+        ))),
+    }
 }
 
 /// How many runs [`simulate_batch`] interleaves on one thread: enough to hide the latency
@@ -205,7 +225,7 @@ fn run_lanes(
         }
     }
     for l in lanes.drain(..) {
-        out[l.index] = Some(Ok(Trace {
+        out[l.index] = Some(finite(Trace {
             ticks: l.ticks,
             horizon: l.ctl.horizon(),
             period: l.ctl.period(),

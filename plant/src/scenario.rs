@@ -200,6 +200,21 @@ pub enum ScenarioError {
     Invalid(String),
 }
 
+/// Checks that the integration `step` divides the `period`: the plant advances a whole
+/// number of steps per tick, so a step that does not divide it would run the machine's
+/// clock faster or slower than the controller's.
+fn divides(section: &str, step: f64, period: f64) -> Result<(), ScenarioError> {
+    let n = period / step;
+    if (n - n.round()).abs() <= 1e-9 * n.max(1.0) {
+        Ok(())
+    } else {
+        Err(ScenarioError::Invalid(format!(
+            "{section} `step` = {step} s: must divide the period {period} s (a whole number of \
+             steps per tick; {n:.4} here)"
+        )))
+    }
+}
+
 impl Scenario {
     /// Parses and validates a scenario from TOML text.
     pub fn from_toml_str(text: &str) -> Result<Self, ScenarioError> {
@@ -377,15 +392,31 @@ impl Scenario {
             "must be between 0 and 10 s",
         )?;
         plant.validate()?;
-        if self.machine.model == MachineKind::SwingCompressible {
-            let m = self.machine.compressible_params(self.pose);
-            m.validate()?;
-            if m.step > self.period {
-                return Err(ScenarioError::Invalid(format!(
-                    "[machine.compressible] `step` = {} s: must not exceed the period {} s",
-                    m.step, self.period
-                )));
+        divides("[plant]", plant.step, self.period)?;
+        match self.machine.model {
+            MachineKind::SwingCompressible => {
+                // As given (an inertia the preset replaces must still be a number), then as
+                // run.
+                self.machine.compressible.validate()?;
+                let m = self.machine.compressible_params(self.pose);
+                m.validate()?;
+                if m.step > self.period {
+                    return Err(ScenarioError::Invalid(format!(
+                        "[machine.compressible] `step` = {} s: must not exceed the period {} s",
+                        m.step, self.period
+                    )));
+                }
+                divides("[machine.compressible]", m.step, self.period)?;
             }
+            MachineKind::PaperSwing if !self.machine.is_default() => {
+                return Err(ScenarioError::Invalid(
+                    "[machine]: `inertia` and `[machine.compressible]` apply to \
+                     model = \"swing-compressible\" only; the machine is paper-swing (from \
+                     [plant])"
+                        .to_string(),
+                ));
+            }
+            MachineKind::PaperSwing => {}
         }
         for (k, v) in &self.controller_spec()?.overrides {
             if k == "t" && !(v.is_finite() && (limits::PERIOD_MIN..=limits::PERIOD_MAX).contains(v))

@@ -215,7 +215,12 @@ pub fn replay_sim(
         file: rec.file().to_string(),
         fidelity,
         rows,
-        warnings: rec.warnings.clone(),
+        warnings: rec
+            .warnings
+            .iter()
+            .cloned()
+            .chain(rec.machine_note())
+            .collect(),
     })
 }
 

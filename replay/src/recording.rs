@@ -132,12 +132,6 @@ impl Recording {
             None => run.scenario.as_ref().map_or(0, |s| s.seed),
         };
         let mut warnings = Vec::new();
-        if let Some(m) = machine.as_deref().filter(|m| *m != PLANT_NAME) {
-            warnings.push(format!(
-                "the log was recorded on the simulated machine `{m}`; closed-loop replay runs \
-                 the plant `{PLANT_NAME}` (the plant fidelity below says how well it fits)"
-            ));
-        }
         let first = &run.ticks[0];
         if first.tick != 0 {
             warnings.push(format!(
@@ -188,6 +182,16 @@ impl Recording {
             warnings,
             run,
         })
+    }
+
+    /// A note for a closed-loop replay of this log when it was recorded on a simulated
+    /// machine of another model than the built-in plant.
+    pub fn machine_note(&self) -> Option<String> {
+        let m = self.machine.as_deref().filter(|m| *m != PLANT_NAME)?;
+        Some(format!(
+            "the log was recorded on the simulated machine `{m}`; closed-loop replay runs \
+             the plant `{PLANT_NAME}` (the plant fidelity below says how well it fits)"
+        ))
     }
 
     /// The log's name as given.

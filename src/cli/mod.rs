@@ -29,7 +29,8 @@ enum Cmd {
     /// Run the controller live on a CAN bus (the simulated machine, socketcand or
     /// SocketCAN) and record every frame, tick and fault to MCAP.
     Record(record::RecordArgs),
-    /// Serve the simulated machine (the reference plant behind CAN frames) over socketcand, or stand it on a CAN bus (`--bus socketcan://IFACE`).
+    /// Serve the simulated machine (paper-swing or swing-compressible behind CAN frames)
+    /// over socketcand, or stand it on a CAN bus (`--bus socketcan://IFACE`).
     Machine(record::MachineArgs),
     /// Rebuild a valid, indexed log from a truncated one and say what was lost.
     Recover(record::RecoverArgs),

@@ -90,8 +90,8 @@ pub struct MachineArgs {
     /// network can then drive the simulated machine.
     #[arg(long)]
     allow_remote: bool,
-    /// Trial configuration whose `[model]` and `[sim]` describe the machine (default: the
-    /// shipped example trial).
+    /// Trial configuration whose `[machine]`, `[model]` and `[sim]` describe the machine
+    /// (default: the shipped example trial).
     #[arg(long)]
     config: Option<PathBuf>,
     /// The machine model: paper-swing (the reference plant) or swing-compressible
@@ -99,7 +99,7 @@ pub struct MachineArgs {
     /// config's `[machine]`, else paper-swing.
     #[arg(long, value_parser = plant::MachineKind::parse)]
     machine: Option<plant::MachineKind>,
-    /// Pose of the front attachment: extended or flexed.
+    /// Pose of the front attachment: extended, flexed or custom (the config's inertias).
     #[arg(long, value_parser = plant::Pose::parse)]
     pose: Option<plant::Pose>,
     /// The machine's valve deadtime [s], 0 to 10.
@@ -380,7 +380,8 @@ fn record_on(
         if a.fast || !a.inject.is_empty() {
             bail!("--fast and --inject only apply to --bus sim");
         }
-        let url = BusUrl::parse(&a.bus).with_context(|| format!("--bus {}", a.bus))?;
+        // The error names the address and the expected form.
+        let url = BusUrl::parse(&a.bus)?;
         // The bus is guarded (allow-list, listen-only) before anything else sees it, and
         // re-opened the same way after an error.
         let listen_only = a.listen_only;
@@ -489,7 +490,8 @@ pub fn run_machine(a: MachineArgs) -> Result<ExitCode> {
         recorder::trial::check_injection(&format!("--inject {i}"), &inj)?;
         cfg.injections.push(inj);
     }
-    cfg.scenario.validate().context("invalid machine")?;
+    // The error names the field (`scenario: …`).
+    cfg.scenario.validate()?;
     let m = SimMachine::new(cfg, &trial.dbc, &trial.roles)?;
     install_signal_handlers();
     let stop = Arc::new(AtomicBool::new(false));

@@ -18,7 +18,7 @@ use std::process::ExitCode;
 #[derive(Debug, Args)]
 #[command(allow_negative_numbers = true)]
 pub struct SimArgs {
-    /// Pose of the front attachment: extended or flexed.
+    /// Pose of the front attachment: extended, flexed or custom (the config's inertias).
     #[arg(long, value_parser = Pose::parse)]
     pose: Option<Pose>,
     /// Inertia setting of the controller: A, B or C.
@@ -178,7 +178,13 @@ fn scenario_from(a: &SimArgs) -> Result<Scenario> {
             s.name = format!("{}-{}", s.name, s.machine.model.name());
         }
     }
-    s.validate().context("invalid scenario")?;
+    // The error names the field (`scenario: …`); a controller error also the flag.
+    s.validate().map_err(|e| match (&e, &a.controller) {
+        (plant::ScenarioError::Controller(_), Some(c)) => {
+            anyhow::Error::new(e).context(format!("--controller {c}"))
+        }
+        _ => anyhow::Error::new(e),
+    })?;
     Ok(s)
 }
 
@@ -212,10 +218,16 @@ pub fn run_sim(a: SimArgs) -> Result<ExitCode> {
                     .into_iter()
                     .map(|mut s| {
                         s.plant.td = base.plant.td;
+                        s.machine = base.machine;
                         s.controller = base.controller.clone();
                         s
                     })
                     .collect(),
+                "robustness" if base.machine.model != plant::MachineKind::PaperSwing => bail!(
+                    "--study robustness varies paper-swing's Table 1 symbols (Fig. 10): it runs on \
+                     paper-swing only, not on {}",
+                    base.machine.model.name()
+                ),
                 "robustness" => study::robustness(a.trials, base.seed)
                     .into_iter()
                     .map(|(s, _)| s)

@@ -31,13 +31,12 @@ pub use url::BusUrl;
 #[derive(Debug, thiserror::Error)]
 pub enum BusError {
     /// An operating-system I/O call failed.
-    #[error("{context}: {source}")]
+    #[error("{context}: {cause}")]
     Io {
         /// What was being done, e.g. "reading from socketcand 127.0.0.1:29536".
         context: String,
-        /// The OS error.
-        #[source]
-        source: std::io::Error,
+        /// The OS error (in the message, so not also a `source()`: printed once).
+        cause: std::io::Error,
     },
     /// The peer closed the connection or the bus was shut down.
     #[error("bus closed: {0}")]
@@ -108,10 +107,10 @@ impl From<FrameError> for BusError {
 
 impl BusError {
     /// Builds a [`BusError::Io`] with a context string.
-    pub fn io(context: impl Into<String>, source: std::io::Error) -> Self {
+    pub fn io(context: impl Into<String>, cause: std::io::Error) -> Self {
         BusError::Io {
             context: context.into(),
-            source,
+            cause,
         }
     }
 }
@@ -239,8 +238,8 @@ impl Reopening {
     }
 
     fn gone(e: &BusError) -> bool {
-        matches!(e, BusError::Io { source, .. }
-            if matches!(source.raw_os_error(), Some(libc::ENODEV | libc::ENXIO)))
+        matches!(e, BusError::Io { cause, .. }
+            if matches!(cause.raw_os_error(), Some(libc::ENODEV | libc::ENXIO)))
     }
 
     /// The bus, opened again if it is gone and an attempt is due.
