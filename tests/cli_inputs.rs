@@ -74,3 +74,103 @@ fn an_output_that_is_the_input_is_refused_and_the_input_kept() {
     assert_eq!(std::fs::read(&log).unwrap(), before);
     assert!(!Path::new(&format!("{}.partial", log.display())).exists());
 }
+
+/// A `trial_id` that cannot name a file is refused before anything runs: the recorder once
+/// drove a whole trial whose every log file failed to open ("File name too long").
+#[test]
+fn a_trial_id_that_cannot_name_a_file_is_refused_before_the_trial() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let long = "a".repeat(300);
+    for (k, id) in [long.as_str(), ".hidden", "../escape", "a\tb", ""]
+        .iter()
+        .enumerate()
+    {
+        let cfg = d.join(format!("t{k}.toml"));
+        std::fs::write(&cfg, format!("trial_id = {id:?}\n")).unwrap();
+        let out = d.join(format!("out{k}"));
+        let o = excavlog()
+            .args([
+                "record",
+                "--bus",
+                "sim",
+                "--fast",
+                "--duration",
+                "1",
+                "--config",
+            ])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        refused(&o, &["trial_id", &format!("t{k}.toml"), "file name stem"]);
+        assert!(
+            !out.exists() || std::fs::read_dir(&out).unwrap().next().is_none(),
+            "{id:?}: something was written"
+        );
+    }
+}
+
+#[test]
+fn errors_name_the_flag_or_the_config_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let o = excavlog()
+        .args([
+            "record",
+            "--bus",
+            "sim",
+            "--fast",
+            "--duration",
+            "1",
+            "--inject",
+            "smoke@1",
+            "--out",
+        ])
+        .arg(d.join("a"))
+        .output()
+        .unwrap();
+    refused(&o, &["--inject smoke@1", "unknown kind `smoke`"]);
+    let cfg = d.join("empty-allow.toml");
+    std::fs::write(&cfg, "allowed_tx = []\n").unwrap();
+    let o = excavlog()
+        .args([
+            "record",
+            "--bus",
+            "sim",
+            "--fast",
+            "--duration",
+            "1",
+            "--config",
+        ])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(d.join("b"))
+        .output()
+        .unwrap();
+    refused(&o, &["`allowed_tx`", "spool command 0x200"]);
+    let o = excavlog()
+        .args(["sim", "--controller", "smc@2", "--out"])
+        .arg(d.join("c.mcap"))
+        .output()
+        .unwrap();
+    refused(&o, &["--controller smc@2", "unknown controller"]);
+    let o = excavlog()
+        .args([
+            "record",
+            "--bus",
+            "socketcand://127.0.0.1:1/can0",
+            "--duration",
+            "1",
+            "--out",
+        ])
+        .arg(d.join("d"))
+        .output()
+        .unwrap();
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "{e}");
+    // The OS error once, not twice.
+    let refusedx = "Connection refused";
+    assert_eq!(e.matches(refusedx).count(), 1, "{e}");
+}

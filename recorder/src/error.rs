@@ -173,8 +173,8 @@ pub enum RecordError {
     Machine(#[from] MachineError),
     /// The allow-list lacks a frame the recorder must send every tick.
     #[error(
-        "the allow-list ({allowed}) lacks the {what} 0x{id:X} ({name}): the recorder must send \
-         it every tick"
+        "the allow-list (the trial config's `allowed_tx`: [{allowed}]) lacks the {what} \
+         0x{id:X} ({name}): the recorder must send it every tick (or record --listen-only)"
     )]
     AllowList {
         /// The allowed IDs, `0x200, 0x7A0`.

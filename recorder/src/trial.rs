@@ -38,6 +38,9 @@ pub mod limits {
     pub const FIFO_PRIORITY: (i32, i32) = (0, 99);
     /// `[sim] enable_at`, an injection's start and duration [s]: 0 to 30 days.
     pub const TIME: (f64, f64) = (0.0, plant::limits::TIME_MAX);
+    /// `trial_id`: at most this many bytes (the log's file names add `-NNN.mcap.partial`
+    /// and must stay under the file systems' 255).
+    pub const TRIAL_ID_MAX: usize = 128;
     /// `[sim] injections`: at most this many.
     pub const MAX_INJECTIONS: usize = 1_000;
     /// `allowed_tx`: at most this many IDs, each at most the largest 29-bit ID.
@@ -54,6 +57,29 @@ pub mod limits {
 /// `[{section}] {key} = {value}: must be {range}`.
 fn range_error(section: &str, key: &str, value: impl std::fmt::Display, range: &str) -> TrialError {
     TrialError::invalid(format!("[{section}] {key} = {value}"), range)
+}
+
+/// Checks `trial_id`, which names the log files (`ID-NNN.mcap`): checked before anything
+/// runs, so that a trial is never driven without a file to log it to.
+fn check_trial_id(id: &str) -> Result<(), TrialError> {
+    let ok = !id.is_empty()
+        && id.len() <= limits::TRIAL_ID_MAX
+        && !id.starts_with('.')
+        && !id
+            .chars()
+            .any(|c| std::path::is_separator(c) || c.is_control());
+    if ok {
+        Ok(())
+    } else {
+        Err(TrialError::invalid(
+            format!("trial_id = {id:?}"),
+            format!(
+                "a file name stem: 1 to {} bytes, no path separator or control character, \
+                 not starting with `.`",
+                limits::TRIAL_ID_MAX
+            ),
+        ))
+    }
 }
 
 /// Checks a float against a closed range; NaN and infinities fail.
@@ -347,6 +373,7 @@ impl TrialConfig {
     /// `[safety]` counts, `allowed_tx` and `[controller_params] t`. The error names the
     /// section and the field.
     pub fn validate_numbers(&self) -> Result<(), TrialError> {
+        check_trial_id(&self.trial_id)?;
         self.log.validate()?;
         self.rt.validate()?;
         self.sim.validate()?;

@@ -280,7 +280,7 @@ pub fn run_record(a: RecordArgs) -> Result<ExitCode> {
     }
     let mut trial = load_trial(&a.config)?;
     for i in &a.inject {
-        let inj = Injection::parse(i)?;
+        let inj = Injection::parse(i).with_context(|| format!("--inject {i}"))?;
         recorder::trial::check_injection(&format!("--inject {i}"), &inj)?;
         trial.injections.push(inj);
     }
@@ -486,7 +486,7 @@ pub fn run_machine(a: MachineArgs) -> Result<ExitCode> {
         cfg.enable_at = x;
     }
     for i in &a.inject {
-        let inj = Injection::parse(i)?;
+        let inj = Injection::parse(i).with_context(|| format!("--inject {i}"))?;
         recorder::trial::check_injection(&format!("--inject {i}"), &inj)?;
         cfg.injections.push(inj);
     }
