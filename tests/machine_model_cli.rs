@@ -203,7 +203,7 @@ fn machine_settings_that_cannot_mean_what_they_say_are_refused() {
             "[machine]\nmodel = \"swing-compressible\"\n[machine.compressible.actuator]\ngear_ratio = 1e50\n",
             "not finite from t = ",
         ),
-        ("step", "period = 0.0015\n[plant]\nstep = 1e-3\n", "must divide the period"),
+        ("step", "period = 0.0015\n[plant]\nstep = 1e-3\n", "must divide `period`"),
         (
             "cstep",
             "period = 0.0015\n[machine]\nmodel = \"swing-compressible\"\n[machine.compressible]\nstep = 7e-4\n",

@@ -209,7 +209,7 @@ fn divides(section: &str, step: f64, period: f64) -> Result<(), ScenarioError> {
         Ok(())
     } else {
         Err(ScenarioError::Invalid(format!(
-            "{section} `step` = {step} s: must divide the period {period} s (a whole number of \
+            "{section} `step` = {step} s: must divide `period` = {period} s (a whole number of \
              steps per tick; {n:.4} here)"
         )))
     }
