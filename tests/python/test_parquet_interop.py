@@ -218,3 +218,28 @@ def test_run_ids_come_from_content_not_file_names(tmp_path):
     ).fetchall()
     assert [r[1] for r in rows] == ["VARCHAR", "VARCHAR"], rows
     assert [r[2] for r in rows] == [0.2, 0.3], rows
+
+
+def test_the_runs_table_says_which_machine_a_run_was_recorded_on(tmp_path):
+    """`plant_name` is the plant that models the machine (what replay runs); `machine` is
+    the simulated machine itself, from the log's metadata `machine`."""
+    paper = sim(tmp_path / "paper.mcap")
+    comp = tmp_path / "comp.mcap"
+    run("sim", "--machine", "swing-compressible", "--duration", "4", "--out", comp)
+    out = tmp_path / "dataset"
+    run("export", paper, comp, "--parquet", out)
+    t = ds.dataset(out / "runs", format="parquet", partitioning="hive").to_table()
+    by_file = {
+        f.rsplit("/", 1)[-1]: (m, p)
+        for f, m, p in zip(
+            t.column("source_file").to_pylist(),
+            t.column("machine").to_pylist(),
+            t.column("plant_name").to_pylist(),
+        )
+    }
+    assert by_file == {
+        "paper.mcap": ("paper-swing", "paper-swing"),
+        "comp.mcap": ("swing-compressible", "paper-swing"),
+    }
+    desc = t.schema.field("machine").metadata[b"description"].decode()
+    assert "metadata `machine`" in desc

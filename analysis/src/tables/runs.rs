@@ -171,6 +171,8 @@ pub struct RunSummary {
     pub plant_name: Option<String>,
     /// The plant's true deadtime T_d [s] (simulations).
     pub plant_td: Option<f64>,
+    /// The simulated machine the run was recorded on (metadata `machine`), if simulated.
+    pub machine: Option<String>,
     /// Scenario name.
     pub scenario_name: Option<String>,
     /// Ticks in the log.
@@ -201,6 +203,10 @@ impl RunSummary {
             t_end: ticks.last().map(|(_, m)| m.t),
             n_segments: run.scores.len() as i64,
             scenario_name: meta.get("scenario_name").cloned(),
+            machine: meta
+                .get(schema::keys::MACHINE)
+                .and_then(|j| serde_json::from_str::<serde_json::Value>(j).ok())
+                .and_then(|v| v.get("model")?.as_str().map(str::to_string)),
             problem: run.run_problem.clone(),
             ..Self::default()
         };
@@ -303,12 +309,24 @@ pub fn runs_table(runs: &[&LoadedRun]) -> Result<RecordBatch> {
             Some("1"),
             "predictor horizon n = floor(Td_hat/T)",
         ),
-        ncol("plant_name", Utf8, None, "simulated plant name"),
+        ncol(
+            "plant_name",
+            Utf8,
+            None,
+            "the plant that models the machine (metadata `plant`, what replay runs)",
+        ),
         ncol(
             "plant_td",
             Float64,
             Some("s"),
-            "simulated plant's true valve deadtime T_d",
+            "that plant's valve deadtime T_d",
+        ),
+        ncol(
+            "machine",
+            Utf8,
+            None,
+            "the simulated machine the run was recorded on (metadata `machine`: paper-swing, \
+             swing-compressible); null for a real machine or one behind a bus",
         ),
         ncol("scenario_name", Utf8, None, "scenario name"),
         col("n_ticks", Int64, Some("1"), "controller ticks in the log"),
@@ -377,6 +395,7 @@ pub fn runs_table(runs: &[&LoadedRun]) -> Result<RecordBatch> {
         opt_i64s(sums.iter().map(|s| s.horizon).collect()),
         opt_strs(sums.iter().map(|s| s.plant_name.clone()).collect()),
         opt_f64s(sums.iter().map(|s| s.plant_td).collect()),
+        opt_strs(sums.iter().map(|s| s.machine.clone()).collect()),
         opt_strs(sums.iter().map(|s| s.scenario_name.clone()).collect()),
         i64s(sums.iter().map(|s| s.n_ticks).collect()),
         opt_f64s(sums.iter().map(|s| s.t_start).collect()),
