@@ -174,3 +174,25 @@ fn errors_name_the_flag_or_the_config_field() {
     let refusedx = "Connection refused";
     assert_eq!(e.matches(refusedx).count(), 1, "{e}");
 }
+
+/// An operator who holds Enable from power-up never arms the recorder (SPEC §8.1: a rising
+/// edge arms); the summary says so instead of ending as if a trial had run.
+#[test]
+fn an_enable_held_from_the_start_is_reported_as_never_engaged() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cfg = d.join("held.toml");
+    std::fs::write(&cfg, "[sim]\nenable_at = 0.0\n").unwrap();
+    let record = |cfg: Option<&Path>, out: &str| -> String {
+        let mut c = excavlog();
+        c.args(["record", "--bus", "sim", "--fast", "--duration", "3"]);
+        if let Some(cfg) = cfg {
+            c.arg("--config").arg(cfg);
+        }
+        let o = c.arg("--out").arg(d.join(out)).output().unwrap();
+        assert!(o.status.success(), "{}", stderr(&o));
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    assert!(record(Some(&cfg), "held").contains("never engaged"));
+    assert!(!record(None, "edge").contains("never engaged"));
+}

@@ -221,7 +221,7 @@ fn status_line(c: &Counters, dir: &Path, tty: bool) {
 
 /// The summary goes to stdout: a stalled stderr (a pipe nobody reads) must not keep the
 /// process from exiting once its file is finished.
-fn print_summary(s: &RecordSummary) {
+fn print_summary(s: &RecordSummary, listen_only: bool) {
     println!(
         "recorded {} ticks, {} frames received, {} sent, {} faults, {} records dropped, \
          {} deadline misses, max lateness {:.3} ms",
@@ -233,6 +233,14 @@ fn print_summary(s: &RecordSummary) {
         s.deadline_misses,
         s.lateness_max * 1e3
     );
+    if s.engaged_ticks == 0 && s.ticks > 0 && !listen_only {
+        println!(
+            "the controller was never engaged: the recorder arms on a rising edge of the \
+             operator's Enable with the dead-man held, so an Enable already on when it \
+             started does not arm it (switch Enable off and on); see /fault and \
+             /operator/event in the log"
+        );
+    }
     if s.frames_rx_dropped > 0 {
         println!(
             "{} received frames were dropped by the kernel before the recorder read them \
@@ -333,7 +341,7 @@ pub fn run_record(a: RecordArgs) -> Result<ExitCode> {
         }
     }
     let summary = summary?;
-    print_summary(&summary);
+    print_summary(&summary, a.listen_only);
     if summary.writer.files.is_empty() {
         bail!("no log file was completed in {}", a.out.display());
     }

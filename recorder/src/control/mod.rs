@@ -72,6 +72,8 @@ pub struct RecordSummary {
     pub deadline_misses: u64,
     /// Largest lateness [s].
     pub lateness_max: f64,
+    /// Ticks on which the controller was in charge (engaged).
+    pub engaged_ticks: u64,
     /// Times the bus failed and was dropped (then re-opened with back-off).
     pub bus_outages: u64,
     /// Sent frames the bus never confirmed (on a bus that confirms, [`Link::confirms_tx`]).
@@ -204,6 +206,8 @@ struct ControlLoop<'a> {
     last_p_d: Option<f64>,
     tick: u64,
     lat_max: u64,
+    /// Ticks on which the controller was in charge (engaged).
+    engaged_ticks: u64,
     /// Gyro gaps found since the last tick (logged with it).
     gaps: [Option<Gap>; 4],
     lost_logged: u64,
@@ -441,8 +445,10 @@ impl ControlLoop<'_> {
             lat_max,
             gaps,
             lost_logged,
+            engaged_ticks,
             ..
         } = self;
+        *engaged_ticks += u64::from(cmd.enable());
         let verdict = safety.current();
         for cause in safety.take_causes() {
             counters.faults.fetch_add(1, Ordering::Relaxed);
@@ -679,6 +685,7 @@ pub fn record(
         last_p_d: None,
         tick: 0,
         lat_max: 0,
+        engaged_ticks: 0,
         gaps: [None; 4],
         lost_logged: 0,
         rx_dropped_seen: 0,
@@ -738,6 +745,7 @@ pub fn record(
         tick,
         lat_max,
         position,
+        engaged_ticks,
         ..
     } = lp;
     io.tx.flush(&queue, log_base);
@@ -770,6 +778,7 @@ pub fn record(
     summary.faults = counters.faults.load(Ordering::Relaxed);
     summary.deadline_misses = counters.deadline_misses.load(Ordering::Relaxed);
     summary.lateness_max = lat_max as f64 * 1e-9;
+    summary.engaged_ticks = engaged_ticks;
     summary.position_error_bound = position.error_bound();
     Ok(summary)
 }
