@@ -8,6 +8,7 @@
 //! three pressures are advanced by backward Euler (Newton on a 3x3 SPD system, unconditionally
 //! stable), the spool lag and the bodies by the same semi-implicit Euler as `paper-swing`.
 
+use crate::gyro::{GyroErrors, ReportedPosition};
 use crate::limits::within;
 use crate::rng::Rng;
 use crate::swing::{SwingState, J_CAB, J_UP_EXTENDED, J_UP_FLEXED};
@@ -550,8 +551,8 @@ pub struct SwingCompressible {
     hist: Vec<f64>,
     hist_pos: usize,
     rng: Rng,
-    p_int: f64,
-    first_read: bool,
+    /// The position the sensors report (the integrated gyro, or the true angle).
+    position: ReportedPosition,
 }
 
 impl SwingCompressible {
@@ -593,8 +594,7 @@ impl SwingCompressible {
             hist: vec![0.0; hist_len],
             hist_pos: 0,
             rng: Rng::new(seed),
-            p_int: 0.0,
-            first_read: true,
+            position: ReportedPosition::new(),
         })
     }
 
@@ -784,24 +784,15 @@ impl SwingCompressible {
         let i = (i as usize).min(n - 2);
         let at = |k: usize| self.hist[(self.hist_pos + n - k) % n];
         let w_true = at(i) + frac * (at(i + 1) - at(i));
-        let mut v = w_true + p.gyro_bias;
-        if p.gyro_noise_std > 0.0 {
-            v += p.gyro_noise_std * self.rng.normal();
-        }
-        if p.gyro_resolution > 0.0 {
-            v = (v / p.gyro_resolution).round() * p.gyro_resolution;
-        }
-        let pos = if p.integrate_position {
-            if self.first_read {
-                self.p_int = self.state.x_c;
-            } else {
-                self.p_int += period * v;
-            }
-            self.p_int
-        } else {
-            self.state.x_c
+        let errors = GyroErrors {
+            bias: p.gyro_bias,
+            noise_std: p.gyro_noise_std,
+            resolution: p.gyro_resolution,
         };
-        self.first_read = false;
+        let v = errors.read(w_true, &mut self.rng);
+        let pos = self
+            .position
+            .read(self.state.x_c, v, period, p.integrate_position);
         (pos, v)
     }
 }

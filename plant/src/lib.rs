@@ -10,6 +10,7 @@
 //! * [`study`]: the paper's settings grid and robustness study.
 
 mod compressible;
+mod gyro;
 pub mod limits;
 mod machine;
 pub mod rng;

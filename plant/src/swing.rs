@@ -2,6 +2,7 @@
 //! torsional spring-damper, driven through a second spring-damper by the massless rotary
 //! actuator, with valve deadtime and second-order lag; plus the realism options.
 
+use crate::gyro::{GyroErrors, ReportedPosition};
 use crate::rng::Rng;
 use hydraulics::{positive, Actuator, ActuatorParams, GammaS, ParamError};
 use serde::{Deserialize, Serialize};
@@ -242,9 +243,8 @@ pub struct PaperSwing {
     /// `1/J_l`, or `None` when there is no attachment (`J_l <= 0`).
     inv_jl: Option<f64>,
     rng: Rng,
-    /// Integrated gyro position (realism).
-    p_int: f64,
-    first_read: bool,
+    /// The position the sensors report (realism: the integrated gyro).
+    position: ReportedPosition,
 }
 
 impl PaperSwing {
@@ -264,8 +264,7 @@ impl PaperSwing {
             pos: 0,
             inv_jl: (j_l > 0.0).then(|| 1.0 / j_l),
             rng: Rng::new(seed),
-            p_int: 0.0,
-            first_read: true,
+            position: ReportedPosition::new(),
         })
     }
 
@@ -343,24 +342,15 @@ impl PaperSwing {
     /// Without realism, exactly `(x_c, w_c)`. `period` is used for the integrated position.
     pub fn read_sensors(&mut self, period: f64) -> (f64, f64) {
         let r = self.params.realism;
-        let mut v = self.state.w_c + r.gyro_bias;
-        if r.gyro_noise_std > 0.0 {
-            v += r.gyro_noise_std * self.rng.normal();
-        }
-        if r.gyro_resolution > 0.0 {
-            v = (v / r.gyro_resolution).round() * r.gyro_resolution;
-        }
-        let p = if r.integrate_position {
-            if self.first_read {
-                self.p_int = self.state.x_c;
-            } else {
-                self.p_int += period * v;
-            }
-            self.p_int
-        } else {
-            self.state.x_c
+        let errors = GyroErrors {
+            bias: r.gyro_bias,
+            noise_std: r.gyro_noise_std,
+            resolution: r.gyro_resolution,
         };
-        self.first_read = false;
+        let v = errors.read(self.state.w_c, &mut self.rng);
+        let p = self
+            .position
+            .read(self.state.x_c, v, period, r.integrate_position);
         (p, v)
     }
 }
