@@ -285,3 +285,48 @@ fn machine_settings_that_cannot_mean_what_they_say_are_refused() {
     assert!(o.status.success(), "{text}");
     assert!(!text.contains("closed-loop replay runs"), "{text}");
 }
+
+/// The deadtime, gyro and torque flags set the machine that runs: `[plant]` always (what
+/// replay models), `swing-compressible`'s own when that is the machine; a paper-swing run
+/// with them is not refused as "compressible settings given" (it was, once).
+#[test]
+fn the_machine_flags_set_the_machine_that_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let paper = sim(d, "paper", &["--plant-td", "0.31"]);
+    assert_eq!(machine_meta(&paper).unwrap()["model"], "paper-swing");
+    let comp = sim(
+        d,
+        "comp",
+        &["--machine", "swing-compressible", "--plant-td", "0.35"],
+    );
+    assert_eq!(machine_meta(&comp).unwrap()["params"]["td"], 0.35);
+    for machine in ["paper-swing", "swing-compressible"] {
+        let o = excavlog()
+            .args([
+                "machine",
+                "--machine",
+                machine,
+                "--plant-td",
+                "0.31",
+                "--gyro-noise",
+                "1e-3",
+            ])
+            .args([
+                "--gyro-bias",
+                "1e-4",
+                "--external-torque",
+                "10",
+                "--listen",
+                "127.0.0.1:0",
+            ])
+            .args(["--duration", "0.3"])
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "{machine}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+}

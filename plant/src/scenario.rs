@@ -242,29 +242,42 @@ impl Scenario {
         p
     }
 
-    /// Sets the machine's valve deadtime [s] in both models: `[plant] td` (also what replay
-    /// models) and `swing-compressible`'s spool deadtime.
+    /// Sets the machine's valve deadtime [s]: `[plant] td` (what replay models), and
+    /// `swing-compressible`'s spool deadtime when that is the machine (set the model
+    /// first).
     pub fn set_deadtime(&mut self, td: f64) {
         self.plant.td = td;
-        self.machine.compressible.td = td;
+        if self.is_compressible() {
+            self.machine.compressible.td = td;
+        }
     }
 
-    /// Sets the gyro's noise standard deviation [rad/s] in both models.
+    /// Sets the gyro's noise standard deviation [rad/s], as [`Scenario::set_deadtime`].
     pub fn set_gyro_noise(&mut self, std: f64) {
         self.plant.realism.gyro_noise_std = std;
-        self.machine.compressible.gyro_noise_std = std;
+        if self.is_compressible() {
+            self.machine.compressible.gyro_noise_std = std;
+        }
     }
 
-    /// Sets the gyro's bias [rad/s] in both models.
+    /// Sets the gyro's bias [rad/s], as [`Scenario::set_deadtime`].
     pub fn set_gyro_bias(&mut self, bias: f64) {
         self.plant.realism.gyro_bias = bias;
-        self.machine.compressible.gyro_bias = bias;
+        if self.is_compressible() {
+            self.machine.compressible.gyro_bias = bias;
+        }
     }
 
-    /// Sets the constant external torque on the cab [N m] in both models.
+    /// Sets the constant external torque on the cab [N m], as [`Scenario::set_deadtime`].
     pub fn set_external_torque(&mut self, torque: f64) {
         self.plant.realism.external_torque = torque;
-        self.machine.compressible.external_torque = torque;
+        if self.is_compressible() {
+            self.machine.compressible.external_torque = torque;
+        }
+    }
+
+    fn is_compressible(&self) -> bool {
+        self.machine.model == MachineKind::SwingCompressible
     }
 
     /// The simulated machine ([`MachineSpec::build`]) seeded with `seed`.
