@@ -131,7 +131,10 @@ fn errors_name_the_flag_or_the_config_field() {
         .arg(d.join("a"))
         .output()
         .unwrap();
-    refused(&o, &["--inject smoke@1", "unknown kind `smoke`"]);
+    refused(
+        &o,
+        &["--inject: injection `smoke@1`", "unknown kind `smoke`"],
+    );
     let cfg = d.join("empty-allow.toml");
     std::fs::write(&cfg, "allowed_tx = []\n").unwrap();
     let o = excavlog()

@@ -330,3 +330,81 @@ fn the_machine_flags_set_the_machine_that_runs() {
         );
     }
 }
+
+/// The reviewer's cases: the step is checked against the period the plant is advanced by
+/// (the controller's, after the spec's overrides), not the scenario's; a trial config's
+/// `[model] period` (which only times its set-points) is not held to it; `--machine
+/// paper-swing` overrides a compressible config; `[machine]` errors say `[machine]`.
+#[test]
+fn the_step_is_checked_against_the_controllers_period() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let o = excavlog()
+        .args(["sim", "--controller", "smc@1,t=0.01005", "--out"])
+        .arg(d.join("t.mcap"))
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{e}");
+    assert!(e.contains("[plant] `step`") && e.contains("0.01005"), "{e}");
+    ok(excavlog()
+        .args([
+            "sim",
+            "--controller",
+            "smc@1,t=0.02",
+            "--duration",
+            "2",
+            "--out",
+        ])
+        .arg(d.join("t2.mcap"))
+        .output()
+        .unwrap());
+
+    let record = |name: &str, toml: &str| -> Output {
+        let cfg = d.join(format!("{name}.toml"));
+        std::fs::write(&cfg, toml).unwrap();
+        excavlog()
+            .args([
+                "record",
+                "--bus",
+                "sim",
+                "--fast",
+                "--duration",
+                "1",
+                "--config",
+            ])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(d.join(name))
+            .output()
+            .unwrap()
+    };
+    ok(record("odd-period", "[model]\nperiod = 0.0123\n"));
+    let o = record(
+        "badmachine",
+        "[machine]\nmodel = \"swing-compressible\"\n[machine.compressible]\nbulk_modulus = -1.0\n",
+    );
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{e}");
+    assert!(
+        e.contains("badmachine.toml: [machine]") && e.contains("bulk_modulus"),
+        "{e}"
+    );
+    assert!(!e.contains("[model]"), "{e}");
+
+    let cfg = d.join("comp.toml");
+    std::fs::write(
+        &cfg,
+        "name = \"c\"\n[machine]\nmodel = \"swing-compressible\"\ninertia = \"experiment\"\n",
+    )
+    .unwrap();
+    let out = d.join("back.mcap");
+    ok(excavlog()
+        .args(["sim", "--machine", "paper-swing", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap());
+    assert_eq!(machine_meta(&out).unwrap()["model"], "paper-swing");
+}

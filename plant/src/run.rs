@@ -87,6 +87,7 @@ pub fn simulate_with(
 ) -> Result<Trace, ScenarioError> {
     scenario.validate()?;
     let mut ctl = scenario.build_controller()?;
+    scenario.check_step(ctl.period())?;
     let mut plant = scenario.build_machine()?;
     finite(run_closed_loop(
         &mut plant,
@@ -149,6 +150,7 @@ pub fn simulate_batch(scenarios: &[Scenario]) -> Vec<Result<Trace, ScenarioError
     for (index, sc) in scenarios.iter().enumerate() {
         let built = sc.validate().and_then(|()| {
             let ctl = sc.build_controller()?;
+            sc.check_step(ctl.period())?;
             let machine = sc.build_machine()?;
             Ok((ctl, machine))
         });

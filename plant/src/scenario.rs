@@ -200,9 +200,9 @@ pub enum ScenarioError {
     Invalid(String),
 }
 
-/// Checks that the integration `step` divides the `period`: the plant advances a whole
-/// number of steps per tick, so a step that does not divide it would run the machine's
-/// clock faster or slower than the controller's.
+/// Checks that the integration `step` divides the controller's `period`: the plant
+/// advances a whole number of steps per tick, so a step that does not divide it would run
+/// the machine's clock faster or slower than the controller's.
 fn divides(section: &str, step: f64, period: f64) -> Result<(), ScenarioError> {
     let n = period / step;
     if (n - n.round()).abs() <= 1e-9 * n.max(1.0) {
@@ -215,7 +215,43 @@ fn divides(section: &str, step: f64, period: f64) -> Result<(), ScenarioError> {
     }
 }
 
+impl MachineSpec {
+    /// Checks the machine's settings in `pose`: `swing-compressible`'s parameters as
+    /// given (an inertia the preset replaces must still be a number) and as run; and that
+    /// no setting is given that the model would ignore (`inertia`, `[machine.compressible]`
+    /// with `paper-swing`).
+    pub fn validate(&self, pose: Pose) -> Result<(), ScenarioError> {
+        match self.model {
+            MachineKind::SwingCompressible => {
+                self.compressible.validate()?;
+                self.compressible_params(pose).validate()?;
+                Ok(())
+            }
+            MachineKind::PaperSwing if !self.is_default() => Err(ScenarioError::Invalid(
+                "[machine]: `inertia` and `[machine.compressible]` apply to \
+                 model = \"swing-compressible\" only; the machine is paper-swing (from \
+                 [plant])"
+                    .to_string(),
+            )),
+            MachineKind::PaperSwing => Ok(()),
+        }
+    }
+}
+
 impl Scenario {
+    /// Checks that the simulated machine's integration step divides the controller's
+    /// period `ctl_period` (the one the plant is advanced by, after the spec's overrides).
+    pub fn check_step(&self, ctl_period: f64) -> Result<(), ScenarioError> {
+        match self.machine.model {
+            MachineKind::PaperSwing => divides("[plant]", self.plant.step, ctl_period),
+            MachineKind::SwingCompressible => divides(
+                "[machine.compressible]",
+                self.machine.compressible.step,
+                ctl_period,
+            ),
+        }
+    }
+
     /// Parses and validates a scenario from TOML text.
     pub fn from_toml_str(text: &str) -> Result<Self, ScenarioError> {
         let s: Scenario = toml::from_str(text).map_err(|e| ScenarioError::Toml(e.to_string()))?;
@@ -405,31 +441,15 @@ impl Scenario {
             "must be between 0 and 10 s",
         )?;
         plant.validate()?;
-        divides("[plant]", plant.step, self.period)?;
-        match self.machine.model {
-            MachineKind::SwingCompressible => {
-                // As given (an inertia the preset replaces must still be a number), then as
-                // run.
-                self.machine.compressible.validate()?;
-                let m = self.machine.compressible_params(self.pose);
-                m.validate()?;
-                if m.step > self.period {
-                    return Err(ScenarioError::Invalid(format!(
-                        "[machine.compressible] `step` = {} s: must not exceed the period {} s",
-                        m.step, self.period
-                    )));
-                }
-                divides("[machine.compressible]", m.step, self.period)?;
+        self.machine.validate(self.pose)?;
+        if self.machine.model == MachineKind::SwingCompressible {
+            let m = self.machine.compressible_params(self.pose);
+            if m.step > self.period {
+                return Err(ScenarioError::Invalid(format!(
+                    "[machine.compressible] `step` = {} s: must not exceed the period {} s",
+                    m.step, self.period
+                )));
             }
-            MachineKind::PaperSwing if !self.machine.is_default() => {
-                return Err(ScenarioError::Invalid(
-                    "[machine]: `inertia` and `[machine.compressible]` apply to \
-                     model = \"swing-compressible\" only; the machine is paper-swing (from \
-                     [plant])"
-                        .to_string(),
-                ));
-            }
-            MachineKind::PaperSwing => {}
         }
         for (k, v) in &self.controller_spec()?.overrides {
             if k == "t" && !(v.is_finite() && (limits::PERIOD_MIN..=limits::PERIOD_MAX).contains(v))

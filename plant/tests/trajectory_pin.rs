@@ -3,7 +3,7 @@
 //! 10th tick, with reference trajectories stored in `tests/fixtures/trajectory_pin.json`,
 //! which were produced by the code before any optimisation. The test fails when a cab
 //! angle (rad) or velocity (rad/s) differs by more than 1e-12 anywhere; it also reports
-//! how many runs are still bit-identical (a hash of every tick's full state and command).
+//! that every run is still bit-identical (a hash of every tick's full state and command).
 //!
 //! A stored fixture rather than a private copy of the old substep: the fixture freezes the
 //! old behaviour of the whole chain (the actuator model in `hydraulics` included, which an
@@ -273,6 +273,10 @@ fn trajectories_equal_the_pinned_ones_within_1e_12() {
         now.len(),
         now.len()
     );
+    // Stronger than the 1e-12: today's plant is the old one's bits on every tick
+    // of every run (the substep work and the gyro refactor reorder nothing). A change
+    // that moves bits within the tolerance must say so here.
+    assert_eq!(identical, now.len(), "runs no longer bit-identical");
 }
 
 #[test]

@@ -69,6 +69,15 @@ pub enum TrialError {
         #[source]
         source: plant::ScenarioError,
     },
+    /// The `[machine]` table.
+    #[error("trial config {origin}: [machine]")]
+    Machine {
+        /// The trial config file.
+        origin: String,
+        /// Why.
+        #[source]
+        source: plant::ScenarioError,
+    },
     /// An injection of `[sim] injections` does not parse.
     #[error("trial config {origin}: [sim] injections[{index}]")]
     Injection {

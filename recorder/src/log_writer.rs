@@ -12,12 +12,6 @@
 //! continues after the highest `STEM-NNN` already in the directory, files are created with
 //! `create_new`, and the rename refuses an existing target.
 
-#![allow(
-    clippy::disallowed_methods,
-    clippy::disallowed_macros,
-    reason = "the writer thread is the one place that does file I/O, off the control loop"
-)]
-
 use crate::error::chain;
 pub use crate::error::FileError;
 use crate::frame::Frame;
@@ -414,6 +408,11 @@ struct Writer {
     last_log_ns: u64,
 }
 
+#[allow(
+    clippy::disallowed_methods,
+    clippy::disallowed_macros,
+    reason = "the writer thread: the one place that does file I/O, off the control loop"
+)]
 impl Writer {
     /// Creates the next `STEM-NNN.mcap.partial` whose name and final name are both free
     /// (`create_new`: never truncates), and syncs the directory.
@@ -733,6 +732,10 @@ impl WriterHandle {
     /// Starts the writer thread on `queue`.
     /// Files are numbered after the highest `STEM-NNN` already in the directory; `cfg` is
     /// [`SinkConfig::clamped`] first.
+    #[allow(
+        clippy::disallowed_methods,
+        reason = "starts the writer thread, which waits between polls of the queue; the loop only pushes"
+    )]
     pub fn start(queue: &LogQueue, cfg: SinkConfig) -> std::io::Result<Self> {
         let cfg = cfg.clamped();
         std::fs::create_dir_all(&cfg.dir)?;

@@ -478,6 +478,13 @@ impl LoadedTrial {
         crate::roles::RoleCodecs::new(&dbc, &roles)
             .map_err(roles_error(format!(": roles against {dbc_name}")))?;
         config
+            .machine
+            .validate(config.model.pose)
+            .map_err(|source| TrialError::Machine {
+                origin: origin.to_string(),
+                source,
+            })?;
+        config
             .model
             .validate()
             .map_err(|source| TrialError::Model {

@@ -109,7 +109,7 @@ pub struct TickLog {
     pub out: TickOutput,
     /// The command sent to the machine (0 unless the controller is in charge).
     pub u_sent: f64,
-    /// The operator's enable (and the machine's) was on.
+    /// The enable bit of the command sent: on only while the controller is engaged.
     pub enabled: bool,
     /// Something other than the controller decided `u_sent` (safety layer, operator,
     /// injected fault).

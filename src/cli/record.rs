@@ -288,7 +288,7 @@ pub fn run_record(a: RecordArgs) -> Result<ExitCode> {
     }
     let mut trial = load_trial(&a.config)?;
     for i in &a.inject {
-        let inj = Injection::parse(i).with_context(|| format!("--inject {i}"))?;
+        let inj = Injection::parse(i).context("--inject")?;
         recorder::trial::check_injection(&format!("--inject {i}"), &inj)?;
         trial.injections.push(inj);
     }
@@ -464,7 +464,13 @@ pub fn run_machine(a: MachineArgs) -> Result<ExitCode> {
     let mut cfg = control::machine_config(&trial);
     let s = &mut cfg.scenario;
     if let Some(m) = a.machine {
-        s.machine.model = m;
+        // The flag picks the machine; a config's settings for another model do not apply.
+        if m != s.machine.model {
+            s.machine = plant::MachineSpec {
+                model: m,
+                ..plant::MachineSpec::default()
+            };
+        }
     }
     if let Some(p) = a.pose {
         s.pose = p;
@@ -494,7 +500,7 @@ pub fn run_machine(a: MachineArgs) -> Result<ExitCode> {
         cfg.enable_at = x;
     }
     for i in &a.inject {
-        let inj = Injection::parse(i).with_context(|| format!("--inject {i}"))?;
+        let inj = Injection::parse(i).context("--inject")?;
         recorder::trial::check_injection(&format!("--inject {i}"), &inj)?;
         cfg.injections.push(inj);
     }

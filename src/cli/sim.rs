@@ -156,7 +156,13 @@ fn scenario_from(a: &SimArgs) -> Result<Scenario> {
         s.duration = x;
     }
     if let Some(m) = a.machine {
-        s.machine.model = m;
+        // The flag picks the machine; a config's settings for another model do not apply.
+        if m != s.machine.model {
+            s.machine = plant::MachineSpec {
+                model: m,
+                ..plant::MachineSpec::default()
+            };
+        }
     }
     if let Some(x) = a.plant_td {
         s.set_deadtime(x);

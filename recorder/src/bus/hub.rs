@@ -11,11 +11,6 @@
 //! [`HubEndpoint::dropped`] counter goes up (a slow node loses frames, it does
 //! not stall the bus).
 
-#![allow(
-    clippy::disallowed_methods,
-    reason = "the in-process hub is the simulated machine's bus (record --bus sim, tests): its lock is held only to copy a frame to each endpoint; a machine's bus is SocketCAN or socketcand"
-)]
-
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TryRecvError, TrySendError};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -57,6 +52,12 @@ struct HubInner {
 }
 
 impl HubInner {
+    #[allow(
+        clippy::disallowed_methods,
+        reason = "the in-process hub is the simulated machine's bus (record --bus sim, tests): a send \
+                  copies the frame to each endpoint under this lock, held for that copy only; a \
+                  machine's bus (SocketCAN, socketcand) takes no lock in the loop"
+    )]
     fn subs(&self) -> MutexGuard<'_, Vec<Subscriber>> {
         // A panic while holding the lock cannot leave the Vec inconsistent
         // (all updates are single push/retain calls), so poisoning is ignored.
@@ -84,6 +85,10 @@ impl HubInner {
 
 /// Wall-clock time in nanoseconds since the Unix epoch (0 if the clock is
 /// before 1970).
+#[allow(
+    clippy::disallowed_methods,
+    reason = "the one wall clock: rt::realtime_ns and the hub's frame stamps read it here"
+)]
 pub fn now_ns() -> u64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)

@@ -122,7 +122,7 @@ pub fn trial_metadata(
     m.set("operator", c.operator.clone());
     m.set("machine_id", c.machine_id.clone());
     m.set("bus", bus.to_string());
-    if bus == "sim" {
+    if bus.starts_with("sim") {
         m.set(keys::MACHINE, c.model.machine.metadata_json(c.model.pose));
     }
     m.set("dbc", trial.dbc_name.clone());
