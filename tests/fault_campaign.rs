@@ -45,6 +45,16 @@ const LAUNCH_AT: f64 = 0.15;
 /// connect, files opened); its files rotate every second after that.
 const STARTUP_S: f64 = 0.07;
 
+/// The tests of this file measure the recorder's loop lateness in real time on a 2-core
+/// machine; run side by side, their recorders, peers and simulated machines load the
+/// cores the others measure on (two of them once saw 32 ms together, idle machine). Each
+/// takes this lock for its whole run, so each measures the recorder, not its siblings.
+static REAL_TIME: Mutex<()> = Mutex::new(());
+
+fn real_time() -> std::sync::MutexGuard<'static, ()> {
+    REAL_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn sleep_until_wall(t: u64) {
     let now = wall_ns();
     if t > now {
@@ -573,6 +583,7 @@ fn bus_loss() -> (Vec<Row>, Vec<String>) {
 
 #[test]
 fn fault_campaign_across_processes() {
+    let _rt = real_time();
     let t0 = std::time::Instant::now();
     let mut jobs: Vec<Box<dyn FnOnce() -> (Vec<Row>, Vec<String>) + Send>> = Vec::new();
     jobs.push(Box::new(bus_loss));
@@ -1164,6 +1175,7 @@ fn full_pipe() -> (std::process::Stdio, std::fs::File) {
 
 #[test]
 fn a_stalled_stderr_leaves_the_loop_lateness_unchanged() {
+    let _rt = real_time();
     const DUR: f64 = 7.0;
     let dir = tempfile::tempdir().unwrap();
     let cfg = trial_config(dir.path(), 900.0);
@@ -1244,6 +1256,7 @@ fn a_stalled_stderr_leaves_the_loop_lateness_unchanged() {
 /// of its ~6.4 KB/s to fill (see the ignored test below).
 #[test]
 fn a_peer_that_stops_reading_leaves_the_loop_on_time() {
+    let _rt = real_time();
     const DUR: f64 = 10.0;
     let dir = tempfile::tempdir().unwrap();
     let cfg = trial_config(dir.path(), 900.0);
@@ -1292,6 +1305,7 @@ fn a_peer_that_stops_reading_leaves_the_loop_on_time() {
 
 #[test]
 fn a_peer_that_stops_reading_is_a_tx_fault() {
+    let _rt = real_time();
     const DUR: f64 = 600.0;
     let dir = tempfile::tempdir().unwrap();
     let cfg = trial_config(dir.path(), 900.0);
@@ -1324,6 +1338,7 @@ fn a_peer_that_stops_reading_is_a_tx_fault() {
 
 #[test]
 fn a_silent_server_on_reconnect_does_not_stall_the_loop() {
+    let _rt = real_time();
     // The recorder re-opens the bus on its control thread; a server that accepts but never
     // greets holds the handshake (5 s timeout) and with it the loop.
     let dir = tempfile::tempdir().unwrap();
