@@ -119,10 +119,7 @@ impl Recording {
             }
         }
         let meta = log.metadata();
-        let machine = meta
-            .get(keys::MACHINE)
-            .and_then(|j| serde_json::from_str::<serde_json::Value>(j).ok())
-            .and_then(|v| v.get("model")?.as_str().map(str::to_string));
+        let machine = runlog::machine_model(meta);
         let seed = match meta.get(SEED_KEY) {
             Some(s) => s.trim().parse::<u64>().map_err(|e| {
                 unusable(format!(

@@ -84,6 +84,14 @@ pub fn sim_metadata(scenario: &Scenario, identity: &Identity, kind: RunKind) -> 
     m
 }
 
+/// The model of the simulated machine a log was recorded on (its metadata `machine`,
+/// which [`sim_metadata`] and the recorder's `--bus sim` write): `None` for a real machine,
+/// one behind a bus, or a log from before the key.
+pub fn machine_model(meta: &std::collections::BTreeMap<String, String>) -> Option<String> {
+    let v: serde_json::Value = serde_json::from_str(meta.get(keys::MACHINE)?).ok()?;
+    v.get("model")?.as_str().map(str::to_string)
+}
+
 fn json<T: Serialize>(v: &T) -> String {
     serde_json::to_string(v).unwrap_or_else(|e| format!("{{\"error\":\"{e}\"}}"))
 }

@@ -203,10 +203,7 @@ impl RunSummary {
             t_end: ticks.last().map(|(_, m)| m.t),
             n_segments: run.scores.len() as i64,
             scenario_name: meta.get("scenario_name").cloned(),
-            machine: meta
-                .get(schema::keys::MACHINE)
-                .and_then(|j| serde_json::from_str::<serde_json::Value>(j).ok())
-                .and_then(|v| v.get("model")?.as_str().map(str::to_string)),
+            machine: runlog::machine_model(meta),
             problem: run.run_problem.clone(),
             ..Self::default()
         };
