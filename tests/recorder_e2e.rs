@@ -16,8 +16,18 @@
 //! 4 %. Asserted, around the span of references 1 ms either side of the measured age:
 //! `sigma_rms` within 15 %, `t_reach` within 0.05 s, `u_tv` within 10 %, final error
 //! below 0.5°.
+//!
+//! The reference assumes a steady loop delay. Two things break that on a shared 2-core CI
+//! machine, and both were seen: the phase between the clocks within about 0.5 ms of the
+//! gyro's period (ticks alternate between a fresh sample and one a period old: `u_tv`
+//! +30 %), and the machine or the recorder starved by the other tests (`u_tv` up to
+//! twice the reference, `sigma_rms` 17 % off). So both real-time processes run under
+//! SCHED_FIFO where permitted (as a recorder on a machine would), and a trial whose log
+//! shows an unsteady delay is recorded again, at most three times, before judging.
 
 #![allow(clippy::unwrap_used)] // test helpers: a panic is how a test fails
+
+mod campaign;
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -37,9 +47,10 @@ fn excavlog() -> Command {
     Command::new(env!("CARGO_BIN_EXE_excavlog"))
 }
 
-/// Starts `excavlog machine` on a free port; returns the child and its address.
+/// Starts `excavlog machine` on a free port (under SCHED_FIFO where permitted); returns
+/// the child and its address.
 fn start_machine(extra: &[&str]) -> (Child, String) {
-    let mut child = excavlog()
+    let mut child = campaign::excavlog_fifo(campaign::RECORDER_FIFO - 1)
         .args(["machine", "--listen", "127.0.0.1:0", "--duration", "60"])
         .args(extra)
         .stdout(Stdio::piped())
@@ -109,10 +120,10 @@ fn command_variation(log: &schema::Log) -> (f64, usize) {
 /// The trial DBC's `SwingGyro` frame (`BO_ 288`).
 const GYRO_ID: u32 = 0x120;
 
-/// Mean age [s] of the gyro sample each engaged tick used: the tick's log time less the
+/// Age [s] of the gyro sample each engaged tick used: the tick's log time less the
 /// machine's stamp (socketcand carries it; same host clock) of the last gyro frame
 /// received before the tick.
-fn mean_gyro_age_s(log: &schema::Log) -> f64 {
+fn gyro_ages_s(log: &schema::Log) -> Vec<f64> {
     let rx: Vec<(u64, u64)> = log
         .can_rx()
         .iter()
@@ -133,30 +144,53 @@ fn mean_gyro_age_s(log: &schema::Log) -> f64 {
         })
         .collect();
     assert!(ages.len() > 1000, "{} engaged ticks", ages.len());
-    ages.iter().sum::<f64>() / ages.len() as f64
+    ages
 }
 
-#[test]
-fn recorded_trial_over_socketcand_agrees_with_the_simulation() {
-    let _serial = one_at_a_time();
-    let (mut machine, addr) = start_machine(&[]);
-    let dir = tempfile::tempdir().unwrap();
-    // This test judges agreement with the simulation, not real-time faults: on a loaded
-    // 2-core CI machine a gyro or operator frame can be scheduled 20-50 ms late, which the
-    // SPEC's limits (2 and 5 periods) rightly treat as a latched fault. The fault campaign
-    // tests those limits; here they are widened so scheduler noise cannot end the trial.
-    let shipped = std::fs::read_to_string(
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("recorder/trials/sim-paper-b.toml"),
-    )
-    .unwrap();
-    let cfg_text = shipped.replace(
-        "stale_periods = 2",
-        "stale_periods = 10\noperator_timeout_periods = 50",
+/// Why a recorded trial does not meet the premise of its reference (`sim` with one
+/// constant extra loop delay), or `None` when it does: the gyro sample's age steady
+/// (at least 95 % of engaged ticks within 1.5 ms of the median age; a phase between the
+/// two clocks near the gyro's period makes ticks alternate between a fresh sample and one
+/// a period old) and the recorder's ticks on time (at most 2 % of them later than 2 ms).
+fn premise_violation(ages: &[f64], log: &schema::Log) -> Option<String> {
+    let mut sorted = ages.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    let steady = ages
+        .iter()
+        .filter(|a| (*a - median).abs() <= 1.5e-3)
+        .count() as f64
+        / ages.len() as f64;
+    let engaged: Vec<f64> = log
+        .ticks()
+        .iter()
+        .filter(|(_, t)| t.enabled)
+        .map(|(_, t)| t.lateness)
+        .collect();
+    let late = engaged.iter().filter(|l| **l > 2e-3).count() as f64 / engaged.len() as f64;
+    eprintln!(
+        "trial premise: gyro age median {:.2} ms, {:.1} % within 1.5 ms of it; {:.2} % of ticks later than 2 ms",
+        median * 1e3,
+        steady * 100.0,
+        late * 100.0
     );
-    assert_ne!(cfg_text, shipped);
-    let cfg = dir.path().join("trial.toml");
-    std::fs::write(&cfg, cfg_text).unwrap();
-    let logs = dir.path().join("logs");
+    if steady < 0.95 {
+        Some(format!(
+            "gyro sample age not steady: {:.1} % of ticks within 1.5 ms of the median {:.2} ms",
+            steady * 100.0,
+            median * 1e3
+        ))
+    } else if late > 0.02 {
+        Some(format!("{:.2} % of ticks later than 2 ms", late * 100.0))
+    } else {
+        None
+    }
+}
+
+/// Records one 12.6 s trial of `cfg` against a fresh `excavlog machine` over socketcand;
+/// returns its log's path.
+fn record_trial(cfg: &Path, logs: &Path) -> PathBuf {
+    let (mut machine, addr) = start_machine(&[]);
     let out = excavlog()
         .args([
             "record",
@@ -166,9 +200,9 @@ fn recorded_trial_over_socketcand_agrees_with_the_simulation() {
             "12.6",
             "--config",
         ])
-        .arg(&cfg)
+        .arg(cfg)
         .arg("--out")
-        .arg(&logs)
+        .arg(logs)
         .output()
         .unwrap();
     let _ = machine.kill();
@@ -179,20 +213,63 @@ fn recorded_trial_over_socketcand_agrees_with_the_simulation() {
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
-    let files = mcaps(&logs, ".mcap");
+    let files = mcaps(logs, ".mcap");
     assert_eq!(files.len(), 1);
-    let segs = scores(&files);
+    files[0].clone()
+}
+
+#[test]
+fn recorded_trial_over_socketcand_agrees_with_the_simulation() {
+    let _serial = one_at_a_time();
+    let dir = tempfile::tempdir().unwrap();
+    // This test judges agreement with the simulation, not real-time faults: on a loaded
+    // 2-core CI machine a gyro or operator frame can be scheduled 20-50 ms late, which the
+    // SPEC's limits (2 and 5 periods) rightly treat as a latched fault. The fault campaign
+    // tests those limits; here they are widened so scheduler noise cannot end the trial.
+    // The recorder's loop runs under SCHED_FIFO where permitted, as on a machine.
+    let shipped = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("recorder/trials/sim-paper-b.toml"),
+    )
+    .unwrap();
+    let cfg_text = shipped.replace(
+        "stale_periods = 2",
+        "stale_periods = 10\noperator_timeout_periods = 50",
+    );
+    assert_ne!(cfg_text, shipped);
+    let cfg_text = campaign::with_fifo(&cfg_text);
+    let cfg = dir.path().join("trial.toml");
+    std::fs::write(&cfg, cfg_text).unwrap();
+    // A trial whose loop delay was not steady (see `premise_violation`) is not judged
+    // against a constant-delay reference: it is recorded again, at most three times in
+    // all, and the test fails when none meets the premise.
+    let mut refused = Vec::new();
+    let (file, log, ages) = loop {
+        let logs = dir.path().join(format!("logs{}", refused.len()));
+        let file = record_trial(&cfg, &logs);
+        let log = schema::Log::open(&file).unwrap();
+        let ages = gyro_ages_s(&log);
+        match premise_violation(&ages, &log) {
+            None => break (file, log, ages),
+            Some(why) => {
+                eprintln!("trial {} not judged: {why}", refused.len() + 1);
+                refused.push(why);
+                assert!(
+                    refused.len() < 3,
+                    "no trial in three had a steady loop delay: {refused:?}"
+                );
+            }
+        }
+    };
+    let segs = scores(std::slice::from_ref(&file));
     let trial = segs
         .iter()
         .find(|s| (s["p_d"].as_f64().unwrap() - std::f64::consts::FRAC_PI_2).abs() < 1e-4)
         .expect("a 90° segment");
-
-    let log = schema::Log::open(&files[0]).unwrap();
+    let age = ages.iter().sum::<f64>() / ages.len() as f64;
     let (tv, closures) = command_variation(&log);
     let mut trial = trial.clone();
     trial["u_tv_bridged"] = tv.into();
     let trial = &trial;
-    let age = mean_gyro_age_s(&log);
     assert!(
         (0.0..0.02).contains(&age),
         "mean gyro sample age {age} s: the recorder is not using fresh samples"
@@ -236,6 +313,17 @@ fn recorded_trial_over_socketcand_agrees_with_the_simulation() {
             "{k} {x} outside {lo}..{hi} ± {tol} (references at deadtime 0.3 s + mean sample age {age} s ± 1 ms)"
         );
     };
+    eprintln!(
+        "trial: sigma_rms {} t_reach {} u_tv_bridged {} closures {closures}, mean gyro age {age} s; references: {}",
+        f(trial, "sigma_rms"),
+        f(trial, "t_reach"),
+        f(trial, "u_tv_bridged"),
+        references
+            .iter()
+            .map(|r| format!("({} {} {})", f(r, "sigma_rms"), f(r, "t_reach"), f(r, "u_tv_bridged")))
+            .collect::<Vec<_>>()
+            .join(" ")
+    );
     within_rel("sigma_rms", 0.15);
     // `u_tv` without one-tick closures of the valve: a command that dips into the valve
     // model's dead band for a single tick adds 2|u| (about 0.15, 12 % of the total) and

@@ -25,11 +25,64 @@ pub fn excavlog() -> Command {
     Command::new(env!("CARGO_BIN_EXE_excavlog"))
 }
 
-/// A trial configuration: the shipped example with `[log] rotate_s` set, written to `dir`.
+/// Whether this process may run children under SCHED_FIFO (`chrt`, CAP_SYS_NICE).
+pub fn fifo_permitted() -> bool {
+    static PERMITTED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *PERMITTED.get_or_init(|| {
+        let ok = Command::new("chrt")
+            .args(["-f", "1", "true"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success());
+        if !ok {
+            eprintln!("note: SCHED_FIFO not permitted here; simulated machines run under the default scheduler");
+        }
+        ok
+    })
+}
+
+/// `excavlog` under SCHED_FIFO at `priority` where permitted: the simulated machine's
+/// half of a real-time trial, so that the other tests' work on the same 2 cores cannot
+/// starve it between its 1 ms integration steps (a machine's ECUs are not shared with a
+/// test suite). The recorder gets the same from its config (`[rt] fifo_priority`).
+pub fn excavlog_fifo(priority: u8) -> Command {
+    if fifo_permitted() {
+        let mut c = Command::new("chrt");
+        c.args(["-f", &priority.to_string(), env!("CARGO_BIN_EXE_excavlog")]);
+        c
+    } else {
+        excavlog()
+    }
+}
+
+/// The recorder's real-time priority in the tests' trial configs (the machine's is one
+/// below).
+pub const RECORDER_FIFO: u8 = 50;
+
+/// `text` (a trial config) with the recorder's loop under SCHED_FIFO at
+/// [`RECORDER_FIFO`] where permitted, as on a machine.
+pub fn with_fifo(text: &str) -> String {
+    assert!(
+        text.contains("fifo_priority = 0"),
+        "the example trial changed"
+    );
+    if fifo_permitted() {
+        text.replace(
+            "fifo_priority = 0",
+            &format!("fifo_priority = {RECORDER_FIFO}"),
+        )
+    } else {
+        text.to_string()
+    }
+}
+
+/// A trial configuration: the shipped example with `[log] rotate_s` set and the loop under
+/// SCHED_FIFO where permitted ([`with_fifo`]), written to `dir`.
 pub fn trial_config(dir: &Path, rotate_s: f64) -> PathBuf {
     let text = include_str!("../../recorder/trials/sim-paper-b.toml");
     assert!(text.contains("rotate_s = 900"), "the example trial changed");
-    let text = text.replace("rotate_s = 900", &format!("rotate_s = {rotate_s:?}"));
+    let text = with_fifo(&text.replace("rotate_s = 900", &format!("rotate_s = {rotate_s:?}")));
     let p = dir.join("trial.toml");
     std::fs::write(&p, text).unwrap();
     p
@@ -48,7 +101,7 @@ impl Machine {
     /// Starts the machine on `listen` (e.g. `127.0.0.1:0`) with extra arguments, and waits
     /// for its address.
     pub fn spawn(listen: &str, config: &Path, args: &[String]) -> Machine {
-        let mut child = excavlog()
+        let mut child = excavlog_fifo(RECORDER_FIFO - 1)
             .args(["machine", "--listen", listen, "--config"])
             .arg(config)
             .args(args)
