@@ -413,7 +413,7 @@ pub struct Identification {
 }
 
 /// Median sampling period of `t`, checked to be uniform.
-fn period_of(t: &[f64]) -> std::result::Result<f64, IdentifyError> {
+pub(crate) fn period_of(t: &[f64]) -> std::result::Result<f64, IdentifyError> {
     let mut d: Vec<f64> = t.windows(2).map(|w| w[1] - w[0]).collect();
     if d.is_empty() {
         return Err(IdentifyError::FewTicks);
@@ -557,7 +557,7 @@ pub fn estimate_deadtime(
         grid_step: opts.step,
         ..FitOptions::default()
     };
-    let fit = PlantFit::new(*base, &data, &fopts).fit()?;
+    let fit = PlantFit::new(*base, std::slice::from_ref(&data), &fopts).fit()?;
     let td = fit
         .get(FitParam::Td)
         .ok_or(IdentifyError::TdNotFree)?

@@ -12,6 +12,7 @@
 //!   and the score table.
 //! - [`identify`]: the plant's deadtime estimated from commands and measured velocity, the
 //!   `Td_hat` it suggests, and the predictor's realised error over its horizon.
+//! - [`calibrate`]: replay's plant fitted to recorded trials, written as a plant file.
 //!
 //! Data enters through [`load`] (strict log reading, one error naming the file), is turned
 //! into columns by [`tables`] (CAN signals through the `can` crate's DBC codec), and leaves through the four
@@ -20,6 +21,7 @@
 
 #![warn(missing_docs)]
 
+pub mod calibrate;
 pub mod error;
 pub mod export;
 pub mod identify;

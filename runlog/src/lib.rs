@@ -6,6 +6,8 @@
 //! (`schema`), so that the CLI, the recorder, replay and analysis all agree on what a log
 //! says.
 
+pub mod plant_file;
+
 use controller::{Identity, TickInput, TickOutput};
 use plant::{PlantParams, Scenario, TickRecord, Trace, PLANT_NAME};
 use schema::{keys, pb, Log, LogWriter, RunKind, RunMetadata, SchemaError};

@@ -30,6 +30,10 @@ pub mod keys {
     /// when the machine was simulated in the process (`sim`, `record --bus sim`); absent
     /// for a real machine or one behind a bus.
     pub const MACHINE: &str = "machine";
+    /// Where a closed-loop replay's plant came from when it was not the log's own: the
+    /// plant file's path and its calibration provenance (logs, fitted parameters,
+    /// residuals), as JSON (see `runlog::plant_file`).
+    pub const PLANT_CALIBRATION: &str = "plant_calibration";
 }
 
 /// What produced a log.

@@ -80,6 +80,113 @@ pub struct IdentifyArgs {
     pub fit: String,
 }
 
+/// Arguments of `excavlog calibrate`. Exit codes: 0 calibrated (warnings, if any, on
+/// stderr and in the file); 2 an error (nothing written).
+#[derive(Debug, Args)]
+pub struct CalibrateArgs {
+    /// The recorded trials (one or more), fitted together.
+    #[arg(required = true)]
+    pub logs: Vec<PathBuf>,
+    /// The plant file to write (TOML; whole or not at all).
+    #[arg(long, value_name = "FILE")]
+    pub out: PathBuf,
+    /// Free parameters, comma-separated (`td` required; also `bias`, `j_up`, `j_cab`,
+    /// `k_s`, `d_s`, `k_l`, `d_l`, `w0`).
+    #[arg(long, default_value = "td,bias,j_up", value_name = "LIST")]
+    pub params: String,
+    /// Largest deadtime searched [s].
+    #[arg(long, default_value_t = 1.0, value_name = "S")]
+    pub max_delay: f64,
+    /// Print JSON (keys `plant_file`, `fit`, `latency`, `latency_added`, `warnings`)
+    /// instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The free parameters of a comma-separated `list` (`flag` names it in errors).
+fn fit_params(list: &str, flag: &str) -> Result<Vec<FitParam>> {
+    let mut free = Vec::new();
+    for name in list.split(',') {
+        let p = FitParam::parse(name).map_err(|e| anyhow::anyhow!("{flag}: {e}"))?;
+        if free.contains(&p) {
+            bail!("{flag}: `{}` given twice", p.name());
+        }
+        free.push(p);
+    }
+    if !free.contains(&FitParam::Td) {
+        bail!("{flag} must include `td` (the deadtime), got {list:?}");
+    }
+    Ok(free)
+}
+
+/// `excavlog calibrate`.
+pub fn run_calibrate(a: CalibrateArgs) -> Result<ExitCode> {
+    use std::fmt::Write as _;
+    let free = fit_params(&a.params, "--params")?;
+    if !(a.max_delay.is_finite() && a.max_delay > 0.0 && a.max_delay <= 10.0) {
+        bail!("--max-delay must be in (0, 10] s, got {}", a.max_delay);
+    }
+    for log in &a.logs {
+        super::distinct_output(log, &a.out, "calibrate")?;
+    }
+    let runs = load_strict(&a.logs)?;
+    let opts = analysis::calibrate::CalibrateOptions {
+        free,
+        td_max: a.max_delay,
+        ..Default::default()
+    };
+    let cal = analysis::calibrate::calibrate(&runs, &opts).map_err(flat)?;
+    cal.plant_file.write(&a.out)?;
+    for w in &cal.warnings {
+        eprintln!("warning: {w}");
+    }
+    if a.json {
+        emit(&format!("{}\n", serde_json::to_string_pretty(&cal)?))?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    let f = &cal.fit;
+    let mut t = String::new();
+    writeln!(
+        t,
+        "calibrated paper-swing on {} log{} ({} ticks): velocity residual RMS {:.3e} -> {:.3e} rad/s, R² {:.4}",
+        runs.len(),
+        if runs.len() == 1 { "" } else { "s" },
+        f.samples,
+        f.rms_before,
+        f.rms_after,
+        f.r_squared
+    )?;
+    writeln!(
+        t,
+        "  {:<6} {:>14} {:>14} {:>12}",
+        "param", "start", "estimate", "std error"
+    )?;
+    for e in &f.params {
+        writeln!(
+            t,
+            "  {:<6} {:>14.6e} {:>14.6e} {:>12.3e}",
+            e.name, e.start, e.value, e.std_error
+        )?;
+    }
+    if f.params.len() > 1 {
+        writeln!(t, "  correlations:")?;
+        for (i, row) in f.correlation.iter().enumerate() {
+            let cells: Vec<String> = row.iter().map(|c| format!("{c:+.3}")).collect();
+            writeln!(t, "  {:<6} {}", f.params[i].name, cells.join(" "))?;
+        }
+    }
+    if cal.latency_added > 0.0 {
+        writeln!(
+            t,
+            "  plant td = fitted td + {:.2} ms sample-to-valve latency (the loop delay replay models)",
+            cal.latency_added * 1e3
+        )?;
+    }
+    writeln!(t, "wrote {}", a.out.display())?;
+    emit(&t)?;
+    Ok(ExitCode::SUCCESS)
+}
+
 /// An analysis error for the binary's one `{:#}` print: its message already names the
 /// file and the cause, so the chain is not repeated.
 fn flat(e: AnalysisError) -> anyhow::Error {
@@ -212,17 +319,7 @@ pub fn run_identify(a: IdentifyArgs) -> Result<ExitCode> {
             a.max_half_width
         );
     }
-    let mut free = Vec::new();
-    for name in a.fit.split(',') {
-        let p = FitParam::parse(name).map_err(|e| anyhow::anyhow!("--fit: {e}"))?;
-        if free.contains(&p) {
-            bail!("--fit: `{}` given twice", p.name());
-        }
-        free.push(p);
-    }
-    if !free.contains(&FitParam::Td) {
-        bail!("--fit must include `td` (the deadtime), got {:?}", a.fit);
-    }
+    let free = fit_params(&a.fit, "--fit")?;
     let run = load_strict(std::slice::from_ref(&a.file))?
         .pop()
         .context("no log loaded")?;

@@ -1,7 +1,7 @@
 //! The command line of `excavlog`: the clap arguments of every subcommand and the glue
 //! from them to the libraries (which take typed options and return typed errors). One
 //! file per owner: [`sim`] (sim, score), [`record`] (record, machine, recover, candump,
-//! dbc), [`replay`] and [`analysis`] (export, view, report, identify).
+//! dbc), [`replay`] and [`analysis`] (export, view, report, identify, calibrate).
 
 pub mod analysis;
 pub mod args;
@@ -57,6 +57,9 @@ enum Cmd {
     /// Estimate the plant's deadtime from a log (and the Td_hat it suggests), with the
     /// predictor's realised error.
     Identify(analysis::IdentifyArgs),
+    /// Fit replay's plant to recorded trials (Levenberg-Marquardt on the recorded commands
+    /// fed open loop) and write it as a plant file for `replay sim|sweep|ci --plant`.
+    Calibrate(analysis::CalibrateArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
@@ -74,6 +77,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Cmd::View(a) => analysis::run_view(a),
         Cmd::Report(a) => analysis::run_report(a),
         Cmd::Identify(a) => analysis::run_identify(a),
+        Cmd::Calibrate(a) => analysis::run_calibrate(a),
     }
 }
 

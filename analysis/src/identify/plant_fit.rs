@@ -105,7 +105,7 @@ impl FitParam {
     }
 
     /// The parameter's value in `p` (the bias is not a plant parameter: 0).
-    fn get(self, p: &PlantParams) -> f64 {
+    pub fn get(self, p: &PlantParams) -> f64 {
         match self {
             FitParam::Td => p.td,
             FitParam::Bias => 0.0,
@@ -119,7 +119,8 @@ impl FitParam {
         }
     }
 
-    fn set(self, p: &mut PlantParams, x: f64) {
+    /// Sets the parameter in `p` (the bias is not a plant parameter: nothing).
+    pub fn set(self, p: &mut PlantParams, x: f64) {
         match self {
             FitParam::Td => p.td = x,
             FitParam::Bias => {}
@@ -392,23 +393,29 @@ fn inverse(a: &[Vec<f64>]) -> Option<Vec<Vec<f64>>> {
 #[derive(Debug, Clone)]
 pub struct PlantFit<'a> {
     base: PlantParams,
-    data: &'a FitData,
+    data: &'a [FitData],
     opts: &'a FitOptions,
     sims: usize,
-    /// The undelayed substep trajectory of the last plant parameters simulated.
-    cache: Option<(PlantParams, Vec<f64>)>,
+    /// Per log: the undelayed substep trajectory of the last plant parameters simulated.
+    cache: Vec<Option<(PlantParams, Vec<f64>)>>,
+    /// Every log's mask, then velocity, one after the other (the residual's order).
+    mask: Vec<bool>,
+    v: Vec<f64>,
 }
 
 impl<'a> PlantFit<'a> {
     /// A fit of `base` (start values of the free parameters, fixed values of the others) to
-    /// `data`.
-    pub fn new(base: PlantParams, data: &'a FitData, opts: &'a FitOptions) -> Self {
+    /// `data`: one log, or several fitted together (each simulated from rest with its own
+    /// commands and latency; one parameter vector and one gyro bias for all).
+    pub fn new(base: PlantParams, data: &'a [FitData], opts: &'a FitOptions) -> Self {
         Self {
             base,
             data,
             opts,
             sims: 0,
-            cache: None,
+            cache: vec![None; data.len()],
+            mask: data.iter().flat_map(|d| d.mask.iter().copied()).collect(),
+            v: data.iter().flat_map(|d| d.v.iter().copied()).collect(),
         }
     }
 
@@ -417,8 +424,26 @@ impl<'a> PlantFit<'a> {
         self.sims
     }
 
-    /// Model velocity for parameter vector `theta` (in the order of `opts.free`).
+    /// Model velocity for parameter vector `theta` (in the order of `opts.free`), every
+    /// log's ticks one after the other.
     fn model(&mut self, theta: &[f64], out: &mut Vec<f64>) -> Result<(), IdentifyError> {
+        out.clear();
+        let mut one = Vec::new();
+        for i in 0..self.data.len() {
+            self.model_of(i, theta, &mut one)?;
+            out.extend_from_slice(&one);
+        }
+        Ok(())
+    }
+
+    /// Model velocity of log `i` for `theta`.
+    fn model_of(
+        &mut self,
+        i: usize,
+        theta: &[f64],
+        out: &mut Vec<f64>,
+    ) -> Result<(), IdentifyError> {
+        let data = &self.data[i];
         let mut p = self.base;
         let mut tau = p.td;
         let mut bias = 0.0;
@@ -429,23 +454,23 @@ impl<'a> PlantFit<'a> {
                 other => other.set(&mut p, x),
             }
         }
-        let tau = tau + self.data.latency;
+        let tau = tau + data.latency;
         if p.realism.external_torque != 0.0 {
             // A constant torque moves the plant before the first command: no time shift.
             self.sims += 1;
-            simulate_velocity(&p, tau, &self.data.u, self.data.period, out)?;
+            simulate_velocity(&p, tau, &data.u, data.period, out)?;
         } else {
             p.td = 0.0;
-            let fresh = self.cache.as_ref().is_none_or(|(q, _)| *q != p);
+            let fresh = self.cache[i].as_ref().is_none_or(|(q, _)| *q != p);
             if fresh {
                 self.sims += 1;
-                let traj = substep_velocity(&p, &self.data.u, self.data.period)?;
-                self.cache = Some((p, traj));
+                let traj = substep_velocity(&p, &data.u, data.period)?;
+                self.cache[i] = Some((p, traj));
             }
-            let Some((_, traj)) = &self.cache else {
+            let Some((_, traj)) = &self.cache[i] else {
                 return Err(IdentifyError::NoTrajectory);
             };
-            shifted(traj, p.step, self.data.period, self.data.u.len(), tau, out);
+            shifted(traj, p.step, data.period, data.u.len(), tau, out);
         }
         if bias != 0.0 {
             out.iter_mut().for_each(|v| *v += bias);
@@ -455,18 +480,22 @@ impl<'a> PlantFit<'a> {
 
     fn residuals(&self, model: &[f64]) -> Vec<f64> {
         (0..model.len())
-            .filter(|&k| self.data.mask[k])
-            .map(|k| self.data.v[k] - model[k])
+            .filter(|&k| self.mask[k])
+            .map(|k| self.v[k] - model[k])
             .collect()
     }
 
     /// Runs the fit.
     pub fn fit(&mut self) -> Result<FitResult, IdentifyError> {
-        let d = self.data;
-        let n = d.u.len();
-        if d.v.len() != n || d.mask.len() != n {
+        if self.data.is_empty()
+            || self
+                .data
+                .iter()
+                .any(|d| d.v.len() != d.u.len() || d.mask.len() != d.u.len())
+        {
             return Err(IdentifyError::Lengths);
         }
+        let n = self.v.len();
         let free = self.opts.free.clone();
         let td_i = free
             .iter()
@@ -483,7 +512,7 @@ impl<'a> PlantFit<'a> {
         if !(lo.is_finite() && hi.is_finite() && lo >= 0.0 && hi > lo && step > 0.0) {
             return Err(IdentifyError::EmptyRange { lo, hi });
         }
-        let samples = d.mask.iter().filter(|m| **m).count();
+        let samples = self.mask.iter().filter(|m| **m).count();
         if samples < 10 * (free.len() + 1) {
             return Err(IdentifyError::TooFewTicks { samples });
         }
@@ -659,7 +688,10 @@ impl<'a> PlantFit<'a> {
                     .collect()
             })
             .collect();
-        let vm: Vec<f64> = (0..n).filter(|&k| d.mask[k]).map(|k| d.v[k]).collect();
+        let vm: Vec<f64> = (0..n)
+            .filter(|&k| self.mask[k])
+            .map(|k| self.v[k])
+            .collect();
         let vmean = vm.iter().sum::<f64>() / vm.len() as f64;
         let vvar = vm.iter().map(|x| (x - vmean).powi(2)).sum::<f64>();
         let rss_min = grid
@@ -696,7 +728,7 @@ impl<'a> PlantFit<'a> {
         let [lo, _] = self.opts.td_range;
         for i in 0..theta.len() {
             if Some(i) == bias_i {
-                cols.push(vec![1.0; self.data.mask.iter().filter(|m| **m).count()]);
+                cols.push(vec![1.0; self.mask.iter().filter(|m| **m).count()]);
                 continue;
             }
             let h = scale[i];
@@ -720,7 +752,7 @@ impl<'a> PlantFit<'a> {
             let span = tp[i] - tm[i];
             cols.push(
                 (0..a.len())
-                    .filter(|&k| self.data.mask[k])
+                    .filter(|&k| self.mask[k])
                     .map(|k| (a[k] - b[k]) / span)
                     .collect(),
             );

@@ -1,0 +1,284 @@
+//! Plant files: a plant for closed-loop replay written as TOML (`excavlog calibrate
+//! --out plant.toml`), read by `replay sim`, `replay sweep` and `replay ci` (`--plant
+//! FILE`, a manifest's `plant`) in place of the plant a log's metadata names.
+//!
+//! ```toml
+//! [plant]
+//! name = "paper-swing"
+//! [plant.params]            # every PlantParams field, as the `plant` metadata has them
+//! td = 0.31
+//! # ...
+//! [calibration]             # optional: where the parameters came from
+//! tool = "excavlog 0.1.0 calibrate"
+//! logs = [{ file = "trial.mcap", run_id = "...", ticks = 1260 }]
+//! # the fitted parameters, residuals and warnings
+//! ```
+//!
+//! Loading is strict: an unknown key, a plant this build does not have or parameters the
+//! plant refuses are errors naming the file and what is wrong.
+
+use crate::PlantInfo;
+use plant::PLANT_NAME;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// A plant file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantFile {
+    /// The plant: its name (`paper-swing`) and every parameter.
+    pub plant: PlantInfo,
+    /// How the parameters were obtained, when calibrated.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<Provenance>,
+}
+
+/// Where a calibrated plant's parameters came from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Provenance {
+    /// The program and version that fitted it (`excavlog 0.1.0 calibrate`).
+    pub tool: String,
+    /// The logs it was fitted to.
+    pub logs: Vec<SourceLog>,
+    /// The fitted parameters, in the order asked.
+    pub params: Vec<FittedParam>,
+    /// Residual RMS of the measured velocity at the start values [rad/s].
+    pub rms_before: f64,
+    /// Residual RMS after the fit [rad/s].
+    pub rms_after: f64,
+    /// Fraction of the measured velocity's variance the fitted model explains.
+    pub r_squared: f64,
+    /// Ticks in the fit.
+    pub samples: usize,
+    /// Sample-to-valve latency of the logs added to the fitted deadtime in `[plant.params]
+    /// td` (closed-loop replay has no other place for it) [s].
+    #[serde(default)]
+    pub latency_added: f64,
+    /// What the fit could not pin down (parameters not identifiable from these logs).
+    #[serde(default)]
+    pub warnings: Vec<String>,
+}
+
+/// A log a plant was fitted to.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SourceLog {
+    /// Its path as given.
+    pub file: String,
+    /// Its run id (metadata `run_id`), when it has one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub run_id: Option<String>,
+    /// Ticks of it in the fit.
+    pub ticks: usize,
+}
+
+/// One fitted parameter.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FittedParam {
+    /// Its name (`td`, `bias`, `j_up`, …).
+    pub name: String,
+    /// Start value.
+    pub start: f64,
+    /// Estimate.
+    pub value: f64,
+    /// Standard error (one standard deviation).
+    pub std_error: f64,
+}
+
+/// Why a plant file cannot be read or written.
+#[derive(Debug, thiserror::Error)]
+pub enum PlantFileError {
+    /// The file cannot be read or written (the message quotes the OS error).
+    #[error("{path}: {what}: {cause}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What was being done.
+        what: &'static str,
+        /// The OS error.
+        cause: std::io::Error,
+    },
+    /// The file is not a plant file (TOML syntax, an unknown or missing key).
+    #[error("{path}: not a plant file: {why}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message (it names the key and line).
+        why: String,
+    },
+    /// It names a plant this build does not have.
+    #[error("{path}: [plant] name `{name}`: this build has only `{PLANT_NAME}`")]
+    UnknownPlant {
+        /// The file.
+        path: PathBuf,
+        /// The name given.
+        name: String,
+    },
+    /// The plant refuses its parameters.
+    #[error("{path}: [plant.params]")]
+    Params {
+        /// The file.
+        path: PathBuf,
+        /// What the plant said.
+        #[source]
+        error: hydraulics::ParamError,
+    },
+}
+
+impl PlantFile {
+    /// Reads and checks a plant file.
+    pub fn load(path: &Path) -> Result<Self, PlantFileError> {
+        let text = std::fs::read_to_string(path).map_err(|cause| PlantFileError::Io {
+            path: path.to_path_buf(),
+            what: "reading the plant file",
+            cause,
+        })?;
+        Self::parse(&text, path)
+    }
+
+    /// Parses and checks the text of a plant file (`path` names it in errors).
+    pub fn parse(text: &str, path: &Path) -> Result<Self, PlantFileError> {
+        let f: PlantFile = toml::from_str(text).map_err(|e| PlantFileError::Parse {
+            path: path.to_path_buf(),
+            why: e.to_string().trim_end().to_string(),
+        })?;
+        if f.plant.name != PLANT_NAME {
+            return Err(PlantFileError::UnknownPlant {
+                path: path.to_path_buf(),
+                name: f.plant.name,
+            });
+        }
+        f.plant
+            .params
+            .validate()
+            .map_err(|error| PlantFileError::Params {
+                path: path.to_path_buf(),
+                error,
+            })?;
+        Ok(f)
+    }
+
+    /// The file as TOML.
+    pub fn to_toml(&self) -> String {
+        // Every field is a number, a string, a table or an array of them: this cannot fail.
+        toml::to_string(self).unwrap_or_default()
+    }
+
+    /// Writes the file whole: to a temporary file beside `path`, then renamed over it, so
+    /// a reader never sees half a plant.
+    pub fn write(&self, path: &Path) -> Result<(), PlantFileError> {
+        let io = |what, cause| PlantFileError::Io {
+            path: path.to_path_buf(),
+            what,
+            cause,
+        };
+        let tmp = schema::partial_path(path);
+        std::fs::write(&tmp, self.to_toml()).map_err(|e| {
+            let _ = std::fs::remove_file(&tmp);
+            io("writing the plant file", e)
+        })?;
+        std::fs::rename(&tmp, path).map_err(|e| {
+            let _ = std::fs::remove_file(&tmp);
+            io("renaming the plant file into place", e)
+        })
+    }
+
+    /// What the metadata key `plant_calibration` of a log replayed on this plant holds:
+    /// the file's path and its provenance, as JSON.
+    pub fn metadata_json(&self, path: &Path) -> String {
+        serde_json::json!({
+            "file": path.display().to_string(),
+            "calibration": self.calibration,
+        })
+        .to_string()
+    }
+
+    /// One line saying what this plant is, for reports: `paper-swing from F (calibrated
+    /// on 2 logs: a.mcap, b.mcap; velocity residual 3.1e-3 -> 4.0e-4 rad/s)`.
+    pub fn describe(&self, path: &Path) -> String {
+        match &self.calibration {
+            None => format!("{} from {}", self.plant.name, path.display()),
+            Some(c) => {
+                let names: Vec<&str> = c.logs.iter().map(|l| l.file.as_str()).collect();
+                format!(
+                    "{} from {} (calibrated on {} log{}: {}; velocity residual {:.2e} -> {:.2e} rad/s)",
+                    self.plant.name,
+                    path.display(),
+                    c.logs.len(),
+                    if c.logs.len() == 1 { "" } else { "s" },
+                    names.join(", "),
+                    c.rms_before,
+                    c.rms_after
+                )
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use plant::PlantParams;
+
+    fn file() -> PlantFile {
+        PlantFile {
+            plant: PlantInfo {
+                name: PLANT_NAME.into(),
+                params: PlantParams {
+                    td: 0.3125,
+                    ..PlantParams::default()
+                },
+            },
+            calibration: Some(Provenance {
+                tool: "test".into(),
+                logs: vec![SourceLog {
+                    file: "a.mcap".into(),
+                    run_id: Some("r".into()),
+                    ticks: 10,
+                }],
+                params: vec![FittedParam {
+                    name: "td".into(),
+                    start: 0.3,
+                    value: 0.3125,
+                    std_error: 1e-3,
+                }],
+                rms_before: 1e-2,
+                rms_after: 1e-4,
+                r_squared: 0.99,
+                samples: 10,
+                latency_added: 0.0,
+                warnings: vec![],
+            }),
+        }
+    }
+
+    #[test]
+    fn round_trips_bit_exactly() {
+        let f = file();
+        let back = PlantFile::parse(&f.to_toml(), Path::new("p.toml")).expect("parses");
+        assert_eq!(back, f);
+        assert_eq!(back.plant.params.td.to_bits(), 0.3125f64.to_bits());
+    }
+
+    #[test]
+    fn refuses_what_is_not_a_plant_file() {
+        let p = Path::new("p.toml");
+        let text = file().to_toml();
+        let typo = text.replace("td = ", "tdd = ");
+        let e = PlantFile::parse(&typo, p)
+            .expect_err("unknown key")
+            .to_string();
+        assert!(e.contains("p.toml") && e.contains("tdd"), "{e}");
+        let other = text.replace("name = \"paper-swing\"", "name = \"other\"");
+        let e = PlantFile::parse(&other, p).expect_err("plant").to_string();
+        assert!(e.contains("`other`"), "{e}");
+        let neg = text.replace("td = 0.3125", "td = -1.0");
+        assert!(matches!(
+            PlantFile::parse(&neg, p),
+            Err(PlantFileError::Params { .. })
+        ));
+        assert!(PlantFile::parse("not toml [", p).is_err());
+    }
+}
