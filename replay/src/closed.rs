@@ -225,6 +225,9 @@ pub fn write_log(
     meta.set(SEED_KEY, setup.seed.to_string());
     meta.set(REPLAY_OF_KEY, rec.file().to_string());
     meta.set(REPLAY_VARIANT_KEY, label.to_string());
+    if let Some((file, pf)) = &rec.plant_file {
+        meta.set(keys::PLANT_CALIBRATION, pf.metadata_json(file));
+    }
     let result = write_inner(path, &meta, rec, trace);
     if result.is_err() {
         let _ = std::fs::remove_file(schema::partial_path(path));

@@ -78,6 +78,8 @@ impl RunScores {
 pub struct SimReport {
     /// The log replayed.
     pub file: String,
+    /// Which plant the closed loops ran ([`Recording::plant_description`]).
+    pub plant: String,
     /// Plant fidelity on this log.
     pub fidelity: Fidelity,
     /// Recorded (own window), baseline (own), then each variant on the baseline's window
@@ -213,6 +215,7 @@ pub fn replay_sim(
     }
     Ok(SimReport {
         file: rec.file().to_string(),
+        plant: rec.plant_description(),
         fidelity,
         rows,
         warnings: rec
@@ -304,6 +307,7 @@ pub fn report_json(r: &SimReport) -> serde_json::Value {
             }
             o.insert("ratio_to_baseline".into(), ratios.into());
             o.insert("plant_fidelity".into(), fid.clone());
+            o.insert("plant".into(), r.plant.clone().into());
             o.insert(
                 "log".into(),
                 row.log
@@ -322,8 +326,7 @@ pub fn report_text(r: &SimReport) -> String {
     use scores::table::{num, render};
     let mut s = format!(
         "{}: closed-loop replay on the built-in plant {}\n",
-        r.file,
-        plant::PLANT_NAME
+        r.file, r.plant
     );
     for w in &r.warnings {
         s.push_str(&format!("warning: {w}\n"));

@@ -10,6 +10,7 @@
 use crate::error::{ReplayError, Result};
 use controller::{Identity, SmcParams};
 use plant::{PlantParams, PLANT_NAME};
+use runlog::plant_file::PlantFile;
 use runlog::{LogRun, PlantInfo};
 use schema::{keys, pb, Log};
 use std::path::Path;
@@ -40,6 +41,9 @@ pub struct Recording {
     pub machine: Option<String>,
     /// Things the user should know (the run does not start at rest, at tick 0...).
     pub warnings: Vec<String>,
+    /// The plant file closed-loop replay uses instead of the log's plant, with its path
+    /// ([`Self::use_plant_file`]).
+    pub plant_file: Option<(std::path::PathBuf, PlantFile)>,
 }
 
 /// Largest magnitude of a recorded `p` [rad], `v` [rad/s] or `p_d` [rad] replay accepts.
@@ -177,6 +181,7 @@ impl Recording {
             faults: log.faults().iter().map(|(_, f)| f.clone()).collect(),
             machine,
             warnings,
+            plant_file: None,
             run,
         })
     }
@@ -189,6 +194,23 @@ impl Recording {
             "the log was recorded on the simulated machine `{m}`; closed-loop replay runs \
              the plant `{PLANT_NAME}` (the plant fidelity below says how well it fits)"
         ))
+    }
+
+    /// Closed-loop replay of this log runs `file`'s plant (read from `path`, e.g. one
+    /// `excavlog calibrate` fitted) instead of the plant the log's metadata names; the
+    /// log's noise seed stays. Every log the replay writes names the file and its
+    /// provenance (metadata `plant_calibration`).
+    pub fn use_plant_file(&mut self, path: &Path, file: &PlantFile) {
+        self.plant = Some(file.plant.clone());
+        self.plant_file = Some((path.to_path_buf(), file.clone()));
+    }
+
+    /// Which plant closed-loop replay of this log runs, in one line.
+    pub fn plant_description(&self) -> String {
+        match &self.plant_file {
+            Some((path, f)) => f.describe(path),
+            None => format!("{PLANT_NAME} with the log's own parameters (metadata `plant`)"),
+        }
     }
 
     /// The log's name as given.

@@ -241,6 +241,8 @@ pub struct VariantResult {
 pub struct SweepReport {
     /// The log.
     pub file: String,
+    /// Which plant the runs used (before any Monte Carlo perturbation).
+    pub plant: String,
     /// Grid keys, for CSV columns.
     pub keys: Vec<String>,
     /// Trials per variant.
@@ -422,6 +424,7 @@ pub fn run_sweep(rec: &Recording, spec: &SweepSpec, show_progress: bool) -> Resu
     });
     Ok(SweepReport {
         file: rec.file().to_string(),
+        plant: rec.plant_description(),
         keys: spec.grid.iter().map(|a| a.key.clone()).collect(),
         trials: plants.len(),
         monte_carlo: spec.monte_carlo,
@@ -445,14 +448,15 @@ fn override_of(v: &Variant, key: &str) -> Option<f64> {
 pub fn report_text(r: &SweepReport) -> String {
     use scores::table::{num, render};
     let mut s = format!(
-        "{}: {} variant(s) x {} trial(s){}, scored on the baseline's window, best first\n",
+        "{}: {} variant(s) x {} trial(s){}, scored on the baseline's window, best first\nplant: {}\n",
         r.file,
         r.results.len(),
         r.trials,
         r.monte_carlo.map_or(String::new(), |mc| format!(
             " (Monte Carlo: plant Table 1 symbols scaled by 1±{}, seed {})",
             mc.perturb, mc.seed
-        ))
+        )),
+        r.plant
     );
     let rows: Vec<Vec<String>> = r
         .results
@@ -510,6 +514,7 @@ pub fn report_json(r: &SweepReport) -> serde_json::Value {
                     "rank": i + 1,
                     "file": r.file,
                     "variant": v.variant.label,
+                    "plant": r.plant,
                     "baseline": v.is_baseline,
                     "controller": {
                         "name": v.identity.name,

@@ -86,6 +86,10 @@ pub struct SimArgs {
     /// Directory for the counterfactual logs (default: replay-out/<log name>).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Run the closed loops on this plant file (`excavlog calibrate --out`) instead of
+    /// the plant the log's metadata names.
+    #[arg(long, value_name = "FILE")]
+    pub plant: Option<PathBuf>,
     /// Print a JSON array (one object per run, window and segment) instead of the table.
     #[arg(long)]
     pub json: bool,
@@ -118,6 +122,10 @@ pub struct SweepArgs {
     /// Monte Carlo trials over the plant (SPEC §6 robustness draws).
     #[arg(long = "monte-carlo", value_name = "N")]
     pub monte_carlo: Option<u64>,
+    /// Run on this plant file (`excavlog calibrate --out`) instead of the plant the log's
+    /// metadata names (the Monte Carlo perturbs it).
+    #[arg(long, value_name = "FILE")]
+    pub plant: Option<PathBuf>,
     /// Perturbation of each Table 1 symbol of the plant: 15% or 0.15.
     #[arg(long, default_value = "15%")]
     pub perturb: String,
@@ -188,6 +196,16 @@ fn open(path: &Path) -> Result<Recording> {
     Ok(rec)
 }
 
+/// Opens `path` for closed-loop replay, on the plant file `plant` when given.
+fn open_on(path: &Path, plant: Option<&Path>) -> Result<Recording> {
+    let mut rec = open(path)?;
+    if let Some(p) = plant {
+        let f = runlog::plant_file::PlantFile::load(p)?;
+        rec.use_plant_file(p, &f);
+    }
+    Ok(rec)
+}
+
 fn run_check(a: CheckArgs) -> Result<ExitCode> {
     if !(a.tol.is_finite() && a.tol >= 0.0) {
         bail!("--tol {}: must be finite and >= 0", a.tol);
@@ -229,7 +247,7 @@ fn run_check(a: CheckArgs) -> Result<ExitCode> {
 }
 
 fn run_sim(a: SimArgs) -> Result<ExitCode> {
-    let rec = open(&a.log)?;
+    let rec = open_on(&a.log, a.plant.as_deref())?;
     let vs = a.controllers.variants()?;
     let built: Vec<Built> = variants::build_all(&vs, &rec.base_params)?;
     let out = a.out.clone().unwrap_or_else(|| {
@@ -276,7 +294,7 @@ fn run_sweep(a: SweepArgs) -> Result<ExitCode> {
         None => None,
     };
     let base = a.controller.as_deref().map(Variant::parse).transpose()?;
-    let rec = open(&a.log)?;
+    let rec = open_on(&a.log, a.plant.as_deref())?;
     let spec = SweepSpec {
         base,
         grid,

@@ -181,13 +181,26 @@ pub(super) fn evaluate(m: &Manifest, dir: &Path, entry: &Entry, opts: &CiOptions
         actual: None,
     };
     let t0 = Instant::now();
-    let rec = match Recording::open(&path) {
+    let mut rec = match Recording::open(&path) {
         Ok(r) => r,
         Err(e) => {
             res.cases.push(Case::error("load", format!("{e:#}")));
             return res;
         }
     };
+    if let Some(p) = &entry.plant {
+        let plant_path = dir.join(p);
+        match runlog::plant_file::PlantFile::load(&plant_path) {
+            Ok(f) => rec.use_plant_file(&plant_path, &f),
+            Err(e) => {
+                res.cases.push(Case::error(
+                    "load",
+                    format!("log `{}`: plant: {e}", entry.file),
+                ));
+                return res;
+            }
+        }
+    }
     let load_time = t0.elapsed().as_secs_f64();
     let mut actual = Entry {
         recorded: Vec::new(),

@@ -81,6 +81,11 @@ pub struct Entry {
     /// Tolerance of the open-loop check (0: bit-exact).
     #[serde(default)]
     pub open_loop_tol: f64,
+    /// A plant file (relative to the manifest's directory) the closed loop and the
+    /// fidelity run on instead of the log's own plant (e.g. one `excavlog calibrate`
+    /// fitted to this log): the gate then guards the calibration too.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plant: Option<String>,
     /// Tolerances for this log (override the manifest's).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tolerance: Option<Tolerances>,
@@ -592,6 +597,7 @@ struct RawEntry {
     description: String,
     #[serde(default)]
     open_loop_tol: f64,
+    plant: Option<String>,
     tolerance: Option<Tolerances>,
     fidelity: Option<ExpectedFidelity>,
     #[serde(default)]
@@ -627,6 +633,7 @@ impl RawEntry {
             file: self.file,
             description: self.description,
             open_loop_tol: self.open_loop_tol,
+            plant: self.plant,
             tolerance: self.tolerance,
             fidelity: self.fidelity,
         })
@@ -639,6 +646,7 @@ impl Entry {
             file: file.to_string(),
             description,
             open_loop_tol: 0.0,
+            plant: None,
             tolerance: None,
             fidelity: None,
             recorded: Vec::new(),

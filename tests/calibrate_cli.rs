@@ -1,0 +1,417 @@
+//! `excavlog calibrate` and the plant files replay runs on (issue 12, item 3): the fit on
+//! a machine that is not the model (`swing-compressible`) lowers the residual and the
+//! counterfactual's prediction error against what that machine really does; replay sim,
+//! sweep and the CI gate run on the file and say so; bad input is refused, naming it.
+
+#![allow(clippy::unwrap_used)] // test helpers: a panic is how a test fails
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn excavlog() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_excavlog"))
+}
+
+fn ok(o: Output) -> Output {
+    assert!(
+        o.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    o
+}
+
+fn fails(o: Output) -> String {
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn sim(dir: &Path, name: &str, extra: &[&str]) -> PathBuf {
+    let out = dir.join(format!("{name}.mcap"));
+    ok(excavlog()
+        .arg("sim")
+        .args(extra)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap());
+    out
+}
+
+fn json(o: Output) -> serde_json::Value {
+    serde_json::from_slice(&ok(o).stdout).unwrap()
+}
+
+/// Own-window `sigma_rms` of each run of `replay sim --json` (`baseline` and each
+/// variant's label).
+fn predicted(
+    log: &Path,
+    plant: Option<&Path>,
+    variants: &[&str],
+    out: &Path,
+) -> Vec<(String, f64)> {
+    let mut c = excavlog();
+    c.args(["replay", "sim"])
+        .arg(log)
+        .arg("--json")
+        .arg("--out")
+        .arg(out);
+    if let Some(p) = plant {
+        c.arg("--plant").arg(p);
+    }
+    for v in variants {
+        c.args(["--controller", v]);
+    }
+    json(c.output().unwrap())
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|r| r["window"] == "own" && r["run"] != "recorded")
+        .map(|r| {
+            let name = match &r["run"] {
+                serde_json::Value::String(s) => s.clone(),
+                o => o["label"].as_str().unwrap().to_string(),
+            };
+            (name, r["sigma_rms"].as_f64().unwrap())
+        })
+        .collect()
+}
+
+fn sigma_rms(log: &Path) -> f64 {
+    let v = json(
+        excavlog()
+            .arg("score")
+            .arg(log)
+            .arg("--json")
+            .output()
+            .unwrap(),
+    );
+    v.as_array().unwrap().last().unwrap()["sigma_rms"]
+        .as_f64()
+        .unwrap()
+}
+
+fn median(mut x: Vec<f64>) -> f64 {
+    x.sort_by(f64::total_cmp);
+    x[x.len() / 2]
+}
+
+/// The seeded baseline trial on `swing-compressible` (extended pose, Setting B,
+/// `Td_hat = 0.3`), calibrated with `td,bias,j_up,k_s,d_s`: the calibrated plant predicts
+/// the machine's `sigma_rms` under three other look-aheads better than the uncalibrated
+/// `paper-swing` (median relative error), and its fidelity on the log is better.
+#[test]
+fn calibration_reduces_the_prediction_error_on_a_machine_that_is_not_the_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let base = sim(d, "base", &["--machine", "swing-compressible"]);
+    let plant = d.join("plant.toml");
+    let cal = json(
+        excavlog()
+            .arg("calibrate")
+            .arg(&base)
+            .args(["--params", "td,bias,j_up,k_s,d_s", "--json", "--out"])
+            .arg(&plant)
+            .output()
+            .unwrap(),
+    );
+    let fit = &cal["fit"];
+    assert!(
+        fit["rms_after"].as_f64().unwrap() < 0.9 * fit["rms_before"].as_f64().unwrap(),
+        "{fit}"
+    );
+    // The file is whole and says where it came from.
+    let text = std::fs::read_to_string(&plant).unwrap();
+    let file: toml::Table = toml::from_str(&text).unwrap();
+    assert_eq!(file["plant"]["name"].as_str(), Some("paper-swing"));
+    let logs = file["calibration"]["logs"].as_array().unwrap();
+    assert_eq!(logs.len(), 1);
+    assert!(logs[0]["file"].as_str().unwrap().ends_with("base.mcap"));
+    assert!(!std::fs::exists(schema::partial_path(&plant)).unwrap());
+
+    let variants = ["smc@1,td_hat=0.2", "smc@1,td_hat=0.4", "smc@1,td_hat=0.5"];
+    let mut actual = vec![("baseline".to_string(), sigma_rms(&base))];
+    for (v, td) in variants.iter().zip(["0.2", "0.4", "0.5"]) {
+        let log = sim(
+            d,
+            &format!("actual{td}"),
+            &["--machine", "swing-compressible", "--td-hat", td],
+        );
+        actual.push((v.to_string(), sigma_rms(&log)));
+    }
+    let rel = |pred: &[(String, f64)]| -> Vec<f64> {
+        actual
+            .iter()
+            .map(|(name, a)| {
+                let p = pred.iter().find(|(n, _)| n == name).unwrap().1;
+                (p - a).abs() / a
+            })
+            .collect()
+    };
+    let uncal = predicted(&base, None, &variants, &d.join("r0"));
+    let calp = predicted(&base, Some(&plant), &variants, &d.join("r1"));
+    let (e_uncal, e_cal) = (rel(&uncal), rel(&calp));
+    println!("actual {actual:?}\nuncalibrated {uncal:?} errors {e_uncal:?}\ncalibrated {calp:?} errors {e_cal:?}");
+    assert!(
+        median(e_cal.clone()) < 0.5 * median(e_uncal.clone()),
+        "median relative sigma_rms error: calibrated {e_cal:?}, uncalibrated {e_uncal:?}"
+    );
+
+    // The fidelity on the log, and the replayed logs name the plant file.
+    let fid = |plant: Option<&Path>, out: &str| {
+        let mut c = excavlog();
+        c.args(["replay", "sim"])
+            .arg(&base)
+            .arg("--json")
+            .arg("--out")
+            .arg(d.join(out));
+        if let Some(p) = plant {
+            c.arg("--plant").arg(p);
+        }
+        let v = json(c.output().unwrap());
+        let row = v.as_array().unwrap()[0].clone();
+        (
+            row["plant_fidelity"]["vel_rms"].as_f64().unwrap(),
+            row["plant"].as_str().unwrap().to_string(),
+        )
+    };
+    let (f0, p0) = fid(None, "f0");
+    let (f1, p1) = fid(Some(&plant), "f1");
+    assert!(
+        f1 < 0.7 * f0,
+        "velocity fidelity {f1} on the calibrated plant, {f0} on the log's"
+    );
+    assert!(p0.contains("the log's own"), "{p0}");
+    assert!(
+        p1.contains("plant.toml") && p1.contains("calibrated on 1 log"),
+        "{p1}"
+    );
+    let replayed = schema::Log::open(&d.join("f1/baseline.mcap")).unwrap();
+    let meta: serde_json::Value =
+        serde_json::from_str(&replayed.metadata()[schema::keys::PLANT_CALIBRATION]).unwrap();
+    assert!(meta["file"].as_str().unwrap().ends_with("plant.toml"));
+    assert!(meta["calibration"]["logs"][0]["file"]
+        .as_str()
+        .unwrap()
+        .ends_with("base.mcap"));
+    let unreplayed = schema::Log::open(&d.join("f0/baseline.mcap")).unwrap();
+    assert!(!unreplayed
+        .metadata()
+        .contains_key(schema::keys::PLANT_CALIBRATION));
+    // The replayed plant is the file's, parameter for parameter.
+    let plant_meta: serde_json::Value =
+        serde_json::from_str(&replayed.metadata()[schema::keys::PLANT]).unwrap();
+    let file_td = file["plant"]["params"]["td"].as_float().unwrap();
+    assert_eq!(
+        plant_meta["params"]["td"].as_f64().unwrap().to_bits(),
+        file_td.to_bits()
+    );
+
+    // Sweep runs on it too and says so.
+    let sw = json(
+        excavlog()
+            .args(["replay", "sweep"])
+            .arg(&base)
+            .args(["--grid", "td_hat=0.3,0.4", "--json", "--plant"])
+            .arg(&plant)
+            .output()
+            .unwrap(),
+    );
+    assert!(sw
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|r| r["plant"].as_str().unwrap().contains("plant.toml")));
+}
+
+/// Two logs fitted together: every tick of both in the fit, both named in the file.
+#[test]
+fn several_logs_are_fitted_together() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let a = sim(d, "a", &["--machine", "swing-compressible"]);
+    let b = sim(
+        d,
+        "b",
+        &[
+            "--machine",
+            "swing-compressible",
+            "--pd-deg",
+            "45",
+            "--seed",
+            "7",
+        ],
+    );
+    let one = json(
+        excavlog()
+            .arg("calibrate")
+            .arg(&a)
+            .arg("--json")
+            .arg("--out")
+            .arg(d.join("1.toml"))
+            .output()
+            .unwrap(),
+    );
+    let two = json(
+        excavlog()
+            .arg("calibrate")
+            .args([&a, &b])
+            .arg("--json")
+            .arg("--out")
+            .arg(d.join("2.toml"))
+            .output()
+            .unwrap(),
+    );
+    let n = |v: &serde_json::Value| v["fit"]["samples"].as_u64().unwrap();
+    assert!(n(&two) > n(&one) + 1000, "{} vs {}", n(&two), n(&one));
+    let logs = two["plant_file"]["calibration"]["logs"].as_array().unwrap();
+    assert_eq!(logs.len(), 2);
+    let text = std::fs::read_to_string(d.join("2.toml")).unwrap();
+    assert!(text.contains("a.mcap") && text.contains("b.mcap"));
+}
+
+/// Bad input: a clear error naming what is wrong, and no plant file written.
+#[test]
+fn bad_input_is_refused_and_writes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let log = sim(d, "log", &[]);
+    let out = d.join("p.toml");
+    let run = |args: &[&str]| {
+        let mut c = excavlog();
+        c.arg("calibrate").args(args).arg("--out").arg(&out);
+        c.output().unwrap()
+    };
+    let l = log.to_str().unwrap();
+    for (args, want) in [
+        (vec![l, "--params", "j_up"], "must include `td`"),
+        (vec![l, "--params", "td,td"], "given twice"),
+        (vec![l, "--params", "td,mass"], "mass"),
+        (vec![l, "--max-delay", "0"], "--max-delay"),
+        (vec![l, "--max-delay", "nan"], "--max-delay"),
+        (vec!["missing.mcap"], "missing.mcap"),
+    ] {
+        let e = fails(run(&args));
+        assert!(e.contains(want), "{args:?}: {e}");
+        assert!(!out.exists(), "{args:?} wrote a plant file");
+    }
+    // Its own input as output.
+    let e = fails(
+        excavlog()
+            .arg("calibrate")
+            .arg(&log)
+            .arg("--out")
+            .arg(&log)
+            .output()
+            .unwrap(),
+    );
+    assert!(e.contains("own input"), "{e}");
+    assert!(schema::Log::open(&log).is_ok());
+
+    // A plant file that is not one: replay names the file and the key.
+    ok(run(&[l]));
+    let good = std::fs::read_to_string(&out).unwrap();
+    for (text, want) in [
+        (good.replace("td = ", "tdd = "), "tdd"),
+        (
+            good.replace("name = \"paper-swing\"", "name = \"excavator-9000\""),
+            "excavator-9000",
+        ),
+        (good.replace("j_up = ", "j_up = -"), "j_up"),
+        ("[plant\n".to_string(), "not a plant file"),
+    ] {
+        let bad = d.join("bad.toml");
+        std::fs::write(&bad, &text).unwrap();
+        let e = fails(
+            excavlog()
+                .args(["replay", "sim"])
+                .arg(&log)
+                .arg("--plant")
+                .arg(&bad)
+                .arg("--out")
+                .arg(d.join("r"))
+                .output()
+                .unwrap(),
+        );
+        assert!(e.contains("bad.toml") && e.contains(want), "{e}");
+    }
+    let e = fails(
+        excavlog()
+            .args(["replay", "sim"])
+            .arg(&log)
+            .arg("--plant")
+            .arg(d.join("none.toml"))
+            .output()
+            .unwrap(),
+    );
+    assert!(e.contains("none.toml"), "{e}");
+}
+
+/// A manifest's `plant` makes the gate run the closed loop on the calibrated plant: the
+/// blessed expectations pass, and a changed plant file fails the gate.
+#[test]
+fn the_gate_guards_the_calibration() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let log = sim(d, "trial", &["--machine", "swing-compressible"]);
+    ok(excavlog()
+        .arg("calibrate")
+        .arg(&log)
+        .arg("--out")
+        .arg(d.join("trial.plant.toml"))
+        .output()
+        .unwrap());
+    std::fs::write(
+        d.join("manifest.toml"),
+        "version = 2\n\n[[log]]\nfile = \"trial.mcap\"\nplant = \"trial.plant.toml\"\n",
+    )
+    .unwrap();
+    ok(excavlog()
+        .args(["replay", "ci"])
+        .arg(d)
+        .arg("--bless")
+        .output()
+        .unwrap());
+    let manifest = std::fs::read_to_string(d.join("manifest.toml")).unwrap();
+    assert!(
+        manifest.contains("plant = \"trial.plant.toml\""),
+        "{manifest}"
+    );
+    let pass = excavlog().args(["replay", "ci"]).arg(d).output().unwrap();
+    assert_eq!(
+        pass.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&pass.stdout)
+    );
+    // The same gate on the log's own plant would differ: the expectations are the
+    // calibrated plant's.
+    let p = d.join("trial.plant.toml");
+    let text = std::fs::read_to_string(&p).unwrap();
+    let td_line = text
+        .lines()
+        .find(|l| l.starts_with("td = "))
+        .unwrap()
+        .to_string();
+    let td: f64 = td_line[5..].parse().unwrap();
+    std::fs::write(&p, text.replace(&td_line, &format!("td = {}", td + 0.05))).unwrap();
+    let fail = excavlog().args(["replay", "ci"]).arg(d).output().unwrap();
+    assert_eq!(
+        fail.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&fail.stdout)
+    );
+    std::fs::write(&p, "[plant]\n").unwrap();
+    let err = excavlog().args(["replay", "ci"]).arg(d).output().unwrap();
+    let out =
+        String::from_utf8_lossy(&err.stdout).into_owned() + &String::from_utf8_lossy(&err.stderr);
+    assert_eq!(err.status.code(), Some(2), "{out}");
+    assert!(out.contains("trial.plant.toml"), "{out}");
+}
