@@ -13,6 +13,8 @@
 //! - [`identify`]: the plant's deadtime estimated from commands and measured velocity, the
 //!   `Td_hat` it suggests, and the predictor's realised error over its horizon.
 //! - [`calibrate`]: replay's plant fitted to recorded trials, written as a plant file.
+//! - [`validate`]: the counterfactual's error measured: predictions on the calibrated and
+//!   the uncalibrated plant against a machine that is not the model.
 //!
 //! Data enters through [`load`] (strict log reading, one error naming the file), is turned
 //! into columns by [`tables`] (CAN signals through the `can` crate's DBC codec), and leaves through the four
@@ -29,6 +31,7 @@ pub mod load;
 pub mod plot;
 pub mod report;
 pub mod tables;
+pub mod validate;
 pub mod view;
 
 pub use error::AnalysisError;

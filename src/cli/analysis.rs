@@ -187,6 +187,117 @@ pub fn run_calibrate(a: CalibrateArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// Arguments of `excavlog validate`.
+#[derive(Debug, Args)]
+pub struct ValidateArgs {
+    /// Pose of the front attachment: extended or flexed.
+    #[arg(long, default_value = "extended", value_parser = plant::Pose::parse)]
+    pub pose: plant::Pose,
+    /// Shortened trials (8 s instead of 12 s).
+    #[arg(long)]
+    pub quick: bool,
+    /// Directory for the logs (the baseline, every variant's actual run) and the
+    /// calibrated plant (`plant.toml`).
+    #[arg(long, default_value = "validate-out", value_name = "DIR")]
+    pub out: PathBuf,
+    /// Free parameters of the calibration, comma-separated (`td` required).
+    #[arg(long, default_value = "td,bias,j_up,k_s,d_s", value_name = "LIST")]
+    pub params: String,
+    /// Print JSON (keys `variants`, `spearman_calibrated`, `spearman_uncalibrated`,
+    /// `median_sigma_rms_rel_error_calibrated`, `median_sigma_rms_rel_error_uncalibrated`,
+    /// `plant_file`, `warnings`, …) instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `excavlog validate`.
+pub fn run_validate(a: ValidateArgs) -> Result<ExitCode> {
+    use std::fmt::Write as _;
+    if a.pose == plant::Pose::Custom {
+        bail!("--pose: extended or flexed (the validation runs the machine's presets)");
+    }
+    let opts = analysis::validate::ValidateOptions {
+        pose: a.pose,
+        quick: a.quick,
+        out_dir: a.out.clone(),
+        params: fit_params(&a.params, "--params")?,
+    };
+    let v = analysis::validate::validate(&opts).map_err(flat)?;
+    for w in &v.warnings {
+        eprintln!("warning: calibration: {w}");
+    }
+    if a.json {
+        emit(&format!("{}\n", serde_json::to_string_pretty(&v)?))?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    let num = |m: &analysis::validate::Scores, k: &str| {
+        m.get(k)
+            .and_then(serde_json::Value::as_f64)
+            .map_or("-".to_string(), |x| format!("{x:.4}"))
+    };
+    let pct = |x: Option<f64>| x.map_or("-".to_string(), |x| format!("{:.0} %", 100.0 * x));
+    let mut t = String::new();
+    writeln!(
+        t,
+        "validation on {} ({} pose, {} s trials): predicted by replay of the baseline's log on \
+         the calibrated plant (cal) and on the log's paper-swing (uncal), against the machine \
+         (actual); window-dependent scores from the actual run's reaching tick",
+        v.machine, v.pose, v.duration
+    )?;
+    let keys = ["sigma_rms", "t_reach", "t_sliding", "u_tv", "overshoot"];
+    let mut head = vec!["variant".to_string()];
+    for k in keys {
+        head.extend([format!("{k} actual"), "cal".into(), "uncal".into()]);
+    }
+    head.extend(["err cal".into(), "err uncal".into()]);
+    let mut rows = vec![head];
+    for r in &v.variants {
+        let mut row = vec![r.variant.clone()];
+        for k in keys {
+            row.extend([
+                num(&r.actual, k),
+                num(&r.predicted, k),
+                num(&r.predicted_uncalibrated, k),
+            ]);
+        }
+        row.extend([
+            pct(r.sigma_rms_rel_error_calibrated),
+            pct(r.sigma_rms_rel_error_uncalibrated),
+        ]);
+        rows.push(row);
+    }
+    let widths: Vec<usize> = (0..rows[0].len())
+        .map(|c| rows.iter().map(|r| r[c].chars().count()).max().unwrap_or(0))
+        .collect();
+    for r in &rows {
+        let cells: Vec<String> = r
+            .iter()
+            .zip(&widths)
+            .enumerate()
+            .map(|(i, (c, w))| {
+                if i == 0 {
+                    format!("{c:<w$}")
+                } else {
+                    format!("{c:>w$}")
+                }
+            })
+            .collect();
+        writeln!(t, "{}", cells.join("  "))?;
+    }
+    let f = |x: Option<f64>| x.map_or("-".to_string(), |x| format!("{x:.3}"));
+    writeln!(
+        t,
+        "sigma_rms: Spearman {} calibrated, {} uncalibrated; median relative error {} calibrated, {} uncalibrated",
+        f(v.spearman_calibrated),
+        f(v.spearman_uncalibrated),
+        pct(v.median_sigma_rms_rel_error_calibrated),
+        pct(v.median_sigma_rms_rel_error_uncalibrated)
+    )?;
+    writeln!(t, "logs and plant.toml in {}", a.out.display())?;
+    emit(&t)?;
+    Ok(ExitCode::SUCCESS)
+}
+
 /// An analysis error for the binary's one `{:#}` print: its message already names the
 /// file and the cause, so the chain is not repeated.
 fn flat(e: AnalysisError) -> anyhow::Error {

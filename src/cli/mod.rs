@@ -60,6 +60,10 @@ enum Cmd {
     /// Fit replay's plant to recorded trials (Levenberg-Marquardt on the recorded commands
     /// fed open loop) and write it as a plant file for `replay sim|sweep|ci --plant`.
     Calibrate(analysis::CalibrateArgs),
+    /// Measure the counterfactual's error: on the swing-compressible machine, predict
+    /// controller variants by replay on a calibrated and an uncalibrated plant, run them
+    /// on the machine, and compare.
+    Validate(analysis::ValidateArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
@@ -78,6 +82,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Cmd::Report(a) => analysis::run_report(a),
         Cmd::Identify(a) => analysis::run_identify(a),
         Cmd::Calibrate(a) => analysis::run_calibrate(a),
+        Cmd::Validate(a) => analysis::run_validate(a),
     }
 }
 

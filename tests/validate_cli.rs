@@ -1,0 +1,69 @@
+//! `excavlog validate` (issue 12, item 4): the counterfactual's error measured on the
+//! swing-compressible machine, calibrated against uncalibrated, with the JSON keys the
+//! issue names.
+
+#![allow(clippy::unwrap_used)] // test helpers: a panic is how a test fails
+
+use std::process::Command;
+
+fn excavlog() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_excavlog"))
+}
+
+#[test]
+fn the_calibrated_plant_predicts_the_machine_better_than_the_uncalibrated_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("v");
+    let o = excavlog()
+        .args(["validate", "--quick", "--json", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let variants = v["variants"].as_array().unwrap();
+    assert!(variants.len() >= 9, "{} runs", variants.len());
+    assert_eq!(variants[0]["variant"], "baseline");
+    for r in variants {
+        for k in ["predicted", "predicted_uncalibrated", "actual"] {
+            for key in ["sigma_rms", "t_reach", "t_sliding", "u_tv", "overshoot"] {
+                assert!(r[k].get(key).is_some(), "{k}.{key} missing in {r}");
+            }
+        }
+    }
+    // Every variant's actual run is a log on the machine, next to the calibrated plant.
+    for i in 1..variants.len() {
+        let log = schema::Log::open(&out.join(format!("actual-{i:02}.mcap"))).unwrap();
+        let machine: serde_json::Value =
+            serde_json::from_str(&log.metadata()[schema::keys::MACHINE]).unwrap();
+        assert_eq!(machine["model"], "swing-compressible");
+    }
+    assert!(out.join("plant.toml").is_file() && out.join("baseline.mcap").is_file());
+    let f = |k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k} in {v}"));
+    let (cal, uncal) = (
+        f("median_sigma_rms_rel_error_calibrated"),
+        f("median_sigma_rms_rel_error_uncalibrated"),
+    );
+    println!(
+        "median sigma_rms error {cal} calibrated, {uncal} uncalibrated; Spearman {} / {}",
+        f("spearman_calibrated"),
+        f("spearman_uncalibrated")
+    );
+    // Measured here (quick, extended): 15 % against 44 %, Spearman 0.96 against 0.87.
+    assert!(cal < 0.5 * uncal, "calibrated {cal}, uncalibrated {uncal}");
+    assert!(cal < 0.25, "calibrated median error {cal}");
+    assert!(f("spearman_calibrated") >= 0.9);
+    assert!(f("spearman_calibrated") > f("spearman_uncalibrated"));
+}
+
+#[test]
+fn a_custom_pose_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = excavlog()
+        .args(["validate", "--pose", "custom", "--out"])
+        .arg(dir.path().join("v"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--pose"));
+}
