@@ -415,3 +415,100 @@ fn the_gate_guards_the_calibration() {
     assert_eq!(err.status.code(), Some(2), "{out}");
     assert!(out.contains("trial.plant.toml"), "{out}");
 }
+
+/// `report --replay` and `view --replay` show the recorded run and its replayed baseline
+/// together (issue 12, item 5): on the calibrated plant when given, named with its
+/// fidelity; the replayed logs are kept beside the output.
+#[test]
+fn report_and_view_overlay_the_replayed_baseline() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let log = sim(d, "trial", &["--machine", "swing-compressible"]);
+    let plant = d.join("plant.toml");
+    ok(excavlog()
+        .arg("calibrate")
+        .arg(&log)
+        .arg("--out")
+        .arg(&plant)
+        .output()
+        .unwrap());
+    let rep = d.join("report");
+    ok(excavlog()
+        .arg("report")
+        .arg(&log)
+        .args(["--replay", "--plant"])
+        .arg(&plant)
+        .arg("--out")
+        .arg(&rep)
+        .output()
+        .unwrap());
+    let html = std::fs::read_to_string(rep.join("index.html")).unwrap();
+    assert!(
+        html.contains("Recorded and replayed baseline"),
+        "no overlay section"
+    );
+    assert!(
+        html.contains("from ") && html.contains("plant.toml"),
+        "the plant is not named"
+    );
+    assert!(html.contains("velocity RMS"), "no fidelity");
+    let png = std::fs::read(rep.join("run-trial-replayed.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    let replayed = schema::Log::open(&rep.join("replay-trial/baseline.mcap")).unwrap();
+    assert!(replayed
+        .metadata()
+        .contains_key(schema::keys::PLANT_CALIBRATION));
+    // Without --plant: the log's own plant, and the report says so.
+    let rep0 = d.join("report0");
+    ok(excavlog()
+        .arg("report")
+        .arg(&log)
+        .arg("--replay")
+        .arg("--out")
+        .arg(&rep0)
+        .output()
+        .unwrap());
+    let html0 = std::fs::read_to_string(rep0.join("index.html")).unwrap();
+    assert!(
+        html0.contains("the log&#39;s own parameters"),
+        "the plant is not named"
+    );
+    // Without --replay: no replay.
+    let rep1 = d.join("report1");
+    ok(excavlog()
+        .arg("report")
+        .arg(&log)
+        .arg("--out")
+        .arg(&rep1)
+        .output()
+        .unwrap());
+    assert!(!std::fs::read_to_string(rep1.join("index.html"))
+        .unwrap()
+        .contains("replayed baseline"));
+    assert!(!rep1.join("replay-trial").exists());
+    // --plant needs --replay.
+    let o = excavlog()
+        .arg("report")
+        .arg(&log)
+        .arg("--plant")
+        .arg(&plant)
+        .arg("--out")
+        .arg(&rep1)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+
+    let rrd = d.join("v.rrd");
+    let o = ok(excavlog()
+        .arg("view")
+        .arg(&log)
+        .args(["--replay", "--plant"])
+        .arg(&plant)
+        .arg("--save")
+        .arg(&rrd)
+        .output()
+        .unwrap());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("replayed baseline on paper-swing from"));
+    assert!(std::fs::metadata(&rrd).unwrap().len() > 1000);
+    assert!(d.join("v.rrd.replay/trial/baseline.mcap").is_file());
+}

@@ -13,6 +13,7 @@
 //! - [`identify`]: the plant's deadtime estimated from commands and measured velocity, the
 //!   `Td_hat` it suggests, and the predictor's realised error over its horizon.
 //! - [`calibrate`]: replay's plant fitted to recorded trials, written as a plant file.
+//! - [`overlay`]: a run and its replayed baseline, for `report` and `view`.
 //! - [`validate`]: the counterfactual's error measured: predictions on the calibrated and
 //!   the uncalibrated plant against a machine that is not the model.
 //!
@@ -28,6 +29,7 @@ pub mod error;
 pub mod export;
 pub mod identify;
 pub mod load;
+pub mod overlay;
 pub mod plot;
 pub mod report;
 pub mod tables;

@@ -215,8 +215,23 @@ seen[cs.borderTopColor+' '+cs.borderTopStyle]=1;}\
 document.body.setAttribute('data-legend',sw.length+'/'+vis+'/'+Object.keys(seen).length);\
 document.body.setAttribute('data-status',window.__errors.length?'errors':'loaded');});";
 
-/// Writes the report of `runs` into `dir`.
+/// Settings of a report.
+#[derive(Debug, Clone, Default)]
+pub struct ReportOptions {
+    /// Overlay each run with its replayed baseline ([`crate::overlay`]): the controller
+    /// that ran, closed loop on replay's plant; the replayed logs go to `DIR/replay-<run>/`.
+    pub replay: bool,
+    /// The plant file the replays run on, with its path (default: each log's own plant).
+    pub plant: Option<(PathBuf, runlog::plant_file::PlantFile)>,
+}
+
+/// Writes the report of `runs` into `dir` ([`report_with`] with the default settings).
 pub fn report(runs: &[LoadedRun], dir: &Path) -> Result<ReportOutput> {
+    report_with(runs, dir, &ReportOptions::default())
+}
+
+/// Writes the report of `runs` into `dir`.
+pub fn report_with(runs: &[LoadedRun], dir: &Path, opts: &ReportOptions) -> Result<ReportOutput> {
     std::fs::create_dir_all(dir)
         .map_err(|e| AnalysisError::io(dir, "creating the report directory", e))?;
     let mut figures = Vec::new();
@@ -396,6 +411,48 @@ style-src 'unsafe-inline'; script-src 'unsafe-inline'\">\
         )
         .map_err(|w| plot_err(&name, w))?;
         figure(&mut html, &name, png, &format!("figure of run {}", r.label))?;
+        if opts.replay {
+            let plant = opts.plant.as_ref().map(|(p, f)| (p.as_path(), f));
+            match crate::overlay::replay_baseline(
+                r,
+                plant,
+                &dir.join(format!("replay-{}", r.label)),
+            ) {
+                Ok(rep) => {
+                    let _ = write!(
+                        html,
+                        "<h3>Recorded and replayed baseline</h3><p class=replay>The controller that ran, replayed closed loop on {}: plant fidelity on this run (recorded commands fed open loop) position RMS {:.3e} rad (max {:.3e}), velocity RMS {:.3e} rad/s (max {:.3e}).</p>",
+                        esc(&rep.plant),
+                        rep.fidelity.pos_rms,
+                        rep.fidelity.pos_max,
+                        rep.fidelity.vel_rms,
+                        rep.fidelity.vel_max
+                    );
+                    if let Some(y) = rep.run.run.as_ref() {
+                        let hy = holds_of(&rep.run, y);
+                        let name = format!("run-{}-replayed.png", r.label);
+                        let png = plot::runs_figure(
+                            &[series_of(r, x, h), series_of(&rep.run, y, &hy)],
+                            &format!("{}: recorded and replayed baseline", r.label),
+                        )
+                        .map_err(|w| plot_err(&name, w))?;
+                        figure(
+                            &mut html,
+                            &name,
+                            png,
+                            &format!("run {} and its replayed baseline", r.label),
+                        )?;
+                    }
+                }
+                Err(e) => {
+                    let _ = write!(
+                        html,
+                        "<p class=warn>No replayed baseline: {}</p>",
+                        esc(&e.to_string())
+                    );
+                }
+            }
+        }
         html.push_str("<details><summary>metadata</summary><table>");
         for (k, v) in r.log.metadata() {
             let _ = write!(

@@ -11,7 +11,6 @@ use analysis::export::export_run;
 use analysis::identify::plant_fit::FitParam;
 use analysis::identify::{identify, DeadtimeOptions};
 use analysis::load::{open_logs, LoadedRun};
-use analysis::report::report;
 use analysis::view::{view, Sink};
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -41,6 +40,14 @@ pub struct ViewArgs {
     /// Stream to a Rerun Viewer started from `rerun` on PATH (the default without --save).
     #[arg(long)]
     pub spawn: bool,
+    /// Also show each run's replayed baseline (the controller that ran, closed loop on
+    /// replay's plant) as the run `<run>-replayed`; the replayed logs are written to
+    /// `OUT.rrd.replay/` beside `--save` (a temporary directory when streaming).
+    #[arg(long)]
+    pub replay: bool,
+    /// With --replay: replay on this plant file instead of each log's own plant.
+    #[arg(long, value_name = "FILE", requires = "replay")]
+    pub plant: Option<PathBuf>,
 }
 
 /// Arguments of `excavlog report`.
@@ -52,6 +59,22 @@ pub struct ReportArgs {
     /// Output directory (`index.html` and PNG figures).
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
+    /// Overlay each run with its replayed baseline (the controller that ran, closed loop
+    /// on replay's plant), with the plant's fidelity; the replayed logs go to
+    /// `DIR/replay-<run>/`.
+    #[arg(long)]
+    pub replay: bool,
+    /// With --replay: replay on this plant file instead of each log's own plant.
+    #[arg(long, value_name = "FILE", requires = "replay")]
+    pub plant: Option<PathBuf>,
+}
+
+/// The plant file of `--plant`, read and checked.
+fn plant_file(p: &Option<PathBuf>) -> Result<Option<(PathBuf, runlog::plant_file::PlantFile)>> {
+    Ok(match p {
+        Some(p) => Some((p.clone(), runlog::plant_file::PlantFile::load(p)?)),
+        None => None,
+    })
 }
 
 /// Arguments of `excavlog identify`. Exit codes: 0 identified; 3 the log does not pin
@@ -384,7 +407,33 @@ pub fn run_view(a: ViewArgs) -> Result<ExitCode> {
             super::distinct_output(f, save, "view --save")?;
         }
     }
-    let runs = load_strict(&a.files)?;
+    let plant = plant_file(&a.plant)?;
+    let mut runs = load_strict(&a.files)?;
+    if a.replay {
+        let dir = match &a.save {
+            Some(p) => {
+                let mut d = p.clone().into_os_string();
+                d.push(".replay");
+                PathBuf::from(d)
+            }
+            None => std::env::temp_dir().join(format!("excavlog-view-{}", std::process::id())),
+        };
+        let mut replayed = Vec::new();
+        for r in &runs {
+            let rep = analysis::overlay::replay_baseline(
+                r,
+                plant.as_ref().map(|(p, f)| (p.as_path(), f)),
+                &dir.join(&r.label),
+            )
+            .map_err(flat)?;
+            eprintln!(
+                "{}: replayed baseline on {} (velocity fidelity {:.3e} rad/s)",
+                r.label, rep.plant, rep.fidelity.vel_rms
+            );
+            replayed.push(rep.run);
+        }
+        runs.extend(replayed);
+    }
     let sink = match a.save {
         Some(p) => Sink::Save(p),
         None => Sink::Spawn,
@@ -398,8 +447,12 @@ pub fn run_view(a: ViewArgs) -> Result<ExitCode> {
 
 /// `excavlog report`.
 pub fn run_report(a: ReportArgs) -> Result<ExitCode> {
+    let opts = analysis::report::ReportOptions {
+        replay: a.replay,
+        plant: plant_file(&a.plant)?,
+    };
     let runs = load_strict(&a.files)?;
-    let out = report(&runs, &a.out).map_err(flat)?;
+    let out = analysis::report::report_with(&runs, &a.out, &opts).map_err(flat)?;
     println!(
         "wrote {} ({} figures)",
         out.index.display(),

@@ -43,9 +43,10 @@ pub fn fifo_permitted() -> bool {
 }
 
 /// `excavlog` under SCHED_FIFO at `priority` where permitted: the simulated machine's
-/// half of a real-time trial, so that the other tests' work on the same 2 cores cannot
-/// starve it between its 1 ms integration steps (a machine's ECUs are not shared with a
-/// test suite). The recorder gets the same from its config (`[rt] fifo_priority`).
+/// half of a real-time trial judged against the simulation (`tests/recorder_e2e.rs`), so
+/// that the other tests' work on the same 2 cores cannot starve it between its 1 ms
+/// integration steps (a machine's ECUs are not shared with a test suite). The recorder
+/// gets the same from its config ([`with_fifo`]).
 pub fn excavlog_fifo(priority: u8) -> Command {
     if fifo_permitted() {
         let mut c = Command::new("chrt");
@@ -77,12 +78,15 @@ pub fn with_fifo(text: &str) -> String {
     }
 }
 
-/// A trial configuration: the shipped example with `[log] rotate_s` set and the loop under
-/// SCHED_FIFO where permitted ([`with_fifo`]), written to `dir`.
+/// A trial configuration: the shipped example with `[log] rotate_s` set, written to `dir`.
+/// The loop stays under the default scheduler: most campaign cases pit the recorder
+/// against a scripted peer thread of this test process, and a recorder under SCHED_FIFO
+/// judging the freshness of a peer under the default scheduler latched stale-gyro faults
+/// the cases did not inject (2 of 84 cases in one full run).
 pub fn trial_config(dir: &Path, rotate_s: f64) -> PathBuf {
     let text = include_str!("../../recorder/trials/sim-paper-b.toml");
     assert!(text.contains("rotate_s = 900"), "the example trial changed");
-    let text = with_fifo(&text.replace("rotate_s = 900", &format!("rotate_s = {rotate_s:?}")));
+    let text = text.replace("rotate_s = 900", &format!("rotate_s = {rotate_s:?}"));
     let p = dir.join("trial.toml");
     std::fs::write(&p, text).unwrap();
     p
@@ -101,7 +105,7 @@ impl Machine {
     /// Starts the machine on `listen` (e.g. `127.0.0.1:0`) with extra arguments, and waits
     /// for its address.
     pub fn spawn(listen: &str, config: &Path, args: &[String]) -> Machine {
-        let mut child = excavlog_fifo(RECORDER_FIFO - 1)
+        let mut child = excavlog()
             .args(["machine", "--listen", listen, "--config"])
             .arg(config)
             .args(args)

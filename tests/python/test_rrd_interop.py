@@ -112,3 +112,20 @@ def test_bad_input_exits_2_and_writes_nothing(tmp_path):
     assert r.returncode == 2
     assert str(bad) in r.stderr and "panicked" not in r.stderr
     assert not out.exists()
+
+
+def test_view_replay_adds_the_replayed_baseline_run(tmp_path):
+    """`view --replay`: each run's replayed baseline is a run of its own in the recording
+    (`/<run>-replayed/...`), with the same ticks as the recorded run."""
+    log = tmp_path / "comp.mcap"
+    run("sim", "--machine", "swing-compressible", "--duration", "4", "--out", log)
+    out = tmp_path / "replay.rrd"
+    r = run("view", log, "--replay", "--save", out)
+    assert "replayed baseline on paper-swing" in r.stderr, r.stderr
+    by = chunks_by_entity(out)
+    for rid in ("comp", "comp-replayed"):
+        for s in ("angle/p", "velocity/v", "input/u", "sigma/sigma"):
+            assert f"/{rid}/{s}" in by, f"missing /{rid}/{s}"
+    rows = lambda rid: sum(c.to_record_batch().num_rows
+                           for c in by[f"/{rid}/velocity/v"] if not c.is_static)
+    assert rows("comp") == rows("comp-replayed") == len(read_ticks(log))
