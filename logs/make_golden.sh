@@ -7,7 +7,8 @@
 # logs/trials/: both poses; Settings A, B, C; gyro noise and bias with the position
 # integrated from the gyro as on the real machine (the recorder always integrates it);
 # several set-points in both directions; the saturated-velocity variant; an injected,
-# latched gyro fault with operator release and re-enable. Every trial starts with the
+# latched gyro fault with operator release and re-enable; and two trials on the
+# swing-compressible machine (both poses) with their calibrated plant files. Every trial starts with the
 # operator enabling at 0.5 s (u = 0 and the set-point held before). One log of
 # `excavlog sim` completes the set: it has the plant's truth, and its closed-loop baseline
 # must reproduce it bit for bit.
@@ -37,6 +38,12 @@ for cfg in logs/trials/*.toml; do
     mv "${files[0]}" "logs/$name.mcap"
 done
 "$x" sim --pose extended --setting B --td-hat 0.3 --out logs/sim-extended-B-td300.mcap
+# The trials on swing-compressible (the machine that is not the model) get their calibrated
+# plant, which the manifest names: the gate replays them on it.
+for pose in extended flexed; do
+    "$x" calibrate "logs/compressible-$pose.mcap" --params td,bias,j_up,k_s,d_s \
+        --out "logs/compressible-$pose.plant.toml"
+done
 
 cat > logs/manifest.toml <<'TOML'
 version = 2
@@ -102,6 +109,16 @@ description = "recorded: A gyro frame with a bad CRC at 4 s (u = 0 on that tick,
 [[log]]
 file = "sim-extended-B-td300.mcap"
 description = "excavlog sim of the reference scenario (plant truth in /plant/state): its closed-loop baseline must reproduce it bit for bit, fidelity exactly 0"
+
+[[log]]
+file = "compressible-extended.mcap"
+description = "recorded on swing-compressible (not the model): extended pose, Setting B, Td_hat = 0.3 s, 90 degrees; closed loop on its calibrated plant (excavlog calibrate, td,bias,j_up,k_s,d_s)."
+plant = "compressible-extended.plant.toml"
+
+[[log]]
+file = "compressible-flexed.mcap"
+description = "recorded on swing-compressible (not the model): flexed pose, Setting B, Td_hat = 0.3 s, 90 degrees; closed loop on its calibrated plant."
+plant = "compressible-flexed.plant.toml"
 TOML
 
 "$x" replay ci logs --bless

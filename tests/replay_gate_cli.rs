@@ -44,7 +44,7 @@ fn golden_copy() -> Option<(tempfile::TempDir, PathBuf)> {
     std::fs::create_dir_all(&g).unwrap();
     for e in std::fs::read_dir(&logs).unwrap().flatten() {
         let name = e.file_name().to_string_lossy().into_owned();
-        if name.ends_with(".mcap") || name == "manifest.toml" {
+        if name.ends_with(".mcap") || name.ends_with(".plant.toml") || name == "manifest.toml" {
             std::fs::copy(e.path(), g.join(&name)).unwrap();
         }
     }
