@@ -512,3 +512,183 @@ fn report_and_view_overlay_the_replayed_baseline() {
     assert!(std::fs::metadata(&rrd).unwrap().len() > 1000);
     assert!(d.join("v.rrd.replay/trial/baseline.mcap").is_file());
 }
+
+/// `calibrate --model swing-compressible`: the file names that model with its table, and
+/// replay then runs it (fidelity on the log better than paper-swing's calibration), says
+/// so, and writes it into the replayed logs' `plant`; a parameter the model being fitted
+/// does not have is refused.
+#[test]
+fn swing_compressible_is_calibrated_and_replayed_where_identifiable() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let log = sim(d, "trial", &["--machine", "swing-compressible"]);
+    let comp = d.join("comp.toml");
+    let cal = json(
+        excavlog()
+            .arg("calibrate")
+            .arg(&log)
+            .args([
+                "--model",
+                "swing-compressible",
+                "--params",
+                "td,bias,j_up,bulk_modulus",
+                "--json",
+                "--out",
+            ])
+            .arg(&comp)
+            .output()
+            .unwrap(),
+    );
+    assert_eq!(cal["plant_file"]["plant"]["name"], "swing-compressible");
+    let text = std::fs::read_to_string(&comp).unwrap();
+    assert!(
+        text.contains("[plant.compressible]") && text.contains("bulk_modulus = "),
+        "{text}"
+    );
+    let paper = d.join("paper.toml");
+    ok(excavlog()
+        .arg("calibrate")
+        .arg(&log)
+        .args(["--params", "td,bias,j_up,k_s,d_s", "--out"])
+        .arg(&paper)
+        .output()
+        .unwrap());
+    let fid = |plant: &Path, out: &str| {
+        let v = json(
+            excavlog()
+                .args(["replay", "sim"])
+                .arg(&log)
+                .arg("--json")
+                .arg("--plant")
+                .arg(plant)
+                .arg("--out")
+                .arg(d.join(out))
+                .output()
+                .unwrap(),
+        );
+        let row = v.as_array().unwrap()[0].clone();
+        (
+            row["plant_fidelity"]["vel_rms"].as_f64().unwrap(),
+            row["plant"].as_str().unwrap().to_string(),
+        )
+    };
+    let (fc, pc) = fid(&comp, "c");
+    let (fp, _) = fid(&paper, "p");
+    assert!(pc.starts_with("swing-compressible from"), "{pc}");
+    assert!(
+        fc < 0.5 * fp,
+        "fidelity {fc} on swing-compressible, {fp} on calibrated paper-swing"
+    );
+    let replayed = schema::Log::open(&d.join("c/baseline.mcap")).unwrap();
+    let plant: serde_json::Value =
+        serde_json::from_str(&replayed.metadata()[schema::keys::PLANT]).unwrap();
+    assert_eq!(plant["name"], "swing-compressible");
+    assert!(plant["compressible"]["bulk_modulus"].as_f64().unwrap() > 1e8);
+    // The replayed log replays again, on the same plant: its own baseline, bit for bit.
+    let again = json(
+        excavlog()
+            .args(["replay", "sim"])
+            .arg(d.join("c/baseline.mcap"))
+            .arg("--json")
+            .arg("--out")
+            .arg(d.join("cc"))
+            .output()
+            .unwrap(),
+    );
+    assert_eq!(
+        again[0]["plant_fidelity"]["vel_rms"].as_f64(),
+        Some(0.0),
+        "{}",
+        again[0]
+    );
+
+    // bulk_modulus is swing-compressible's only.
+    let o = excavlog()
+        .arg("calibrate")
+        .arg(&log)
+        .args(["--params", "td,bulk_modulus", "--out"])
+        .arg(d.join("x.toml"))
+        .output()
+        .unwrap();
+    let e = fails(o);
+    assert!(e.contains("swing-compressible only"), "{e}");
+    assert!(!d.join("x.toml").exists());
+    // A paper-swing log calibrated as swing-compressible starts from its defaults, and says so.
+    let plain = sim(d, "plain", &[]);
+    let o = ok(excavlog()
+        .arg("calibrate")
+        .arg(&plain)
+        .args([
+            "--model",
+            "swing-compressible",
+            "--params",
+            "td,j_up",
+            "--out",
+        ])
+        .arg(d.join("y.toml"))
+        .output()
+        .unwrap());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("not recorded on swing-compressible"));
+}
+
+/// `replay ci --plant FILE` runs every log on the file (over its own plant and the
+/// manifest's): expectations blessed on it pass on it and fail without it.
+#[test]
+fn the_gate_runs_on_a_plant_file_given_on_the_command_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let log = sim(d, "trial", &["--machine", "swing-compressible"]);
+    let plant = d.join("plant.toml");
+    ok(excavlog()
+        .arg("calibrate")
+        .arg(&log)
+        .arg("--out")
+        .arg(&plant)
+        .output()
+        .unwrap());
+    let g = d.join("gate");
+    std::fs::create_dir_all(&g).unwrap();
+    std::fs::copy(&log, g.join("trial.mcap")).unwrap();
+    std::fs::write(
+        g.join("manifest.toml"),
+        "version = 2\n\n[[log]]\nfile = \"trial.mcap\"\n",
+    )
+    .unwrap();
+    ok(excavlog()
+        .args(["replay", "ci"])
+        .arg(&g)
+        .arg("--bless")
+        .arg("--plant")
+        .arg(&plant)
+        .output()
+        .unwrap());
+    let on = excavlog()
+        .args(["replay", "ci"])
+        .arg(&g)
+        .arg("--plant")
+        .arg(&plant)
+        .output()
+        .unwrap();
+    assert_eq!(
+        on.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&on.stdout)
+    );
+    let off = excavlog().args(["replay", "ci"]).arg(&g).output().unwrap();
+    assert_eq!(
+        off.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&off.stdout)
+    );
+    let bad = excavlog()
+        .args(["replay", "ci"])
+        .arg(&g)
+        .arg("--plant")
+        .arg(d.join("none.toml"))
+        .output()
+        .unwrap();
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("none.toml"));
+}

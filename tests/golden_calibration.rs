@@ -36,12 +36,13 @@ fn every_golden_plant_file_is_what_calibrate_gives() {
             .iter()
             .map(|p| p["name"].as_str().unwrap())
             .collect();
+        let model = t["plant"]["name"].as_str().unwrap();
         let out = dir.path().join(f.file_name().unwrap());
         let o = Command::new(env!("CARGO_BIN_EXE_excavlog"))
             .current_dir(root)
             .arg("calibrate")
             .args(&logs)
-            .args(["--params", &params.join(","), "--out"])
+            .args(["--model", model, "--params", &params.join(","), "--out"])
             .arg(&out)
             .output()
             .unwrap();

@@ -13,6 +13,13 @@
 //! finds plus the median sample-to-valve latency of the logs (0 for `excavlog sim`
 //! logs). The fitted gyro bias becomes the plant's `gyro_bias`.
 //!
+//! With the model `swing-compressible` the same fit runs on that model (the compressible
+//! oil, the spool, the friction; parameters also `bulk_modulus`, `coulomb_friction`,
+//! `viscous_friction`), from the log's own machine parameters when it was recorded on
+//! that model, else from its defaults; its plant file names `swing-compressible` with a
+//! `[plant.compressible]` table, and replay runs that model. Each evaluation simulates the
+//! model (about 25 ms for 12 s), so its deadtime grid is coarser (10 ms).
+//!
 //! A parameter is reported as not identifiable from the given logs when it stopped at a
 //! bound, when its 95 % interval is wider than a fifth of its value (the deadtime: wider
 //! than 20 ms), or when it is correlated beyond 0.98 with another free parameter (the logs
@@ -21,6 +28,7 @@
 use crate::identify::plant_fit::{FitData, FitOptions, FitParam, FitResult, PlantFit};
 use crate::identify::{period_of, plant_of, sample_to_valve_latency};
 use crate::{AnalysisError, LoadedRun};
+use plant::{CompressibleParams, MachineKind};
 use runlog::plant_file::{FittedParam, PlantFile, Provenance, SourceLog};
 use runlog::PlantInfo;
 use serde::Serialize;
@@ -28,6 +36,8 @@ use serde::Serialize;
 /// Settings of a calibration.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CalibrateOptions {
+    /// The model fitted: replay's `paper-swing` (default) or `swing-compressible`.
+    pub model: MachineKind,
     /// Free parameters (`td` must be one).
     pub free: Vec<FitParam>,
     /// Largest deadtime searched [s].
@@ -39,6 +49,7 @@ pub struct CalibrateOptions {
 impl Default for CalibrateOptions {
     fn default() -> Self {
         Self {
+            model: MachineKind::PaperSwing,
             free: vec![FitParam::Td, FitParam::Bias, FitParam::JUp],
             td_max: 1.0,
             grid_step: 2e-3,
@@ -148,35 +159,66 @@ pub fn calibrate(
             other.file()
         ));
     }
+    let compressible = opts.model == MachineKind::SwingCompressible;
     let fopts = FitOptions {
         free: opts.free.clone(),
         td_range: [0.0, opts.td_max],
-        grid_step: opts.grid_step,
+        grid_step: if compressible {
+            opts.grid_step.max(0.01)
+        } else {
+            opts.grid_step
+        },
         max_iter: 50,
     };
-    let fit = PlantFit::new(base, &data, &fopts)
-        .fit()
-        .map_err(|e| input(first.file(), format!("the fit failed: {e}")))?;
+    let base_c = if compressible {
+        let (c, from_log) = compressible_of(first);
+        if !from_log {
+            warnings.push(format!(
+                "{} was not recorded on swing-compressible: start values and fixed parameters are the model's defaults",
+                first.file()
+            ));
+        }
+        Some(c)
+    } else {
+        None
+    };
+    let failed =
+        |e: crate::identify::IdentifyError| input(first.file(), format!("the fit failed: {e}"));
+    let fit = match base_c {
+        Some(c) => PlantFit::new_compressible(c, &data, &fopts)
+            .map_err(failed)?
+            .fit()
+            .map_err(failed)?,
+        None => PlantFit::new(base, &data, &fopts).fit().map_err(failed)?,
+    };
 
     let mut latencies: Vec<f64> = data.iter().map(|d| d.latency).collect();
     let latency: Vec<f64> = latencies.clone();
     latencies.sort_by(f64::total_cmp);
     let latency_added = latencies[latencies.len() / 2];
     let mut params = base;
+    let mut fitted_c = base_c;
     for (p, e) in opts.free.iter().zip(&fit.params) {
-        match p {
-            FitParam::Td => params.td = e.value + latency_added,
-            FitParam::Bias => params.realism.gyro_bias = e.value,
-            other => other.set(&mut params, e.value),
+        match (p, fitted_c.as_mut()) {
+            (FitParam::Td, Some(c)) => c.td = e.value + latency_added,
+            (FitParam::Bias, Some(c)) => c.gyro_bias = e.value,
+            (other, Some(c)) => other.set_compressible(c, e.value),
+            (FitParam::Td, None) => params.td = e.value + latency_added,
+            (FitParam::Bias, None) => params.realism.gyro_bias = e.value,
+            (other, None) => other.set(&mut params, e.value),
         }
     }
     // The deadtime line holds whole substeps: the plant rounds `td` to its step.
-    params.validate().map_err(|e| {
+    let invalid = |e: hydraulics::ParamError| {
         input(
             first.file(),
             format!("the fitted plant is not valid ({e}): fix a parameter with --params"),
         )
-    })?;
+    };
+    params.validate().map_err(invalid)?;
+    if let Some(c) = &fitted_c {
+        c.validate().map_err(invalid)?;
+    }
     warnings.extend(identifiability(&opts.free, &fit));
     let provenance = Provenance {
         tool: format!("excavlog {} calibrate", env!("CARGO_PKG_VERSION")),
@@ -209,8 +251,9 @@ pub fn calibrate(
     Ok(Calibration {
         plant_file: PlantFile {
             plant: PlantInfo {
-                name: plant::PLANT_NAME.to_string(),
+                name: opts.model.name().to_string(),
                 params,
+                compressible: fitted_c,
             },
             calibration: Some(provenance),
         },
@@ -219,6 +262,22 @@ pub fn calibrate(
         latency_added,
         warnings,
     })
+}
+
+/// `swing-compressible`'s parameters of the machine `run` was recorded on (metadata
+/// `machine`), and whether the log had them; else the model's defaults.
+fn compressible_of(run: &LoadedRun) -> (CompressibleParams, bool) {
+    let from_log = run
+        .log
+        .metadata()
+        .get(schema::keys::MACHINE)
+        .and_then(|j| serde_json::from_str::<serde_json::Value>(j).ok())
+        .filter(|v| v["model"] == plant::COMPRESSIBLE_NAME)
+        .and_then(|v| serde_json::from_value::<CompressibleParams>(v["params"].clone()).ok());
+    match from_log {
+        Some(c) => (c, true),
+        None => (CompressibleParams::default(), false),
+    }
 }
 
 /// The warnings for the parameters `fit` does not pin down (see the module's criterion).
@@ -266,4 +325,56 @@ pub fn identifiability(free: &[FitParam], fit: &FitResult) -> Vec<String> {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::identify::plant_fit::compressible_velocity;
+
+    /// `swing-compressible` fitted from its defaults to a response of the same model with
+    /// another deadtime, bulk modulus and inertia recovers them.
+    #[test]
+    fn a_compressible_fit_recovers_the_parameters_from_the_defaults() {
+        let truth = CompressibleParams {
+            j_up: 1.2e5,
+            bulk_modulus: 1.2e9,
+            ..CompressibleParams::default()
+        };
+        let u: Vec<f64> = (0..600)
+            .map(|k| match k / 100 {
+                0 => 0.0,
+                1 | 4 => 0.6,
+                2 => -0.4,
+                _ => 0.15 * ((k as f64) * 0.07).sin(),
+            })
+            .collect();
+        let mut v = Vec::new();
+        compressible_velocity(&truth, 0.34, &u, 0.01, &mut v).expect("simulates");
+        let data = [FitData {
+            period: 0.01,
+            mask: vec![true; u.len()],
+            u,
+            v,
+            latency: 0.0,
+        }];
+        let opts = FitOptions {
+            free: vec![FitParam::Td, FitParam::JUp, FitParam::BulkModulus],
+            td_range: [0.0, 0.8],
+            grid_step: 0.01,
+            max_iter: 50,
+        };
+        let fit = PlantFit::new_compressible(CompressibleParams::default(), &data, &opts)
+            .expect("fit")
+            .fit()
+            .expect("fits");
+        let get = |p: FitParam| fit.get(p).expect("free").value;
+        assert!((get(FitParam::Td) - 0.34).abs() < 1e-3, "{fit:?}");
+        assert!((get(FitParam::JUp) / 1.2e5 - 1.0).abs() < 1e-2, "{fit:?}");
+        assert!(
+            (get(FitParam::BulkModulus) / 1.2e9 - 1.0).abs() < 2e-2,
+            "{fit:?}"
+        );
+        assert!(fit.rms_after < 1e-2 * fit.rms_before, "{fit:?}");
+    }
 }

@@ -184,6 +184,18 @@ pub enum IdentifyError {
         /// Its name.
         name: &'static str,
     },
+    /// A parameter the model being fitted does not have.
+    #[error("`{name}` is a parameter of swing-compressible only (fit it with the model swing-compressible)")]
+    NotForModel {
+        /// Its name.
+        name: &'static str,
+    },
+    /// The model's state stopped being finite (parameters the model cannot run with).
+    #[error("the model's state is not finite at tick {tick}: a parameter is out of what it can run with")]
+    NonFiniteModel {
+        /// The tick.
+        tick: usize,
+    },
     /// A free plant parameter that does not start positive.
     #[error("parameter `{name}` starts at {start}: a free plant parameter must be positive")]
     NotPositive {

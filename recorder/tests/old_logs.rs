@@ -21,7 +21,17 @@ fn version_1_golden_logs_read_and_their_frames_convert() {
             continue;
         }
         let log = schema::Log::open(&p).unwrap();
-        assert_eq!(log.schema_version(), 1, "{}", p.display());
+        // The golden logs recorded since (the swing-compressible trials) are of the
+        // current version; the others stay version 1 on purpose.
+        if log.schema_version() != 1 {
+            assert_eq!(
+                log.schema_version(),
+                schema::SCHEMA_VERSION,
+                "{}",
+                p.display()
+            );
+            continue;
+        }
         assert!(log.schema_version() < schema::SCHEMA_VERSION);
         for (_, m) in log.can_rx().iter().chain(log.can_tx()) {
             assert_eq!(m.dlc, 0, "a version 1 record has no dlc");

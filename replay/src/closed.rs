@@ -19,7 +19,10 @@
 use crate::error::{guard, ReplayError, Result};
 use crate::recording::{Recording, SEED_KEY};
 use controller::{Controller, Identity, TickInput};
-use plant::{run_open_loop, PaperSwing, PlantParams, TickRecord, Trace, PLANT_NAME};
+use plant::{
+    run_open_loop, CompressibleParams, Machine, PaperSwing, PlantParams, SwingCompressible,
+    SwingPlant, TickRecord, Trace, COMPRESSIBLE_NAME, PLANT_NAME,
+};
 use runlog::PlantInfo;
 use schema::{keys, pb, LogWriter, RunKind, RunMetadata};
 use std::cell::Cell;
@@ -30,6 +33,9 @@ use std::path::{Path, PathBuf};
 pub struct PlantSetup {
     /// Plant parameters (the log's, or perturbed ones in a Monte Carlo).
     pub params: PlantParams,
+    /// `swing-compressible`'s parameters when the plant is that model (a plant file
+    /// calibrated as it); `None`: `paper-swing` on `params`.
+    pub compressible: Option<CompressibleParams>,
     /// Seed of the sensor noise.
     pub seed: u64,
 }
@@ -39,14 +45,30 @@ impl PlantSetup {
     pub fn from_recording(rec: &Recording) -> Result<Self> {
         Ok(Self {
             params: rec.plant_params()?,
+            compressible: rec.plant.as_ref().and_then(|p| p.compressible),
             seed: rec.seed,
         })
     }
 
-    fn build(&self, file: &str) -> Result<PaperSwing> {
-        PaperSwing::new(self.params, self.seed).map_err(|error| ReplayError::Plant {
+    /// The plant's name.
+    pub fn name(&self) -> &'static str {
+        if self.compressible.is_some() {
+            COMPRESSIBLE_NAME
+        } else {
+            PLANT_NAME
+        }
+    }
+
+    fn build(&self, file: &str) -> Result<Machine> {
+        let plant = |error| ReplayError::Plant {
             file: file.to_string(),
             error,
+        };
+        Ok(match self.compressible {
+            Some(c) => {
+                Machine::SwingCompressible(SwingCompressible::new(c, self.seed).map_err(plant)?)
+            }
+            None => Machine::PaperSwing(PaperSwing::new(self.params, self.seed).map_err(plant)?),
         })
     }
 }
@@ -83,7 +105,7 @@ pub fn counterfactual(
 
 fn run_loop(
     rec: &Recording,
-    plant: &mut PaperSwing,
+    plant: &mut Machine,
     ctl: &mut dyn Controller,
     at: &Cell<u64>,
 ) -> Trace {
@@ -210,8 +232,9 @@ pub fn write_log(
     label: &str,
 ) -> Result<PathBuf> {
     let plant = PlantInfo {
-        name: PLANT_NAME.to_string(),
+        name: setup.name().to_string(),
         params: setup.params,
+        compressible: setup.compressible,
     };
     let mut meta = RunMetadata::with_kind(RunKind::Replay);
     meta.set(

@@ -9,7 +9,7 @@
 
 use crate::error::{ReplayError, Result};
 use controller::{Identity, SmcParams};
-use plant::{PlantParams, PLANT_NAME};
+use plant::{PlantParams, COMPRESSIBLE_NAME, PLANT_NAME};
 use runlog::plant_file::PlantFile;
 use runlog::{LogRun, PlantInfo};
 use schema::{keys, pb, Log};
@@ -187,12 +187,19 @@ impl Recording {
     }
 
     /// A note for a closed-loop replay of this log when it was recorded on a simulated
-    /// machine of another model than the built-in plant.
+    /// machine of another model than the plant replay runs.
     pub fn machine_note(&self) -> Option<String> {
-        let m = self.machine.as_deref().filter(|m| *m != PLANT_NAME)?;
+        let plant = self.plant.as_ref().map_or(PLANT_NAME, |p| {
+            if p.compressible.is_some() {
+                COMPRESSIBLE_NAME
+            } else {
+                PLANT_NAME
+            }
+        });
+        let m = self.machine.as_deref().filter(|m| *m != plant)?;
         Some(format!(
             "the log was recorded on the simulated machine `{m}`; closed-loop replay runs \
-             the plant `{PLANT_NAME}` (the plant fidelity below says how well it fits)"
+             the plant `{plant}` (the plant fidelity below says how well it fits)"
         ))
     }
 
@@ -239,23 +246,45 @@ impl Recording {
                 keys::PLANT
             ),
         })?;
-        if info.name != PLANT_NAME {
+        let known = matches!(
+            (info.name.as_str(), &info.compressible),
+            (PLANT_NAME, None) | (COMPRESSIBLE_NAME, Some(_))
+        );
+        if !known {
             return Err(ReplayError::Unusable {
                 file: self.file().to_string(),
                 why: format!(
-                    "metadata key `{}` names plant `{}`; this build has only `{PLANT_NAME}`",
+                    "metadata key `{}` names plant `{}`{}; replay runs `{PLANT_NAME}`, or \
+                     `{COMPRESSIBLE_NAME}` with its parameters",
                     keys::PLANT,
-                    info.name
+                    info.name,
+                    if info.compressible.is_some() {
+                        " with swing-compressible parameters"
+                    } else {
+                        ""
+                    }
                 ),
             });
         }
-        info.params.validate().map_err(|error| ReplayError::Plant {
+        let plant_err = |error| ReplayError::Plant {
             file: self.file().to_string(),
             error,
-        })?;
+        };
+        info.params.validate().map_err(plant_err)?;
+        if let Some(c) = &info.compressible {
+            c.validate().map_err(plant_err)?;
+        }
         // Bound the work and memory a log can ask for: substeps per tick, and the
         // deadtime line (one slot per substep of deadtime).
-        let p = &info.params;
+        let (step, td) = match &info.compressible {
+            Some(c) => (c.step, c.td),
+            None => (info.params.step, info.params.td),
+        };
+        let p = plant::PlantParams {
+            step,
+            td,
+            ..info.params
+        };
         let substeps = (self.period / p.step).round();
         let line = (p.td / p.step).round();
         if !(1.0..=MAX_SUBSTEPS_PER_TICK).contains(&substeps) || line > MAX_DEADTIME_SUBSTEPS {

@@ -195,7 +195,11 @@ pub fn trial_plants(rec: &Recording, mc: Option<&MonteCarlo>) -> Result<Vec<Plan
         Some(mc) => (0..mc.trials)
             .map(|i| {
                 let mut s = nominal;
-                s.params.actuator = s.params.actuator.scaled(&trial_factors(mc, i));
+                let f = trial_factors(mc, i);
+                s.params.actuator = s.params.actuator.scaled(&f);
+                if let Some(c) = s.compressible.as_mut() {
+                    c.actuator = c.actuator.scaled(&f);
+                }
                 s.seed = mc.seed.wrapping_add(i);
                 s
             })

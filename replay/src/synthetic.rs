@@ -192,6 +192,7 @@ impl Trial {
         let plant = PlantInfo {
             name: PLANT_NAME.into(),
             params: s.plant_params(),
+            compressible: None,
         };
         let mut meta = RunMetadata::with_kind(RunKind::Sim);
         meta.set(

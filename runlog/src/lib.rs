@@ -64,10 +64,15 @@ pub enum RunLogError {
 /// The plant a log was simulated against, as its metadata carries it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PlantInfo {
-    /// Plant name (`paper-swing`).
+    /// Plant name (`paper-swing`, or `swing-compressible` for a replay plant calibrated as
+    /// that model).
     pub name: String,
-    /// Its parameters.
+    /// Its parameters (`paper-swing`'s; for `swing-compressible` the log's, kept for what
+    /// reads them).
     pub params: PlantParams,
+    /// `swing-compressible`'s parameters, when that is the plant.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub compressible: Option<plant::CompressibleParams>,
 }
 
 /// The metadata of a simulated run of `scenario` with the controller `identity`.
@@ -75,6 +80,7 @@ pub fn sim_metadata(scenario: &Scenario, identity: &Identity, kind: RunKind) -> 
     let plant = PlantInfo {
         name: PLANT_NAME.to_string(),
         params: scenario.plant_params(),
+        compressible: None,
     };
     let mut m = RunMetadata::with_kind(kind);
     m.set(keys::CONTROLLER, json(identity));

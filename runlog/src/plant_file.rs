@@ -18,7 +18,7 @@
 //! plant refuses are errors naming the file and what is wrong.
 
 use crate::PlantInfo;
-use plant::PLANT_NAME;
+use plant::{COMPRESSIBLE_NAME, PLANT_NAME};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -109,12 +109,25 @@ pub enum PlantFileError {
         why: String,
     },
     /// It names a plant this build does not have.
-    #[error("{path}: [plant] name `{name}`: this build has only `{PLANT_NAME}`")]
+    #[error(
+        "{path}: [plant] name `{name}`: replay's plant is `{PLANT_NAME}` or `{COMPRESSIBLE_NAME}`"
+    )]
     UnknownPlant {
         /// The file.
         path: PathBuf,
         /// The name given.
         name: String,
+    },
+    /// `[plant.compressible]` present for `paper-swing`, or missing for
+    /// `swing-compressible`.
+    #[error("{path}: [plant] name `{name}` {why}")]
+    Compressible {
+        /// The file.
+        path: PathBuf,
+        /// The name given.
+        name: String,
+        /// What is wrong.
+        why: &'static str,
     },
     /// The plant refuses its parameters.
     #[error("{path}: [plant.params]")]
@@ -144,19 +157,32 @@ impl PlantFile {
             path: path.to_path_buf(),
             why: e.to_string().trim_end().to_string(),
         })?;
-        if f.plant.name != PLANT_NAME {
-            return Err(PlantFileError::UnknownPlant {
-                path: path.to_path_buf(),
-                name: f.plant.name,
-            });
+        let compressible = match f.plant.name.as_str() {
+            PLANT_NAME => false,
+            COMPRESSIBLE_NAME => true,
+            _ => {
+                return Err(PlantFileError::UnknownPlant {
+                    path: path.to_path_buf(),
+                    name: f.plant.name,
+                })
+            }
+        };
+        let bad = |why| PlantFileError::Compressible {
+            path: path.to_path_buf(),
+            name: f.plant.name.clone(),
+            why,
+        };
+        let params = |error| PlantFileError::Params {
+            path: path.to_path_buf(),
+            error,
+        };
+        match (&f.plant.compressible, compressible) {
+            (None, true) => return Err(bad("needs a [plant.compressible] table (its parameters)")),
+            (Some(_), false) => return Err(bad("takes no [plant.compressible] table")),
+            (Some(c), true) => c.validate().map_err(params)?,
+            (None, false) => {}
         }
-        f.plant
-            .params
-            .validate()
-            .map_err(|error| PlantFileError::Params {
-                path: path.to_path_buf(),
-                error,
-            })?;
+        f.plant.params.validate().map_err(params)?;
         Ok(f)
     }
 
@@ -230,6 +256,7 @@ mod tests {
                     td: 0.3125,
                     ..PlantParams::default()
                 },
+                compressible: None,
             },
             calibration: Some(Provenance {
                 tool: "test".into(),
@@ -280,5 +307,30 @@ mod tests {
             Err(PlantFileError::Params { .. })
         ));
         assert!(PlantFile::parse("not toml [", p).is_err());
+    }
+
+    #[test]
+    fn a_compressible_plant_needs_its_table() {
+        let p = Path::new("p.toml");
+        let mut f = file();
+        f.plant.name = COMPRESSIBLE_NAME.into();
+        let e = PlantFile::parse(&f.to_toml(), p)
+            .expect_err("no table")
+            .to_string();
+        assert!(e.contains("[plant.compressible]"), "{e}");
+        f.plant.compressible = Some(plant::CompressibleParams::default());
+        let back = PlantFile::parse(&f.to_toml(), p).expect("parses");
+        assert_eq!(back, f);
+        let mut g = file();
+        g.plant.compressible = Some(plant::CompressibleParams::default());
+        let e = PlantFile::parse(&g.to_toml(), p)
+            .expect_err("table for paper-swing")
+            .to_string();
+        assert!(e.contains("takes no"), "{e}");
+        let text = f.to_toml().replace("bulk_modulus = ", "bulk_modulus = -");
+        assert!(matches!(
+            PlantFile::parse(&text, p),
+            Err(PlantFileError::Params { .. })
+        ));
     }
 }

@@ -114,9 +114,14 @@ pub struct CalibrateArgs {
     #[arg(long, value_name = "FILE")]
     pub out: PathBuf,
     /// Free parameters, comma-separated (`td` required; also `bias`, `j_up`, `j_cab`,
-    /// `k_s`, `d_s`, `k_l`, `d_l`, `w0`).
+    /// `k_s`, `d_s`, `k_l`, `d_l`, `w0`, `coulomb_friction`, `viscous_friction`, and for
+    /// swing-compressible `bulk_modulus`).
     #[arg(long, default_value = "td,bias,j_up", value_name = "LIST")]
     pub params: String,
+    /// The model fitted: paper-swing (replay's built-in plant, default) or
+    /// swing-compressible (the plant file then makes replay run that model).
+    #[arg(long, default_value = "paper-swing", value_parser = plant::MachineKind::parse)]
+    pub model: plant::MachineKind,
     /// Largest deadtime searched [s].
     #[arg(long, default_value_t = 1.0, value_name = "S")]
     pub max_delay: f64,
@@ -154,6 +159,7 @@ pub fn run_calibrate(a: CalibrateArgs) -> Result<ExitCode> {
     }
     let runs = load_strict(&a.logs)?;
     let opts = analysis::calibrate::CalibrateOptions {
+        model: a.model,
         free,
         td_max: a.max_delay,
         ..Default::default()
@@ -171,7 +177,8 @@ pub fn run_calibrate(a: CalibrateArgs) -> Result<ExitCode> {
     let mut t = String::new();
     writeln!(
         t,
-        "calibrated paper-swing on {} log{} ({} ticks): velocity residual RMS {:.3e} -> {:.3e} rad/s, R² {:.4}",
+        "calibrated {} on {} log{} ({} ticks): velocity residual RMS {:.3e} -> {:.3e} rad/s, R² {:.4}",
+        a.model.name(),
         runs.len(),
         if runs.len() == 1 { "" } else { "s" },
         f.samples,

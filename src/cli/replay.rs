@@ -170,6 +170,10 @@ pub struct CiArgs {
     /// Candidate controllers: each must not regress against the baseline's expectations.
     #[command(flatten)]
     pub controllers: ControllerArgs,
+    /// Run every log's closed loop and fidelity on this plant file, in place of its own
+    /// plant and of the manifest's `plant` (with --bless: expectations on that plant).
+    #[arg(long, value_name = "FILE")]
+    pub plant: Option<PathBuf>,
 }
 
 /// Runs a replay subcommand.
@@ -326,6 +330,10 @@ fn run_ci(a: CiArgs) -> Result<ExitCode> {
         bless: a.bless,
         accept_regressions: a.accept_regressions,
         candidates: a.controllers.variants()?,
+        plant: match &a.plant {
+            Some(p) => Some((p.clone(), runlog::plant_file::PlantFile::load(p)?)),
+            None => None,
+        },
     };
     let report = ci::run_ci(&a.dir, &opts)?;
     // The reports first: a reader that stops early (`| head`) must not cost them.

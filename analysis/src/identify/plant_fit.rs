@@ -34,7 +34,7 @@
 //! variance estimate is itself noisy and errs low).
 
 use super::IdentifyError;
-use plant::{PaperSwing, PlantParams, Realism};
+use plant::{CompressibleParams, PaperSwing, PlantParams, Realism, SwingCompressible};
 use serde::Serialize;
 
 /// A parameter the fit may estimate.
@@ -57,13 +57,19 @@ pub enum FitParam {
     Kl,
     /// Cab-attachment damping `d_l` [N m s/rad].
     Dl,
-    /// Valve lag natural frequency `w0` [rad/s].
+    /// Valve lag natural frequency `w0` [rad/s] (`swing-compressible`: the spool's).
     W0,
+    /// Coulomb friction torque of the swing bearing [N m].
+    CoulombFriction,
+    /// Viscous friction of the swing bearing [N m s/rad].
+    ViscousFriction,
+    /// Effective bulk modulus of the oil [Pa] (`swing-compressible` only).
+    BulkModulus,
 }
 
 impl FitParam {
     /// Every parameter, in the order of their names.
-    pub const ALL: [FitParam; 9] = [
+    pub const ALL: [FitParam; 12] = [
         FitParam::Td,
         FitParam::Bias,
         FitParam::JUp,
@@ -73,6 +79,9 @@ impl FitParam {
         FitParam::Kl,
         FitParam::Dl,
         FitParam::W0,
+        FitParam::CoulombFriction,
+        FitParam::ViscousFriction,
+        FitParam::BulkModulus,
     ];
 
     /// The name on the command line and in JSON (`td`, `bias`, `j_up`, …).
@@ -87,6 +96,9 @@ impl FitParam {
             FitParam::Kl => "k_l",
             FitParam::Dl => "d_l",
             FitParam::W0 => "w0",
+            FitParam::CoulombFriction => "coulomb_friction",
+            FitParam::ViscousFriction => "viscous_friction",
+            FitParam::BulkModulus => "bulk_modulus",
         }
     }
 
@@ -116,6 +128,45 @@ impl FitParam {
             FitParam::Kl => p.k_l,
             FitParam::Dl => p.d_l,
             FitParam::W0 => p.w0,
+            FitParam::CoulombFriction => p.realism.coulomb_friction,
+            FitParam::ViscousFriction => p.realism.viscous_friction,
+            FitParam::BulkModulus => f64::NAN,
+        }
+    }
+
+    /// The parameter's value in `swing-compressible`'s `c` (the bias: 0).
+    pub fn get_compressible(self, c: &CompressibleParams) -> f64 {
+        match self {
+            FitParam::Td => c.td,
+            FitParam::Bias => 0.0,
+            FitParam::JUp => c.j_up,
+            FitParam::JCab => c.j_cab,
+            FitParam::Ks => c.k_s,
+            FitParam::Ds => c.d_s,
+            FitParam::Kl => c.k_l,
+            FitParam::Dl => c.d_l,
+            FitParam::W0 => c.w0,
+            FitParam::CoulombFriction => c.coulomb_friction,
+            FitParam::ViscousFriction => c.viscous_friction,
+            FitParam::BulkModulus => c.bulk_modulus,
+        }
+    }
+
+    /// Sets the parameter in `swing-compressible`'s `c` (the bias: nothing).
+    pub fn set_compressible(self, c: &mut CompressibleParams, x: f64) {
+        match self {
+            FitParam::Td => c.td = x,
+            FitParam::Bias => {}
+            FitParam::JUp => c.j_up = x,
+            FitParam::JCab => c.j_cab = x,
+            FitParam::Ks => c.k_s = x,
+            FitParam::Ds => c.d_s = x,
+            FitParam::Kl => c.k_l = x,
+            FitParam::Dl => c.d_l = x,
+            FitParam::W0 => c.w0 = x,
+            FitParam::CoulombFriction => c.coulomb_friction = x,
+            FitParam::ViscousFriction => c.viscous_friction = x,
+            FitParam::BulkModulus => c.bulk_modulus = x,
         }
     }
 
@@ -131,6 +182,9 @@ impl FitParam {
             FitParam::Kl => p.k_l = x,
             FitParam::Dl => p.d_l = x,
             FitParam::W0 => p.w0 = x,
+            FitParam::CoulombFriction => p.realism.coulomb_friction = x,
+            FitParam::ViscousFriction => p.realism.viscous_friction = x,
+            FitParam::BulkModulus => {}
         }
     }
 }
@@ -393,6 +447,8 @@ fn inverse(a: &[Vec<f64>]) -> Option<Vec<Vec<f64>>> {
 #[derive(Debug, Clone)]
 pub struct PlantFit<'a> {
     base: PlantParams,
+    /// Fit `swing-compressible` from these start values instead of `paper-swing`.
+    compressible: Option<CompressibleParams>,
     data: &'a [FitData],
     opts: &'a FitOptions,
     sims: usize,
@@ -410,12 +466,36 @@ impl<'a> PlantFit<'a> {
     pub fn new(base: PlantParams, data: &'a [FitData], opts: &'a FitOptions) -> Self {
         Self {
             base,
+            compressible: None,
             data,
             opts,
             sims: 0,
             cache: vec![None; data.len()],
             mask: data.iter().flat_map(|d| d.mask.iter().copied()).collect(),
             v: data.iter().flat_map(|d| d.v.iter().copied()).collect(),
+        }
+    }
+
+    /// A fit of `swing-compressible` from `base` (start values of the free parameters,
+    /// fixed values of the others) to `data`. The delay is applied to the command exactly
+    /// (as for `paper-swing`) with the spool's own deadtime set to 0, so the fitted `td` is
+    /// the whole command-to-spool delay; each evaluation simulates the model (no time
+    /// shift: its pressures need not start in equilibrium).
+    pub fn new_compressible(
+        base: CompressibleParams,
+        data: &'a [FitData],
+        opts: &'a FitOptions,
+    ) -> Result<Self, IdentifyError> {
+        let mut f = Self::new(PlantParams::default(), data, opts);
+        f.compressible = Some(base);
+        Ok(f)
+    }
+
+    /// The start value of `p`.
+    fn start_of(&self, p: FitParam) -> f64 {
+        match &self.compressible {
+            Some(c) => p.get_compressible(c),
+            None => p.get(&self.base),
         }
     }
 
@@ -444,6 +524,24 @@ impl<'a> PlantFit<'a> {
         out: &mut Vec<f64>,
     ) -> Result<(), IdentifyError> {
         let data = &self.data[i];
+        if let Some(base) = self.compressible {
+            let mut c = base;
+            let mut tau = c.td;
+            let mut bias = 0.0;
+            for (fp, &x) in self.opts.free.iter().zip(theta) {
+                match fp {
+                    FitParam::Td => tau = x,
+                    FitParam::Bias => bias = x,
+                    other => other.set_compressible(&mut c, x),
+                }
+            }
+            self.sims += 1;
+            compressible_velocity(&c, tau + data.latency, &data.u, data.period, out)?;
+            if bias != 0.0 {
+                out.iter_mut().for_each(|v| *v += bias);
+            }
+            return Ok(());
+        }
         let mut p = self.base;
         let mut tau = p.td;
         let mut bias = 0.0;
@@ -517,7 +615,12 @@ impl<'a> PlantFit<'a> {
             return Err(IdentifyError::TooFewTicks { samples });
         }
         // Start values.
-        let mut theta: Vec<f64> = free.iter().map(|p| p.get(&self.base)).collect();
+        if self.compressible.is_none() {
+            if let Some(p) = free.iter().find(|p| **p == FitParam::BulkModulus) {
+                return Err(IdentifyError::NotForModel { name: p.name() });
+            }
+        }
+        let mut theta: Vec<f64> = free.iter().map(|p| self.start_of(*p)).collect();
         let start = theta.clone();
         // Coarse grid over the delay, the bias profiled out.
         let steps = ((hi - lo) / step).round().max(1.0) as usize;
@@ -742,7 +845,7 @@ impl<'a> PlantFit<'a> {
             let one_sided = match fp {
                 FitParam::Td => tm[i] < lo.max(0.0),
                 FitParam::Bias => false,
-                _ => tm[i] < 1e-3 * fp.get(&self.base).abs(),
+                _ => tm[i] < 1e-3 * self.start_of(fp).abs(),
             };
             if one_sided {
                 tm[i] = theta[i];
@@ -759,6 +862,57 @@ impl<'a> PlantFit<'a> {
         }
         Ok(cols)
     }
+}
+
+/// The cab velocity at each tick of `swing-compressible` with parameters `c` (its spool
+/// deadtime replaced by `tau`, applied to the command exactly as [`simulate_velocity`]
+/// does; the gyro's errors off), started at rest, commands `u` held over `period`.
+pub fn compressible_velocity(
+    c: &CompressibleParams,
+    tau: f64,
+    u: &[f64],
+    period: f64,
+    out: &mut Vec<f64>,
+) -> Result<(), IdentifyError> {
+    let mut p = *c;
+    p.td = 0.0;
+    p.gyro_noise_std = 0.0;
+    p.gyro_bias = 0.0;
+    p.gyro_resolution = 0.0;
+    p.gyro_jitter = 0.0;
+    let mut plant = SwingCompressible::new(p, 0).map_err(|e| IdentifyError::Plant(Box::new(e)))?;
+    let sub = (period / p.step).round();
+    if !((1.0..=1e6).contains(&sub) && (0.0..=60.0).contains(&tau)) {
+        return Err(IdentifyError::DelayRange {
+            period,
+            step: p.step,
+            tau,
+        });
+    }
+    let sub = sub as usize;
+    let x = tau / p.step;
+    let x = if (x - x.round()).abs() < 1e-9 {
+        x.round()
+    } else {
+        x
+    };
+    let m = x.floor();
+    let f = x - m;
+    let m = m as usize;
+    let cmd = |j: Option<usize>| j.and_then(|j| u.get(j / sub)).copied().unwrap_or(0.0);
+    out.clear();
+    for k in 0..u.len() {
+        out.push(plant.state().w_c);
+        for s in 0..sub {
+            let i = k * sub + s;
+            let ud = (1.0 - f) * cmd(i.checked_sub(m)) + f * cmd(i.checked_sub(m + 1));
+            plant.substep(ud);
+        }
+        if !plant.state().w_c.is_finite() {
+            return Err(IdentifyError::NonFiniteModel { tick: k });
+        }
+    }
+    Ok(())
 }
 
 /// Parameter `p` (start value `s`) held in its bounds: the delay in `[lo, hi]`, the bias

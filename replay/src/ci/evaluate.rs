@@ -188,7 +188,9 @@ pub(super) fn evaluate(m: &Manifest, dir: &Path, entry: &Entry, opts: &CiOptions
             return res;
         }
     };
-    if let Some(p) = &entry.plant {
+    if let Some((path, f)) = &opts.plant {
+        rec.use_plant_file(path, f);
+    } else if let Some(p) = &entry.plant {
         let plant_path = dir.join(p);
         match runlog::plant_file::PlantFile::load(&plant_path) {
             Ok(f) => rec.use_plant_file(&plant_path, &f),

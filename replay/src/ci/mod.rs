@@ -177,6 +177,9 @@ pub struct CiOptions {
     pub accept_regressions: bool,
     /// Candidate controllers scored against the baseline's expectations.
     pub candidates: Vec<Variant>,
+    /// A plant file every log's closed loop and fidelity run on, in place of its own plant
+    /// and of the manifest's `plant` (path, file).
+    pub plant: Option<(std::path::PathBuf, runlog::plant_file::PlantFile)>,
 }
 
 /// The `.mcap` files of `dir`, sorted.
