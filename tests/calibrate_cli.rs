@@ -692,3 +692,166 @@ fn the_gate_runs_on_a_plant_file_given_on_the_command_line() {
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("none.toml"));
 }
+
+/// What an adversary found (each was a defect): outputs that are not regular files,
+/// recordings whose first ticks have no gyro reading, a deadtime stopped at the searched
+/// range, a report that could not replay, the gate hiding why a plant file is bad.
+#[test]
+fn adversarial_inputs_found_before() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let log = sim(d, "trial", &[]);
+    // A symbolic link or a FIFO as the output is refused, not replaced by the rename.
+    let link = d.join("link");
+    std::os::unix::fs::symlink(d.join("target.toml"), &link).unwrap();
+    let fifo = d.join("fifo");
+    assert!(Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap()
+        .success());
+    for out in [&link, &fifo] {
+        let e = fails(
+            excavlog()
+                .arg("calibrate")
+                .arg(&log)
+                .arg("--out")
+                .arg(out)
+                .output()
+                .unwrap(),
+        );
+        assert!(e.contains("regular file"), "{e}");
+        let e = fails(
+            excavlog()
+                .args(["replay", "sweep"])
+                .arg(&log)
+                .args(["--grid", "td_hat=0.3", "--quiet", "--out"])
+                .arg(out)
+                .output()
+                .unwrap(),
+        );
+        assert!(e.contains("regular file"), "{e}");
+        let e = fails(
+            excavlog()
+                .arg("sim")
+                .arg("--out")
+                .arg(out)
+                .output()
+                .unwrap(),
+        );
+        assert!(e.contains("regular file"), "{e}");
+    }
+    assert!(std::fs::symlink_metadata(&link)
+        .unwrap()
+        .file_type()
+        .is_symlink());
+    assert!(!d.join("target.toml").exists());
+    use std::os::unix::fs::FileTypeExt;
+    assert!(std::fs::metadata(&fifo).unwrap().file_type().is_fifo());
+
+    // A recording whose first ticks have no gyro reading (NaN) is fitted without them.
+    let rec = d.join("rec");
+    ok(excavlog()
+        .args([
+            "record",
+            "--bus",
+            "sim",
+            "--fast",
+            "--duration",
+            "13",
+            "--inject",
+            "gyro-dropout@0:0.3",
+            "--out",
+        ])
+        .arg(&rec)
+        .output()
+        .unwrap());
+    let file = std::fs::read_dir(&rec)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .unwrap();
+    let r = schema::Log::open(&file).unwrap();
+    assert!(
+        r.ticks().iter().any(|(_, t)| !t.v.is_finite()),
+        "the injection left no NaN tick"
+    );
+    let cal = json(
+        excavlog()
+            .arg("calibrate")
+            .arg(&file)
+            .arg("--json")
+            .arg("--out")
+            .arg(d.join("rec.toml"))
+            .output()
+            .unwrap(),
+    );
+    let td = cal["fit"]["params"][0]["value"].as_f64().unwrap();
+    assert!((td - 0.3).abs() < 0.01, "td {td}");
+    ok(excavlog().arg("identify").arg(&file).output().unwrap());
+
+    // A deadtime stopped at the end of the searched range says so.
+    let o = ok(excavlog()
+        .arg("calibrate")
+        .arg(&log)
+        .args(["--max-delay", "0.2", "--out"])
+        .arg(d.join("short.toml"))
+        .output()
+        .unwrap());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("end of the searched range"), "{e}");
+
+    // A report that cannot replay a run says so on stderr, not only in the page.
+    let cd = d.join("trial.log");
+    ok(excavlog()
+        .arg("export-candump")
+        .arg(&file)
+        .arg(&cd)
+        .output()
+        .unwrap());
+    let imported = d.join("imported.mcap");
+    ok(excavlog()
+        .arg("import-candump")
+        .arg(&cd)
+        .arg(&imported)
+        .output()
+        .unwrap());
+    let o = ok(excavlog()
+        .arg("report")
+        .arg(&imported)
+        .args(["--replay", "--out"])
+        .arg(d.join("rep"))
+        .output()
+        .unwrap());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("no replayed baseline"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+
+    // The gate names the key and the reason of a bad plant file.
+    let plant = d.join("p.toml");
+    ok(excavlog()
+        .arg("calibrate")
+        .arg(&log)
+        .arg("--out")
+        .arg(&plant)
+        .output()
+        .unwrap());
+    let g = d.join("gate");
+    std::fs::create_dir_all(&g).unwrap();
+    std::fs::copy(&log, g.join("trial.mcap")).unwrap();
+    let text = std::fs::read_to_string(&plant).unwrap();
+    let td_line = text.lines().find(|l| l.starts_with("td = ")).unwrap();
+    std::fs::write(g.join("bad.toml"), text.replace(td_line, "td = nan")).unwrap();
+    std::fs::write(
+        g.join("manifest.toml"),
+        "version = 2\n\n[[log]]\nfile = \"trial.mcap\"\nplant = \"bad.toml\"\n",
+    )
+    .unwrap();
+    let o = excavlog().args(["replay", "ci"]).arg(&g).output().unwrap();
+    let out = String::from_utf8_lossy(&o.stdout).into_owned() + &String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{out}");
+    assert!(out.contains("bad.toml") && out.contains("`td`"), "{out}");
+}

@@ -49,7 +49,23 @@ fn the_calibrated_plant_predicts_the_machine_better_than_the_uncalibrated_one() 
         f("spearman_calibrated"),
         f("spearman_uncalibrated")
     );
-    // Measured here (quick, extended): 15 % against 44 %, Spearman 0.96 against 0.87.
+    // The runs compared are those the machine brings into the band; the others are
+    // listed with what each plant predicted, not ranked as ties.
+    let compared = v["runs_compared"].as_u64().unwrap() as usize;
+    let excluded = v["excluded"].as_array().unwrap();
+    assert_eq!(compared + excluded.len(), variants.len());
+    for x in excluded {
+        let x = x.as_str().unwrap();
+        assert!(
+            variants
+                .iter()
+                .any(|r| x.starts_with(r["variant"].as_str().unwrap())),
+            "{x}"
+        );
+    }
+    assert!(compared >= 8, "{compared} runs compared");
+    // Measured here (quick, extended): 15 % against 44 %, Spearman 0.95 against 0.82 over
+    // 9 of 10 runs (the machine never brings `Td_hat = 0.6` into the band in 8 s).
     assert!(cal < 0.5 * uncal, "calibrated {cal}, uncalibrated {uncal}");
     assert!(cal < 0.25, "calibrated median error {cal}");
     assert!(f("spearman_calibrated") >= 0.9);
@@ -66,4 +82,25 @@ fn a_custom_pose_is_refused() {
         .unwrap();
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--pose"));
+}
+
+/// A failed run leaves nothing that looks like a log (the `.partial` of a log whose name
+/// is taken by a directory is removed).
+#[test]
+fn a_failed_validation_leaves_no_partial_log() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("v");
+    std::fs::create_dir_all(out.join("actual-03.mcap")).unwrap();
+    let o = excavlog()
+        .args(["validate", "--quick", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let partial: Vec<_> = std::fs::read_dir(&out)
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().ends_with(".partial"))
+        .collect();
+    assert!(partial.is_empty(), "{partial:?}");
 }

@@ -91,14 +91,18 @@ fn input(file: String, why: impl Into<String>) -> AnalysisError {
 fn fit_data(run: &LoadedRun, td_max: f64) -> Result<FitData, AnalysisError> {
     let file = run.file();
     let r = run.require_run()?;
-    let v: Vec<f64> = r.ticks.iter().map(|m| m.v).collect();
+    // A tick without a gyro reading (NaN: before the first sample, a dropout) is left
+    // out of the residual; the command still drives the model.
+    let v: Vec<f64> = r
+        .ticks
+        .iter()
+        .map(|m| if m.v.is_finite() { m.v } else { 0.0 })
+        .collect();
     let n = r.t.len();
-    if let Some(i) =
-        (0..n).find(|&i| !(r.t[i].is_finite() && r.u[i].is_finite() && v[i].is_finite()))
-    {
+    if let Some(i) = (0..n).find(|&i| !(r.t[i].is_finite() && r.u[i].is_finite())) {
         return Err(input(
             file,
-            format!("tick {i} has a non-finite time, command or velocity"),
+            format!("tick {i} has a non-finite time or command"),
         ));
     }
     let period =
@@ -121,7 +125,11 @@ fn fit_data(run: &LoadedRun, td_max: f64) -> Result<FitData, AnalysisError> {
         period,
         u: r.u.clone(),
         v,
-        mask: r.ticks.iter().map(|m| m.fault == 0).collect(),
+        mask: r
+            .ticks
+            .iter()
+            .map(|m| m.fault == 0 && m.v.is_finite())
+            .collect(),
         latency,
     })
 }
@@ -220,6 +228,12 @@ pub fn calibrate(
         c.validate().map_err(invalid)?;
     }
     warnings.extend(identifiability(&opts.free, &fit));
+    if fit.r_squared < 0.5 {
+        warnings.push(format!(
+            "the fitted plant explains {:.0} % of the measured velocity's variance: a start value is probably far off (the log's plant metadata gives them)",
+            100.0 * fit.r_squared.max(0.0)
+        ));
+    }
     let provenance = Provenance {
         tool: format!("excavlog {} calibrate", env!("CARGO_PKG_VERSION")),
         logs: runs
@@ -241,7 +255,7 @@ pub fn calibrate(
                 std_error: e.std_error,
             })
             .collect(),
-        rms_before: fit.rms_before,
+        rms_before: fit.rms_start,
         rms_after: fit.rms_after,
         r_squared: fit.r_squared,
         samples: fit.samples,
@@ -285,7 +299,12 @@ pub fn identifiability(free: &[FitParam], fit: &FitResult) -> Vec<String> {
     let mut out = Vec::new();
     for (i, (p, e)) in free.iter().zip(&fit.params).enumerate() {
         let half = 1.96 * e.std_error;
-        let why = if e.at_bound {
+        let why = if e.at_bound && *p == FitParam::Td {
+            Some(format!(
+                "stopped at the end of the searched range ({:.4} s; see --max-delay)",
+                e.value
+            ))
+        } else if e.at_bound {
             Some(format!(
                 "stopped at its bound ({:.4e}, a factor 1000 from its start)",
                 e.value
@@ -375,6 +394,6 @@ mod tests {
             (get(FitParam::BulkModulus) / 1.2e9 - 1.0).abs() < 2e-2,
             "{fit:?}"
         );
-        assert!(fit.rms_after < 1e-2 * fit.rms_before, "{fit:?}");
+        assert!(fit.rms_after < 1e-2 * fit.rms_start, "{fit:?}");
     }
 }

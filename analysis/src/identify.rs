@@ -814,8 +814,18 @@ pub fn plant_of(run: &LoadedRun) -> PlantParams {
 pub fn identify(run: &LoadedRun, opts: &DeadtimeOptions) -> Result<Identification> {
     let r = run.require_run()?;
     let file = run.file();
-    let v_meas: Vec<f64> = r.ticks.iter().map(|m| m.v).collect();
-    let mask: Vec<bool> = r.ticks.iter().map(|m| m.fault == 0).collect();
+    // A tick without a gyro reading (NaN: before the first sample, a dropout) is left out
+    // of the fit; the command still drives the model.
+    let v_meas: Vec<f64> = r
+        .ticks
+        .iter()
+        .map(|m| if m.v.is_finite() { m.v } else { 0.0 })
+        .collect();
+    let mask: Vec<bool> = r
+        .ticks
+        .iter()
+        .map(|m| m.fault == 0 && m.v.is_finite())
+        .collect();
     let latency = sample_to_valve_latency(run);
     let fit = estimate_deadtime(&plant_of(run), &r.t, &r.u, &v_meas, &mask, latency, opts)
         .map_err(|e| AnalysisError::Identify {

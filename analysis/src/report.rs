@@ -35,6 +35,8 @@ pub struct ReportOutput {
     pub index: PathBuf,
     /// The PNG figures.
     pub figures: Vec<PathBuf>,
+    /// What the page says could not be done (a run whose baseline could not be replayed).
+    pub warnings: Vec<String>,
 }
 
 /// Escapes text for HTML.
@@ -77,22 +79,7 @@ pub fn base64(data: &[u8]) -> String {
 }
 
 fn write_atomic(path: &Path, data: &[u8]) -> Result<()> {
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
-    let r = std::fs::write(&tmp, data)
-        .map_err(|e| AnalysisError::io(&tmp, "writing", e))
-        .and_then(|()| {
-            std::fs::rename(&tmp, path)
-                .map_err(|e| AnalysisError::io(path, "renaming the finished file into place", e))
-        });
-    if r.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    r
+    Ok(schema::write_whole(path, data)?)
 }
 
 /// The hold segments of a run as inclusive tick ranges: the segments its scores call
@@ -235,6 +222,7 @@ pub fn report_with(runs: &[LoadedRun], dir: &Path, opts: &ReportOptions) -> Resu
     std::fs::create_dir_all(dir)
         .map_err(|e| AnalysisError::io(dir, "creating the report directory", e))?;
     let mut figures = Vec::new();
+    let mut warnings = Vec::new();
     let mut html = String::with_capacity(1 << 20);
     let title = if runs.len() == 1 {
         format!("excavlog report: {}", runs[0].label)
@@ -397,11 +385,11 @@ style-src 'unsafe-inline'; script-src 'unsafe-inline'\">\
     for (r, h) in runs.iter().zip(&holds) {
         let _ = write!(html, "<h2>Run {}</h2>", esc(&r.label));
         let Some(x) = &r.run else {
-            let _ = write!(
-                html,
-                "<p class=warn>No figure: {}</p>",
-                esc(r.run_problem.as_deref().unwrap_or("not a controlled run"))
-            );
+            let why = r.run_problem.as_deref().unwrap_or("not a controlled run");
+            let _ = write!(html, "<p class=warn>No figure: {}</p>", esc(why));
+            if opts.replay {
+                warnings.push(format!("run {}: no replayed baseline: {why}", r.label));
+            }
             continue;
         };
         let name = format!("run-{}.png", r.label);
@@ -450,6 +438,7 @@ style-src 'unsafe-inline'; script-src 'unsafe-inline'\">\
                         "<p class=warn>No replayed baseline: {}</p>",
                         esc(&e.to_string())
                     );
+                    warnings.push(format!("run {}: no replayed baseline: {e}", r.label));
                 }
             }
         }
@@ -471,7 +460,11 @@ style-src 'unsafe-inline'; script-src 'unsafe-inline'\">\
     );
     let index = dir.join("index.html");
     write_atomic(&index, html.as_bytes())?;
-    Ok(ReportOutput { index, figures })
+    Ok(ReportOutput {
+        index,
+        figures,
+        warnings,
+    })
 }
 
 #[cfg(test)]

@@ -17,7 +17,9 @@
 //! prediction and the actual run are scored from the tick at which the actual run reached
 //! the band. `t_reach`, `t_sliding`, the overshoot and the final error are each run's own.
 //! The rank correlation is Spearman's over the variants and the baseline, on `sigma_rms`
-//! (ties share their mean rank; a run that never reaches the band ranks last).
+//! (ties share their mean rank), and the median error is over the same runs: those the
+//! machine brings into the band (a run it never brings there has no window to compare on;
+//! it is listed in `excluded` with what each plant predicted).
 
 use crate::calibrate::{calibrate, CalibrateOptions};
 use crate::identify::plant_fit::FitParam;
@@ -114,6 +116,11 @@ pub struct Validation {
     pub median_sigma_rms_rel_error_calibrated: Option<f64>,
     /// The same for the uncalibrated plant.
     pub median_sigma_rms_rel_error_uncalibrated: Option<f64>,
+    /// Runs in the rank correlation and the medians: those whose `sigma_rms` the
+    /// machine and both predictions define.
+    pub runs_compared: usize,
+    /// The runs left out of them, each with why and what each plant predicted.
+    pub excluded: Vec<String>,
     /// Things to know (calibration warnings).
     pub warnings: Vec<String>,
 }
@@ -265,7 +272,7 @@ pub fn validate(opts: &ValidateOptions) -> Result<Validation, AnalysisError> {
     let plant_path = opts.out_dir.join("plant.toml");
     cal.plant_file
         .write(&plant_path)
-        .map_err(|e| err(plant_path.display().to_string(), e))?;
+        .map_err(|e| err("validate", schema::error_chain(&e)))?;
     // 3. The predictions, on both plants.
     let uncal = Recording::open(&base_path)
         .map_err(|e| err(base_path.display().to_string(), format!("{e:#}")))?;
@@ -330,10 +337,55 @@ pub fn validate(opts: &ValidateOptions) -> Result<Validation, AnalysisError> {
             actual: json_scores(&actual),
         });
     }
-    let sig = |m: &Scores| m["sigma_rms"].as_f64().unwrap_or(f64::NAN);
-    let actual: Vec<f64> = out.iter().map(|v| sig(&v.actual)).collect();
-    let pc: Vec<f64> = out.iter().map(|v| sig(&v.predicted)).collect();
-    let pu: Vec<f64> = out.iter().map(|v| sig(&v.predicted_uncalibrated)).collect();
+    // The runs whose `sigma_rms` all three define: a run the machine never brings into
+    // the band has no window to compare on, and is listed apart (with whether each plant
+    // predicted it to reach) rather than ranked as a tie.
+    let sig = |m: &Scores| m["sigma_rms"].as_f64();
+    let reaches = |m: &Scores| m["t_reach"].as_f64().is_some();
+    let compared: Vec<&VariantValidation> = out
+        .iter()
+        .filter(|v| {
+            sig(&v.actual).is_some()
+                && sig(&v.predicted).is_some()
+                && sig(&v.predicted_uncalibrated).is_some()
+        })
+        .collect();
+    let excluded: Vec<String> = out
+        .iter()
+        .filter(|v| !compared.iter().any(|c| c.variant == v.variant))
+        .map(|v| {
+            let said = |m: &Scores| {
+                if reaches(m) {
+                    "predicted it to reach"
+                } else {
+                    "predicted it not to reach"
+                }
+            };
+            format!(
+                "{}: {} (calibrated plant {}, uncalibrated plant {})",
+                v.variant,
+                if reaches(&v.actual) {
+                    "a prediction has no sigma_rms on the machine's window"
+                } else {
+                    "the machine never reached the band"
+                },
+                said(&v.predicted),
+                said(&v.predicted_uncalibrated)
+            )
+        })
+        .collect();
+    let col = |f: &dyn Fn(&VariantValidation) -> Option<f64>| -> Vec<f64> {
+        compared.iter().map(|v| f(v).unwrap_or(f64::NAN)).collect()
+    };
+    let actual = col(&|v| sig(&v.actual));
+    let pc = col(&|v| sig(&v.predicted));
+    let pu = col(&|v| sig(&v.predicted_uncalibrated));
+    let median_of = |f: &dyn Fn(&VariantValidation) -> Option<f64>| {
+        median(compared.iter().filter_map(|v| f(v)).collect())
+    };
+    let median_cal = median_of(&|v| v.sigma_rms_rel_error_calibrated);
+    let median_uncal = median_of(&|v| v.sigma_rms_rel_error_uncalibrated);
+    let runs_compared = compared.len();
     Ok(Validation {
         machine: MachineKind::SwingCompressible.name().to_string(),
         pose: opts.pose.name().to_string(),
@@ -341,16 +393,10 @@ pub fn validate(opts: &ValidateOptions) -> Result<Validation, AnalysisError> {
         plant_file: cal.plant_file,
         spearman_calibrated: spearman(&pc, &actual),
         spearman_uncalibrated: spearman(&pu, &actual),
-        median_sigma_rms_rel_error_calibrated: median(
-            out.iter()
-                .filter_map(|v| v.sigma_rms_rel_error_calibrated)
-                .collect(),
-        ),
-        median_sigma_rms_rel_error_uncalibrated: median(
-            out.iter()
-                .filter_map(|v| v.sigma_rms_rel_error_uncalibrated)
-                .collect(),
-        ),
+        median_sigma_rms_rel_error_calibrated: median_cal,
+        median_sigma_rms_rel_error_uncalibrated: median_uncal,
+        runs_compared,
+        excluded,
         variants: out,
         warnings: cal.warnings,
     })

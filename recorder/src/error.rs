@@ -266,18 +266,5 @@ pub enum FileError {
     },
 }
 
-/// An error with its chain of causes, `a: b: c` (a cause whose text the message already
-/// holds is not repeated).
-pub fn chain(e: &dyn std::error::Error) -> String {
-    let mut s = e.to_string();
-    let mut src = e.source();
-    while let Some(c) = src {
-        let t = c.to_string();
-        if !s.contains(&t) {
-            s.push_str(": ");
-            s.push_str(&t);
-        }
-        src = c.source();
-    }
-    s
-}
+/// An error with its chain of causes, `a: b: c` ([`schema::error_chain`]).
+pub use schema::error_chain as chain;

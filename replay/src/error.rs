@@ -60,8 +60,8 @@ pub enum ReplayError {
         error: std::io::Error,
     },
 
-    /// Writing a log failed.
-    #[error("writing {}: {error}", path.display())]
+    /// Writing a log (or a report) failed: the message holds the whole cause.
+    #[error("writing {}: {}", path.display(), schema::error_chain(error))]
     Write {
         /// The log being written.
         path: PathBuf,

@@ -291,10 +291,13 @@ impl Recording {
             return Err(ReplayError::Unusable {
                 file: self.file().to_string(),
                 why: format!(
-                    "metadata key `{}`: integration step {} s with period {} s and deadtime \
+                    "{}: integration step {} s with period {} s and deadtime \
                      {} s gives {substeps} substeps per tick and a deadtime line of {line} \
                      substeps (at most {MAX_SUBSTEPS_PER_TICK} and {MAX_DEADTIME_SUBSTEPS})",
-                    keys::PLANT,
+                    match &self.plant_file {
+                        Some((path, _)) => format!("plant file {}", path.display()),
+                        None => format!("metadata key `{}`", keys::PLANT),
+                    },
                     p.step,
                     self.period,
                     p.td

@@ -22,6 +22,9 @@ use plant::{COMPRESSIBLE_NAME, PLANT_NAME};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
+/// The largest plant file read [bytes] (one is about 2 KB).
+pub const MAX_BYTES: u64 = 1 << 20;
+
 /// A plant file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -43,7 +46,7 @@ pub struct Provenance {
     pub logs: Vec<SourceLog>,
     /// The fitted parameters, in the order asked.
     pub params: Vec<FittedParam>,
-    /// Residual RMS of the measured velocity at the start values [rad/s].
+    /// Residual RMS of the measured velocity at the start values (the log's plant) [rad/s].
     pub rms_before: f64,
     /// Residual RMS after the fit [rad/s].
     pub rms_after: f64,
@@ -100,6 +103,23 @@ pub enum PlantFileError {
         /// The OS error.
         cause: std::io::Error,
     },
+    /// The file cannot be written (the cause names the path and the OS error).
+    #[error("writing the plant file")]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// What failed.
+        #[source]
+        error: schema::SchemaError,
+    },
+    /// The file is larger than any plant file ([`MAX_BYTES`]).
+    #[error("{path}: {bytes} bytes or more: not a plant file (at most {MAX_BYTES} bytes)")]
+    TooLarge {
+        /// The file.
+        path: PathBuf,
+        /// Its size (or what was read of it).
+        bytes: u64,
+    },
     /// The file is not a plant file (TOML syntax, an unknown or missing key).
     #[error("{path}: not a plant file: {why}")]
     Parse {
@@ -129,6 +149,17 @@ pub enum PlantFileError {
         /// What is wrong.
         why: &'static str,
     },
+    /// A parameter outside what a simulation accepts.
+    #[error("{path}: [{table}]")]
+    Range {
+        /// The file.
+        path: PathBuf,
+        /// The table.
+        table: &'static str,
+        /// Which parameter and why.
+        #[source]
+        error: hydraulics::ParamError,
+    },
     /// The plant refuses its parameters.
     #[error("{path}: [plant.params]")]
     Params {
@@ -143,20 +174,76 @@ pub enum PlantFileError {
 impl PlantFile {
     /// Reads and checks a plant file.
     pub fn load(path: &Path) -> Result<Self, PlantFileError> {
-        let text = std::fs::read_to_string(path).map_err(|cause| PlantFileError::Io {
+        use std::io::Read as _;
+        let io = |cause| PlantFileError::Io {
             path: path.to_path_buf(),
             what: "reading the plant file",
             cause,
+        };
+        let f = std::fs::File::open(path).map_err(io)?;
+        let mut bytes = Vec::new();
+        f.take(MAX_BYTES + 1).read_to_end(&mut bytes).map_err(io)?;
+        if bytes.len() as u64 > MAX_BYTES {
+            return Err(PlantFileError::TooLarge {
+                path: path.to_path_buf(),
+                bytes: bytes.len() as u64,
+            });
+        }
+        let text = String::from_utf8(bytes).map_err(|e| PlantFileError::Parse {
+            path: path.to_path_buf(),
+            why: format!("not UTF-8 text ({e})"),
         })?;
         Self::parse(&text, path)
     }
 
     /// Parses and checks the text of a plant file (`path` names it in errors).
     pub fn parse(text: &str, path: &Path) -> Result<Self, PlantFileError> {
-        let f: PlantFile = toml::from_str(text).map_err(|e| PlantFileError::Parse {
+        let parse_err = |why: String| PlantFileError::Parse {
             path: path.to_path_buf(),
-            why: e.to_string().trim_end().to_string(),
-        })?;
+            why,
+        };
+        let table: toml::Table =
+            toml::from_str(text).map_err(|e| parse_err(e.to_string().trim_end().to_string()))?;
+        let f: PlantFile = table
+            .clone()
+            .try_into()
+            .map_err(|e: toml::de::Error| parse_err(e.to_string().trim_end().to_string()))?;
+        // `[plant]` is strict too (its type also reads logs' metadata, which stays lenient),
+        // and a plant file is a whole plant: a parameter left out would silently take a
+        // built-in default, not the log's value.
+        if let Some(plant) = table.get("plant").and_then(toml::Value::as_table) {
+            if let Some(k) = plant
+                .keys()
+                .find(|k| !matches!(k.as_str(), "name" | "params" | "compressible"))
+            {
+                return Err(parse_err(format!(
+                    "unknown key `plant.{k}` (expected name, params, compressible)"
+                )));
+            }
+            let mut missing = Vec::new();
+            if let Some(given) = plant.get("params").and_then(toml::Value::as_table) {
+                missing_keys(
+                    given,
+                    &table_of(&plant::PlantParams::default()),
+                    "plant.params",
+                    &mut missing,
+                );
+            }
+            if let Some(given) = plant.get("compressible").and_then(toml::Value::as_table) {
+                missing_keys(
+                    given,
+                    &table_of(&plant::CompressibleParams::default()),
+                    "plant.compressible",
+                    &mut missing,
+                );
+            }
+            if !missing.is_empty() {
+                return Err(parse_err(format!(
+                    "missing {} (a plant file gives every parameter: `excavlog calibrate` writes them all)",
+                    missing.join(", ")
+                )));
+            }
+        }
         let compressible = match f.plant.name.as_str() {
             PLANT_NAME => false,
             COMPRESSIBLE_NAME => true,
@@ -183,6 +270,37 @@ impl PlantFile {
             (None, false) => {}
         }
         f.plant.params.validate().map_err(params)?;
+        // What a simulation accepts (the plant alone accepts more).
+        let (step, td) = match &f.plant.compressible {
+            Some(c) => (c.step, c.td),
+            None => (f.plant.params.step, f.plant.params.td),
+        };
+        let table = if compressible {
+            "plant.compressible"
+        } else {
+            "plant.params"
+        };
+        plant::limits::within(
+            "step",
+            step,
+            plant::limits::STEP_MIN,
+            plant::limits::STEP_MAX,
+            "must be between 1e-6 and 1e-3 s",
+        )
+        .and_then(|()| {
+            plant::limits::within(
+                "td",
+                td,
+                0.0,
+                plant::limits::TD_MAX,
+                "must be between 0 and 10 s",
+            )
+        })
+        .map_err(|error| PlantFileError::Range {
+            path: path.to_path_buf(),
+            table,
+            error,
+        })?;
         Ok(f)
     }
 
@@ -195,19 +313,11 @@ impl PlantFile {
     /// Writes the file whole: to a temporary file beside `path`, then renamed over it, so
     /// a reader never sees half a plant.
     pub fn write(&self, path: &Path) -> Result<(), PlantFileError> {
-        let io = |what, cause| PlantFileError::Io {
-            path: path.to_path_buf(),
-            what,
-            cause,
-        };
-        let tmp = schema::partial_path(path);
-        std::fs::write(&tmp, self.to_toml()).map_err(|e| {
-            let _ = std::fs::remove_file(&tmp);
-            io("writing the plant file", e)
-        })?;
-        std::fs::rename(&tmp, path).map_err(|e| {
-            let _ = std::fs::remove_file(&tmp);
-            io("renaming the plant file into place", e)
+        schema::write_whole(path, self.to_toml().as_bytes()).map_err(|error| {
+            PlantFileError::Write {
+                path: path.to_path_buf(),
+                error,
+            }
         })
     }
 
@@ -241,6 +351,26 @@ impl PlantFile {
             }
         }
     }
+}
+
+/// The keys of `full` (recursively) that `given` lacks, as `at.key` paths.
+fn missing_keys(given: &toml::Table, full: &toml::Table, at: &str, out: &mut Vec<String>) {
+    for (k, v) in full {
+        match (given.get(k), v.as_table()) {
+            (None, _) => out.push(format!("`{at}.{k}`")),
+            (Some(g), Some(sub)) => {
+                if let Some(g) = g.as_table() {
+                    missing_keys(g, sub, &format!("{at}.{k}"), out);
+                }
+            }
+            _ => {}
+        }
+    }
+}
+
+/// `v` as a TOML table (the key sets of the parameter types); empty if it is not one.
+fn table_of<T: Serialize>(v: &T) -> toml::Table {
+    toml::Table::try_from(v).unwrap_or_default()
 }
 
 #[cfg(test)]
@@ -301,6 +431,29 @@ mod tests {
         let other = text.replace("name = \"paper-swing\"", "name = \"other\"");
         let e = PlantFile::parse(&other, p).expect_err("plant").to_string();
         assert!(e.contains("`other`"), "{e}");
+        let e = PlantFile::parse(
+            &text.replace("[plant.params]", "foo = 1\n[plant.params]"),
+            p,
+        )
+        .expect_err("unknown [plant] key")
+        .to_string();
+        assert!(e.contains("plant.foo"), "{e}");
+        let without: String = text
+            .lines()
+            .filter(|l| !l.starts_with("j_up = "))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        let e = PlantFile::parse(&without, p)
+            .expect_err("missing key")
+            .to_string();
+        assert!(e.contains("`plant.params.j_up`"), "{e}");
+        for (from, to) in [
+            ("step = 0.0001", "step = 0.003"),
+            ("td = 0.3125", "td = 11.0"),
+        ] {
+            let e = PlantFile::parse(&text.replace(from, to), p).expect_err("range");
+            assert!(matches!(e, PlantFileError::Range { .. }), "{e}");
+        }
         let neg = text.replace("td = 0.3125", "td = -1.0");
         assert!(matches!(
             PlantFile::parse(&neg, p),

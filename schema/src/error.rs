@@ -207,3 +207,19 @@ impl SchemaError {
         }
     }
 }
+
+/// An error with its chain of causes, `a: b: c` (a cause whose text the message already
+/// holds is not repeated): for status lines, reports and tests, which print one line.
+pub fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut s = e.to_string();
+    let mut src = e.source();
+    while let Some(c) = src {
+        let t = c.to_string();
+        if !s.contains(&t) {
+            s.push_str(": ");
+            s.push_str(&t);
+        }
+        src = c.source();
+    }
+    s
+}

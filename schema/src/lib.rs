@@ -58,12 +58,13 @@ pub mod pb {
 }
 
 pub use channel::{topics, Channel, LogMessage, DESCRIPTOR_SET, MESSAGE_ENCODING, SCHEMA_ENCODING};
+pub use error::error_chain;
 pub use error::SchemaError;
 pub use field_doc::{field_doc, FieldDoc, FIELD_DOCS};
 pub use metadata::{keys, RunKind, RunMetadata, UnknownRunKind, METADATA_NAME};
 pub use reader::{Log, LogAttachment, Messages, TopicInfo};
 pub use recover::{recover, recover_bytes, RecoverReport, RECOVERY_METADATA_NAME};
-pub use writer::{partial_path, LogWriter, WriterOptions};
+pub use writer::{check_replaceable, partial_path, write_whole, LogWriter, WriterOptions};
 
 /// Version of the log format this build writes and the newest it reads. See the crate
 /// documentation for when it changes.

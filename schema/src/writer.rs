@@ -215,6 +215,64 @@ pub fn partial_path(path: &Path) -> PathBuf {
     PathBuf::from(s)
 }
 
+/// Checks that `path` may be replaced by a file renamed over it: absent, or a regular
+/// file. A rename would replace a symbolic link (not its target), a device node (as root:
+/// `/dev/full` would become a file), a FIFO or a socket, so those are refused; the error
+/// (kind `InvalidInput`) says what the path is.
+pub fn check_replaceable(path: &Path) -> io::Result<()> {
+    let m = match std::fs::symlink_metadata(path) {
+        Ok(m) => m,
+        Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(e),
+    };
+    let t = m.file_type();
+    let what = if t.is_file() {
+        return Ok(());
+    } else if t.is_symlink() {
+        "a symbolic link"
+    } else if t.is_dir() {
+        "a directory"
+    } else {
+        "a device, FIFO or socket, not a regular file"
+    };
+    Err(io::Error::new(
+        io::ErrorKind::InvalidInput,
+        format!("is {what}: the output is written to a temporary file renamed over it, which would replace it; give the path of a regular file"),
+    ))
+}
+
+/// Writes `bytes` to `path` whole: into a temporary file beside it (synced), then renamed
+/// over it, so a reader never sees half a file; the temporary file is removed on any
+/// error, and a `path` that is not a regular file is refused ([`check_replaceable`]).
+/// Creates missing parent directories.
+pub fn write_whole(path: &Path, bytes: &[u8]) -> Result<(), SchemaError> {
+    use std::io::Write as _;
+    check_replaceable(path).map_err(|e| SchemaError::io(path, "checking the output path", e))?;
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| SchemaError::io(dir, "creating the output directory", e))?;
+    }
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = path.with_file_name(format!(".{name}.{}.tmp", std::process::id()));
+    let result = (|| {
+        let mut f = File::create(&tmp)
+            .map_err(|e| SchemaError::io(&tmp, "creating the temporary file", e))?;
+        f.write_all(bytes)
+            .and_then(|()| f.sync_all())
+            .map_err(|e| SchemaError::io(&tmp, "writing", e))?;
+        drop(f);
+        std::fs::rename(&tmp, path)
+            .map_err(|e| SchemaError::io(path, "renaming the finished file into place", e))
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}
+
 impl LogWriter<BufWriter<File>> {
     /// Creates a log that will be at `path` once [`Self::finish`] succeeds; until then it is
     /// written to [`partial_path`]`(path)`, so a crashed run never leaves a file that looks
@@ -232,6 +290,8 @@ impl LogWriter<BufWriter<File>> {
     ) -> Result<Self, SchemaError> {
         // Check before creating anything on disk.
         check_metadata(meta)?;
+        check_replaceable(path)
+            .map_err(|e| SchemaError::io(path, "checking the output path", e))?;
         let partial = partial_path(path);
         let file = File::create(&partial)
             .map_err(|e| SchemaError::io(&partial, "creating the log file", e))?;
@@ -270,8 +330,11 @@ impl LogWriter<BufWriter<File>> {
         file.sync_all()
             .map_err(|e| SchemaError::io(&target.partial, "syncing the log to disk", e))?;
         drop(file);
-        std::fs::rename(&target.partial, &target.final_path)
-            .map_err(|e| SchemaError::io(&target.final_path, "renaming the finished log", e))?;
+        std::fs::rename(&target.partial, &target.final_path).map_err(|e| {
+            // Nothing that looks like a log is left behind.
+            let _ = std::fs::remove_file(&target.partial);
+            SchemaError::io(&target.final_path, "renaming the finished log", e)
+        })?;
         // Best effort: the data itself is synced.
         let _ = sync_parent_dir(&target.final_path);
         Ok(target.final_path)

@@ -177,11 +177,12 @@ pub fn run_calibrate(a: CalibrateArgs) -> Result<ExitCode> {
     let mut t = String::new();
     writeln!(
         t,
-        "calibrated {} on {} log{} ({} ticks): velocity residual RMS {:.3e} -> {:.3e} rad/s, R² {:.4}",
+        "calibrated {} on {} log{} ({} ticks): velocity residual RMS {:.3e} rad/s at the start values, {:.3e} after the deadtime grid, {:.3e} after the fit; R² {:.4}",
         a.model.name(),
         runs.len(),
         if runs.len() == 1 { "" } else { "s" },
         f.samples,
+        f.rms_start,
         f.rms_before,
         f.rms_after,
         f.r_squared
@@ -315,9 +316,14 @@ pub fn run_validate(a: ValidateArgs) -> Result<ExitCode> {
         writeln!(t, "{}", cells.join("  "))?;
     }
     let f = |x: Option<f64>| x.map_or("-".to_string(), |x| format!("{x:.3}"));
+    for x in &v.excluded {
+        writeln!(t, "left out of the comparison: {x}")?;
+    }
     writeln!(
         t,
-        "sigma_rms: Spearman {} calibrated, {} uncalibrated; median relative error {} calibrated, {} uncalibrated",
+        "sigma_rms over {} of {} runs: Spearman {} calibrated, {} uncalibrated; median relative error {} calibrated, {} uncalibrated",
+        v.runs_compared,
+        v.variants.len(),
         f(v.spearman_calibrated),
         f(v.spearman_uncalibrated),
         pct(v.median_sigma_rms_rel_error_calibrated),
@@ -460,6 +466,9 @@ pub fn run_report(a: ReportArgs) -> Result<ExitCode> {
     };
     let runs = load_strict(&a.files)?;
     let out = analysis::report::report_with(&runs, &a.out, &opts).map_err(flat)?;
+    for w in &out.warnings {
+        eprintln!("warning: {w}");
+    }
     println!(
         "wrote {} ({} figures)",
         out.index.display(),

@@ -116,11 +116,11 @@ impl FitParam {
             })
     }
 
-    /// The parameter's value in `p` (the bias is not a plant parameter: 0).
+    /// The parameter's value in `p` (the bias: the gyro's, `realism.gyro_bias`).
     pub fn get(self, p: &PlantParams) -> f64 {
         match self {
             FitParam::Td => p.td,
-            FitParam::Bias => 0.0,
+            FitParam::Bias => p.realism.gyro_bias,
             FitParam::JUp => p.j_up,
             FitParam::JCab => p.j_cab,
             FitParam::Ks => p.k_s,
@@ -134,11 +134,11 @@ impl FitParam {
         }
     }
 
-    /// The parameter's value in `swing-compressible`'s `c` (the bias: 0).
+    /// The parameter's value in `swing-compressible`'s `c` (the bias: its gyro's).
     pub fn get_compressible(self, c: &CompressibleParams) -> f64 {
         match self {
             FitParam::Td => c.td,
-            FitParam::Bias => 0.0,
+            FitParam::Bias => c.gyro_bias,
             FitParam::JUp => c.j_up,
             FitParam::JCab => c.j_cab,
             FitParam::Ks => c.k_s,
@@ -253,7 +253,10 @@ pub struct FitResult {
     pub params: Vec<ParamEstimate>,
     /// Correlation matrix of the estimates (row-major, same order).
     pub correlation: Vec<Vec<f64>>,
-    /// Residual RMS at the start values (delay from the coarse grid) [rad/s].
+    /// Residual RMS at the start values as given [rad/s].
+    pub rms_start: f64,
+    /// Residual RMS at the start values with the delay of the coarse grid (the bias
+    /// profiled out) [rad/s].
     pub rms_before: f64,
     /// Residual RMS after the fit [rad/s].
     pub rms_after: f64,
@@ -527,7 +530,8 @@ impl<'a> PlantFit<'a> {
         if let Some(base) = self.compressible {
             let mut c = base;
             let mut tau = c.td;
-            let mut bias = 0.0;
+            // The gyro bias the log's machine has, unless it is fitted.
+            let mut bias = c.gyro_bias;
             for (fp, &x) in self.opts.free.iter().zip(theta) {
                 match fp {
                     FitParam::Td => tau = x,
@@ -544,7 +548,8 @@ impl<'a> PlantFit<'a> {
         }
         let mut p = self.base;
         let mut tau = p.td;
-        let mut bias = 0.0;
+        // The gyro bias the log's plant has, unless it is fitted.
+        let mut bias = p.realism.gyro_bias;
         for (fp, &x) in self.opts.free.iter().zip(theta) {
             match fp {
                 FitParam::Td => tau = x,
@@ -622,9 +627,12 @@ impl<'a> PlantFit<'a> {
         }
         let mut theta: Vec<f64> = free.iter().map(|p| self.start_of(*p)).collect();
         let start = theta.clone();
+        let mut buf = Vec::with_capacity(n);
+        // The residual at the start values, as given.
+        self.model(&theta, &mut buf)?;
+        let rss_start: f64 = self.residuals(&buf).iter().map(|x| x * x).sum();
         // Coarse grid over the delay, the bias profiled out.
         let steps = ((hi - lo) / step).round().max(1.0) as usize;
-        let mut buf = Vec::with_capacity(n);
         let mut grid = Vec::with_capacity(steps + 1);
         for i in 0..=steps {
             let td = (lo + i as f64 * step).min(hi);
@@ -779,15 +787,29 @@ impl<'a> PlantFit<'a> {
                 // of the long-run variance is itself noisy and errs low.
                 std_error: cov[i][i].max(sigma2 * ainv[i][i]).max(0.0).sqrt(),
                 std_error_white: (sigma2 * ainv[i][i]).max(0.0).sqrt(),
-                at_bound: !matches!(free[i], FitParam::Td | FitParam::Bias)
-                    && (theta[i] <= 1e-3 * start[i].abs() * (1.0 + 1e-9)
-                        || theta[i] >= 1e3 * start[i].abs() * (1.0 - 1e-9)),
+                at_bound: match free[i] {
+                    FitParam::Bias => false,
+                    // The searched range: the best delay may lie beyond it.
+                    FitParam::Td => theta[i] <= lo + 1e-12 || theta[i] >= hi - 1e-12,
+                    _ => {
+                        theta[i] <= 1e-3 * start[i].abs() * (1.0 + 1e-9)
+                            || theta[i] >= 1e3 * start[i].abs() * (1.0 - 1e-9)
+                    }
+                },
             });
         }
+        // Correlations from the Jacobian, `(J'J)^-1` normalised: what the logs can tell
+        // apart, whatever the residuals' size (a noise-free fit has a covariance of 0).
         let correlation = (0..p)
             .map(|i| {
                 (0..p)
-                    .map(|j| cov[i][j] / (cov[i][i] * cov[j][j]).sqrt().max(1e-300))
+                    .map(|j| {
+                        if i == j {
+                            1.0
+                        } else {
+                            ainv[i][j] / (ainv[i][i] * ainv[j][j]).sqrt().max(1e-300)
+                        }
+                    })
                     .collect()
             })
             .collect();
@@ -805,6 +827,7 @@ impl<'a> PlantFit<'a> {
         Ok(FitResult {
             params,
             correlation,
+            rms_start: (rss_start / samples as f64).sqrt(),
             rms_before,
             rms_after: (rss / m as f64).sqrt(),
             samples: m,

@@ -197,7 +197,7 @@ pub(super) fn evaluate(m: &Manifest, dir: &Path, entry: &Entry, opts: &CiOptions
             Err(e) => {
                 res.cases.push(Case::error(
                     "load",
-                    format!("log `{}`: plant: {e}", entry.file),
+                    format!("log `{}`: plant: {}", entry.file, schema::error_chain(&e)),
                 ));
                 return res;
             }

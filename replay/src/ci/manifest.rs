@@ -6,7 +6,7 @@ use crate::variants::short_num;
 use scores::SegmentScores;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// Name of the manifest in a golden-log directory.
 pub const MANIFEST: &str = "manifest.toml";
@@ -816,16 +816,8 @@ impl Manifest {
 /// Writes `bytes` to `path` whole: into a temporary file beside it, then renamed, so a
 /// reader never sees a half-written report.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)
-            .map_err(|e| ReplayError::io(dir, "creating the output directory", e))?;
-    }
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
-    std::fs::write(&tmp, bytes).map_err(|e| ReplayError::io(&tmp, "writing", e))?;
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        ReplayError::io(path, "renaming the finished file into place", e)
+    schema::write_whole(path, bytes).map_err(|error| ReplayError::Write {
+        path: path.to_path_buf(),
+        error,
     })
 }
