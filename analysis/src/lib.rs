@@ -13,6 +13,8 @@
 //! - [`identify`]: the plant's deadtime estimated from commands and measured velocity, the
 //!   `Td_hat` it suggests, and the predictor's realised error over its horizon.
 //! - [`calibrate`]: replay's plant fitted to recorded trials, written as a plant file.
+//! - [`campaign`]: every variant against every log of a set, as a Parquet dataset
+//!   partitioned by variant; sharded, resumable, merged.
 //! - [`overlay`]: a run and its replayed baseline, for `report` and `view`.
 //! - [`validate`]: the counterfactual's error measured: predictions on the calibrated and
 //!   the uncalibrated plant against a machine that is not the model.
@@ -25,6 +27,7 @@
 #![warn(missing_docs)]
 
 pub mod calibrate;
+pub mod campaign;
 pub mod error;
 pub mod export;
 pub mod identify;

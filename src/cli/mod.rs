@@ -64,6 +64,9 @@ enum Cmd {
     /// controller variants by replay on a calibrated and an uncalibrated plant, run them
     /// on the machine, and compare.
     Validate(analysis::ValidateArgs),
+    /// Merge the output directories of a sharded `replay campaign` into one dataset (what
+    /// one process would have written) and print its summary.
+    Merge(replay::MergeArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
@@ -83,6 +86,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Cmd::Identify(a) => analysis::run_identify(a),
         Cmd::Calibrate(a) => analysis::run_calibrate(a),
         Cmd::Validate(a) => analysis::run_validate(a),
+        Cmd::Merge(a) => replay::run_merge(a),
     }
 }
 

@@ -36,6 +36,38 @@ pub enum ReplayCmd {
     Sweep(SweepArgs),
     /// Regression gate over golden logs and their manifest (exit 0 pass, 1 fail, 2 error).
     Ci(CiArgs),
+    /// Every variant against every log of a set, closed loop, as a Parquet dataset
+    /// partitioned by variant (`DIR/variant=…/part-<run_id>.parquet`) with a summary;
+    /// sharded (`--shard K/N|auto`) and resumable.
+    Campaign(CampaignArgs),
+}
+
+/// Arguments of `replay campaign`.
+#[derive(Debug, Args)]
+pub struct CampaignArgs {
+    /// Logs: files, or directories (their `*.mcap` files).
+    #[arg(required = true)]
+    pub inputs: Vec<PathBuf>,
+    /// The variants (the baseline, the controller that ran, always runs too).
+    #[command(flatten)]
+    pub controllers: ControllerArgs,
+    /// Run every log on this plant file instead of its own plant.
+    #[arg(long, value_name = "FILE")]
+    pub plant: Option<PathBuf>,
+    /// The output directory (the dataset; a rerun skips what is there).
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// This process's part of the inputs: K/N (1-based), or auto (JOB_COMPLETION_INDEX
+    /// with JOB_COMPLETIONS, SLURM_ARRAY_TASK_ID with SLURM_ARRAY_TASK_COUNT, or
+    /// EXCAVLOG_SHARD=K/N).
+    #[arg(long, value_name = "K/N|auto")]
+    pub shard: Option<String>,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
 }
 
 /// Controller selection shared by the subcommands.
@@ -183,6 +215,7 @@ pub fn run(cmd: ReplayCmd) -> Result<ExitCode> {
         ReplayCmd::Sim(a) => run_sim(a),
         ReplayCmd::Sweep(a) => run_sweep(a),
         ReplayCmd::Ci(a) => run_ci(a),
+        ReplayCmd::Campaign(a) => run_campaign(a),
     }
 }
 
@@ -208,6 +241,112 @@ fn open_on(path: &Path, plant: Option<&Path>) -> Result<Recording> {
         rec.use_plant_file(p, &f);
     }
     Ok(rec)
+}
+
+/// The summary of a campaign dataset as a table (or JSON).
+pub fn campaign_summary(
+    summary: &[analysis::campaign::VariantSummary],
+    json: bool,
+) -> Result<String> {
+    if json {
+        return Ok(format!("{}\n", serde_json::to_string_pretty(summary)?));
+    }
+    let f = |x: Option<f64>| x.map_or("-".to_string(), |x| format!("{x:.3}"));
+    let mut rows = vec![[
+        "variant",
+        "runs",
+        "segments",
+        "missing band",
+        "median sigma_rms ratio",
+        "worst sigma_rms ratio",
+        "regressions",
+    ]
+    .map(String::from)
+    .to_vec()];
+    for s in summary {
+        rows.push(vec![
+            s.label.clone(),
+            s.runs.to_string(),
+            s.segments.to_string(),
+            s.missing_band.to_string(),
+            f(s.median_sigma_rms_ratio),
+            f(s.worst_sigma_rms_ratio),
+            s.regressions.to_string(),
+        ]);
+    }
+    let widths: Vec<usize> = (0..rows[0].len())
+        .map(|c| rows.iter().map(|r| r[c].chars().count()).max().unwrap_or(0))
+        .collect();
+    let mut t = String::new();
+    for r in &rows {
+        let cells: Vec<String> = r
+            .iter()
+            .zip(&widths)
+            .enumerate()
+            .map(|(i, (c, w))| {
+                if i == 0 {
+                    format!("{c:<w$}")
+                } else {
+                    format!("{c:>w$}")
+                }
+            })
+            .collect();
+        t.push_str(&cells.join("  "));
+        t.push('\n');
+    }
+    Ok(t)
+}
+
+fn run_campaign(a: CampaignArgs) -> Result<ExitCode> {
+    let variants = a.controllers.variants()?;
+    let shard = match &a.shard {
+        Some(s) => analysis::campaign::Shard::parse(s).map_err(|e| anyhow::anyhow!("{e}"))?,
+        None => analysis::campaign::Shard::default(),
+    };
+    let plant = match &a.plant {
+        Some(p) => Some((p.clone(), runlog::plant_file::PlantFile::load(p)?)),
+        None => None,
+    };
+    let logs = analysis::campaign::expand_inputs(&a.inputs).map_err(|e| anyhow::anyhow!("{e}"))?;
+    if logs.is_empty() {
+        bail!("no logs in {:?}", a.inputs);
+    }
+    let opts = analysis::campaign::CampaignOptions {
+        variants,
+        plant,
+        out: a.out.clone(),
+        shard,
+    };
+    let bar = (!a.quiet && std::io::stderr().is_terminal()).then(|| {
+        let b = indicatif::ProgressBar::new(0);
+        b.set_style(
+            indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} logs {elapsed}/{eta}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        b
+    });
+    let run = analysis::campaign::run_campaign(&logs, &opts, &mut |done, total| {
+        if let Some(b) = &bar {
+            b.set_length(total as u64);
+            b.set_position(done as u64);
+        }
+    })
+    .map_err(|e| anyhow::anyhow!("{e}"))?;
+    if let Some(b) = &bar {
+        b.finish_and_clear();
+    }
+    eprintln!(
+        "shard {}/{}: {} of {} logs, {} run, {} already done; dataset {}",
+        shard.index + 1,
+        shard.count,
+        run.in_shard,
+        run.logs,
+        run.ran,
+        run.skipped,
+        a.out.display()
+    );
+    emit(&campaign_summary(&run.summary, a.json)?)?;
+    Ok(ExitCode::SUCCESS)
 }
 
 fn run_check(a: CheckArgs) -> Result<ExitCode> {
@@ -348,4 +487,38 @@ fn run_ci(a: CiArgs) -> Result<ExitCode> {
     }
     emit(&text)?;
     Ok(ExitCode::from(report.exit_code()))
+}
+
+/// Arguments of `excavlog merge`.
+#[derive(Debug, Args)]
+pub struct MergeArgs {
+    /// The shards' output directories.
+    #[arg(required = true)]
+    pub dirs: Vec<PathBuf>,
+    /// The merged dataset's directory.
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `excavlog merge`.
+pub fn run_merge(a: MergeArgs) -> Result<ExitCode> {
+    for d in &a.dirs {
+        if d.canonicalize().ok() == a.out.canonicalize().ok() && a.out.exists() {
+            bail!(
+                "{}: merge would read and write the same directory; give another --out",
+                d.display()
+            );
+        }
+    }
+    let summary = analysis::campaign::merge(&a.dirs, &a.out).map_err(|e| anyhow::anyhow!("{e}"))?;
+    eprintln!(
+        "merged {} directories into {}",
+        a.dirs.len(),
+        a.out.display()
+    );
+    emit(&campaign_summary(&summary, a.json)?)?;
+    Ok(ExitCode::SUCCESS)
 }
