@@ -12,6 +12,16 @@ fn excavlog() -> Command {
     Command::new(env!("CARGO_BIN_EXE_excavlog"))
 }
 
+fn fails(o: Output) -> String {
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
 fn ok(o: Output) -> Output {
     assert!(
         o.status.success(),
@@ -96,7 +106,11 @@ fn a_sharded_campaign_merges_into_the_unsharded_one() {
     let base = rows.iter().find(|r| r["label"] == "baseline").unwrap();
     assert_eq!(base["median_sigma_rms_ratio"].as_f64(), Some(1.0));
     let files = tree(&one);
-    assert_eq!(files.len(), 3 * n as usize);
+    assert_eq!(
+        files.len(),
+        3 * n as usize + 1,
+        "a part per log and variant, and the manifest"
+    );
 
     // Three shards as three processes, merged.
     let mut shards = Vec::new();
@@ -143,7 +157,11 @@ fn a_sharded_campaign_merges_into_the_unsharded_one() {
         summary
     );
     // A part file removed is run again.
-    let first = files.keys().next().unwrap().clone();
+    let first = files
+        .keys()
+        .find(|p| p.extension().is_some_and(|x| x == "parquet"))
+        .unwrap()
+        .clone();
     std::fs::remove_file(one.join(&first)).unwrap();
     let o = ok(campaign(&logs, &one, &[]));
     assert!(
@@ -164,27 +182,129 @@ fn a_sharded_campaign_merges_into_the_unsharded_one() {
         .output()
         .unwrap());
     assert!(String::from_utf8_lossy(&o.stderr).starts_with("shard 2/3"));
-    let k8s = tree(&d.join("k8s"));
-    let shard2: BTreeMap<_, _> = tree(&shards[1])
-        .into_iter()
-        .filter(|(p, _)| p.starts_with("variant=baseline"))
-        .collect();
+    let baseline_parts = |t: BTreeMap<PathBuf, Vec<u8>>| -> BTreeMap<PathBuf, Vec<u8>> {
+        t.into_iter()
+            .filter(|(p, _)| p.starts_with("variant=baseline"))
+            .collect()
+    };
+    let k8s = baseline_parts(tree(&d.join("k8s")));
+    let shard2 = baseline_parts(tree(&shards[1]));
     assert_eq!(k8s, shard2, "auto under Kubernetes is shard 2/3");
 
-    // A merge of shards that disagree is refused, naming the file.
+    // What an adversary found. A merge of an incomplete set of shards is refused.
+    let e = fails(
+        excavlog()
+            .arg("merge")
+            .arg(&shards[0])
+            .arg(&shards[2])
+            .arg("--out")
+            .arg(d.join("m1"))
+            .output()
+            .unwrap(),
+    );
+    assert!(e.contains("shards missing: 2/3"), "{e}");
+    assert!(!d.join("m1").exists(), "nothing written");
+    // A directory that is not a campaign's is refused.
+    let e = fails(
+        excavlog()
+            .arg("merge")
+            .arg(&logs)
+            .arg("--out")
+            .arg(d.join("m1"))
+            .output()
+            .unwrap(),
+    );
+    assert!(e.contains("not the output of"), "{e}");
+    // A corrupt part in a shard is named (the source), and nothing is written.
     let bad = d.join("bad");
-    std::fs::create_dir_all(bad.join(first.parent().unwrap())).unwrap();
-    std::fs::write(bad.join(&first), b"not parquet").unwrap();
-    let o = excavlog()
+    for (p, b) in tree(&shards[2]) {
+        let to = bad.join(&p);
+        std::fs::create_dir_all(to.parent().unwrap()).unwrap();
+        std::fs::write(&to, b).unwrap();
+    }
+    let victim = tree(&bad)
+        .into_keys()
+        .find(|p| p.extension().is_some_and(|x| x == "parquet"))
+        .unwrap();
+    std::fs::write(bad.join(&victim), b"not parquet").unwrap();
+    let e = fails(
+        excavlog()
+            .arg("merge")
+            .args(&shards[..2])
+            .arg(&bad)
+            .arg("--out")
+            .arg(d.join("m2"))
+            .output()
+            .unwrap(),
+    );
+    assert!(
+        e.contains(&bad.join(&victim).display().to_string())
+            && e.contains("not a readable Parquet part"),
+        "{e}"
+    );
+    assert!(!d.join("m2").exists(), "nothing written");
+    // A resume with other variants into the same directory is refused.
+    let e = fails(
+        excavlog()
+            .args(["replay", "campaign"])
+            .arg(&logs)
+            .args(["--controller", "smc@1,td_hat=0.45", "--quiet", "--out"])
+            .arg(&one)
+            .output()
+            .unwrap(),
+    );
+    assert!(
+        e.contains("written by another campaign") && e.contains("variants differ"),
+        "{e}"
+    );
+    // A corrupt part is run again on resume.
+    std::fs::write(one.join(&first), b"truncated").unwrap();
+    let o = ok(campaign(&logs, &one, &[]));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("1 run"));
+    assert_eq!(tree(&one), files);
+    // The same logs spelt two ways, sharded, merge into the unsharded result.
+    let spelt = logs.join(".").join("trial-003.mcap");
+    let mut both = Vec::new();
+    for k in 1..=2 {
+        let s = d.join(format!("spelt{k}"));
+        let mut c = excavlog();
+        c.args(["replay", "campaign"])
+            .arg(&logs)
+            .arg(&spelt)
+            .arg("--out")
+            .arg(&s)
+            .arg("--quiet")
+            .args(["--shard", &format!("{k}/2")]);
+        for v in VARIANTS {
+            c.args(["--controller", v]);
+        }
+        ok(c.output().unwrap());
+        both.push(s);
+    }
+    ok(excavlog()
         .arg("merge")
-        .arg(&one)
-        .arg(&bad)
+        .args(&both)
         .arg("--out")
-        .arg(d.join("m2"))
+        .arg(d.join("spelt"))
+        .output()
+        .unwrap());
+    let parts = |t: BTreeMap<PathBuf, Vec<u8>>| -> BTreeMap<PathBuf, Vec<u8>> {
+        t.into_iter()
+            .filter(|(p, _)| p.extension().is_some_and(|x| x == "parquet"))
+            .collect()
+    };
+    assert_eq!(parts(tree(&d.join("spelt"))), parts(files.clone()));
+    // EXCAVLOG_SHARD=auto is an error, not a loop.
+    let o = excavlog()
+        .args(["replay", "campaign"])
+        .arg(&logs)
+        .args(["--shard", "auto", "--quiet", "--out"])
+        .arg(d.join("loop"))
+        .env("EXCAVLOG_SHARD", "auto")
         .output()
         .unwrap();
-    assert_eq!(o.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("differs"));
+    let e = fails(o);
+    assert!(e.contains("must be K/N"), "{e}");
     for (args, want) in [
         (vec!["--shard", "0/3"], "K counts from 1"),
         (vec!["--shard", "4/3"], "between 1 and N"),

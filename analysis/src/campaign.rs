@@ -22,13 +22,13 @@ use replay::counterfactual::{replay_sim, RunName};
 use replay::variants::{build_all, Variant};
 use replay::Recording;
 use runlog::plant_file::PlantFile;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 /// Which part of the inputs this process takes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Shard {
     /// 0-based index.
     pub index: u64,
@@ -86,6 +86,15 @@ impl Shard {
     /// (`SLURM_ARRAY_TASK_ID` with `SLURM_ARRAY_TASK_MIN` and `SLURM_ARRAY_TASK_COUNT`),
     /// or `EXCAVLOG_SHARD=K/N` (a GitHub Actions matrix, anything else).
     pub fn from_env(var: &dyn Fn(&str) -> Option<String>) -> Result<Self, AnalysisError> {
+        // An explicit EXCAVLOG_SHARD wins over what the engine sets.
+        if let Some(s) = var("EXCAVLOG_SHARD") {
+            if s.trim() == "auto" {
+                return Err(shard_err(
+                    "auto: EXCAVLOG_SHARD must be K/N, not auto".into(),
+                ));
+            }
+            return Self::parse(&s).map_err(|e| shard_err(format!("auto: EXCAVLOG_SHARD: {e}")));
+        }
         let num = |k: &str| -> Result<Option<u64>, AnalysisError> {
             var(k)
                 .map(|v| {
@@ -95,28 +104,32 @@ impl Shard {
                 })
                 .transpose()
         };
+        let need = |k: &str, given: &str| -> Result<u64, AnalysisError> {
+            num(k)?.ok_or_else(|| shard_err(format!("auto: {given} is set but {k} is not")))
+        };
         if let Some(i) = num("JOB_COMPLETION_INDEX")? {
-            let n = num("JOB_COMPLETIONS")?.ok_or_else(|| {
-                shard_err("auto: JOB_COMPLETION_INDEX is set but JOB_COMPLETIONS is not (pass the Job's completions to the pod)".into())
-            })?;
+            let n = need(
+                "JOB_COMPLETIONS",
+                "JOB_COMPLETION_INDEX (pass the Job's completions to the pod)",
+            )?;
             return Self::new(i + 1, n).map_err(|w| shard_err(format!("auto (Kubernetes): {w}")));
         }
         if let Some(i) = num("SLURM_ARRAY_TASK_ID")? {
-            let n = num("SLURM_ARRAY_TASK_COUNT")?.ok_or_else(|| {
-                shard_err(
-                    "auto: SLURM_ARRAY_TASK_ID is set but SLURM_ARRAY_TASK_COUNT is not".into(),
-                )
-            })?;
-            let min = num("SLURM_ARRAY_TASK_MIN")?.unwrap_or(0);
-            let k = i.checked_sub(min).ok_or_else(|| {
+            let n = need("SLURM_ARRAY_TASK_COUNT", "SLURM_ARRAY_TASK_ID")?;
+            let min = need("SLURM_ARRAY_TASK_MIN", "SLURM_ARRAY_TASK_ID")?;
+            let step = num("SLURM_ARRAY_TASK_STEP")?.unwrap_or(1).max(1);
+            let off = i.checked_sub(min).ok_or_else(|| {
                 shard_err(format!(
                     "auto: SLURM_ARRAY_TASK_ID {i} below SLURM_ARRAY_TASK_MIN {min}"
                 ))
             })?;
-            return Self::new(k + 1, n).map_err(|w| shard_err(format!("auto (Slurm): {w}")));
-        }
-        if let Some(s) = var("EXCAVLOG_SHARD") {
-            return Self::parse(&s);
+            if off % step != 0 {
+                return Err(shard_err(format!(
+                    "auto: SLURM_ARRAY_TASK_ID {i} is not SLURM_ARRAY_TASK_MIN {min} plus a multiple of SLURM_ARRAY_TASK_STEP {step}"
+                )));
+            }
+            return Self::new(off / step + 1, n)
+                .map_err(|w| shard_err(format!("auto (Slurm): {w}")));
         }
         Err(shard_err(
             "auto: none of JOB_COMPLETION_INDEX, SLURM_ARRAY_TASK_ID or EXCAVLOG_SHARD is set"
@@ -124,7 +137,7 @@ impl Shard {
         ))
     }
 
-    /// Whether the input named `key` (its path as given) is this shard's.
+    /// Whether the input named `key` ([`shard_key`]) is this shard's.
     pub fn owns(&self, key: &str) -> bool {
         fnv1a(key.as_bytes()) % self.count == self.index
     }
@@ -208,8 +221,127 @@ pub struct CampaignRun {
     pub skipped: usize,
     /// Logs run now.
     pub ran: usize,
+    /// Inputs that were the same log (the same content) as an earlier input: run once.
+    pub duplicates: usize,
     /// The summary of the whole output directory.
     pub summary: Vec<VariantSummary>,
+}
+
+/// What a log is sharded by: its file name (the same however its path is spelt, and on
+/// every machine).
+pub fn shard_key(path: &Path) -> String {
+    path.file_name().map_or_else(
+        || path.to_string_lossy().into_owned(),
+        |n| n.to_string_lossy().into_owned(),
+    )
+}
+
+/// A campaign directory's manifest, one per shard written into it
+/// (`_campaign-K-of-N.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Manifest {
+    /// The format (1).
+    pub format: u32,
+    /// The shard that wrote it.
+    pub shard: Shard,
+    /// Fingerprint of the whole input set: FNV-1a of the sorted shard keys, hex.
+    pub inputs: String,
+    /// Logs in the whole input set.
+    pub input_logs: usize,
+    /// The variants: `[partition value, label, controller spec and overrides]`.
+    pub variants: Vec<[String; 3]>,
+    /// FNV-1a of the plant file's TOML (hex), or `none` (each log's own plant).
+    pub plant: String,
+}
+
+/// The file name of `shard`'s manifest.
+fn manifest_name(shard: Shard) -> String {
+    format!("_campaign-{}-of-{}.json", shard.index + 1, shard.count)
+}
+
+/// The manifests in `dir`, sorted by file name.
+pub fn manifests(dir: &Path) -> Result<Vec<(PathBuf, Manifest)>, AnalysisError> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir)
+        .map_err(|e| AnalysisError::io(dir, "listing the campaign directory", e))?
+        .flatten()
+    {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if name.starts_with("_campaign-") && name.ends_with(".json") {
+            let p = e.path();
+            let text =
+                std::fs::read_to_string(&p).map_err(|e| AnalysisError::io(&p, "reading", e))?;
+            let m: Manifest = serde_json::from_str(&text).map_err(|e| AnalysisError::Input {
+                file: p.display().to_string(),
+                why: format!("not a campaign manifest: {e}"),
+            })?;
+            out.push((p, m));
+        }
+    }
+    out.sort_by(|a, b| a.0.cmp(&b.0));
+    Ok(out)
+}
+
+/// Why two manifests are not shards of one campaign, or `None` when they are.
+fn disagreement(a: &Manifest, b: &Manifest) -> Option<String> {
+    if a.format != b.format {
+        Some(format!("formats {} and {}", a.format, b.format))
+    } else if a.variants != b.variants {
+        Some(format!(
+            "the variants differ: {:?} against {:?}",
+            a.variants, b.variants
+        ))
+    } else if a.plant != b.plant {
+        Some(format!(
+            "the plant files differ (hash {} against {})",
+            a.plant, b.plant
+        ))
+    } else if a.inputs != b.inputs || a.input_logs != b.input_logs {
+        Some(format!(
+            "the input sets differ ({} logs, fingerprint {}, against {} logs, {})",
+            a.input_logs, a.inputs, b.input_logs, b.inputs
+        ))
+    } else if a.shard.count != b.shard.count {
+        Some(format!(
+            "{} shards against {}",
+            a.shard.count, b.shard.count
+        ))
+    } else {
+        None
+    }
+}
+
+/// Removes temporary files of writers that are gone (a campaign killed mid-write): the
+/// writer's process id is in the name (`.part-….parquet.<pid>.tmp`).
+fn remove_stale_temporaries(dir: &Path) {
+    let Ok(rd) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in rd.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(stem) = name.strip_prefix('.').and_then(|n| n.strip_suffix(".tmp")) else {
+            continue;
+        };
+        if let Some(pid) = stem.rsplit('.').next().and_then(|p| p.parse::<u32>().ok()) {
+            if !Path::new(&format!("/proc/{pid}")).exists() {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+}
+
+/// Opens a part file for reading, or says why it is not one.
+fn open_part(
+    path: &Path,
+) -> Result<parquet::arrow::arrow_reader::ParquetRecordBatchReader, AnalysisError> {
+    let file = std::fs::File::open(path).map_err(|e| AnalysisError::io(path, "opening", e))?;
+    parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
+        .and_then(|b| b.build())
+        .map_err(|e| AnalysisError::Input {
+            file: path.display().to_string(),
+            why: format!("not a readable Parquet part: {e}"),
+        })
 }
 
 /// The dataset's columns.
@@ -217,7 +349,6 @@ fn schema() -> Arc<Schema> {
     let f = |n: &str, t: DataType, null: bool| Field::new(n, t, null);
     let mut fields = vec![
         f("run_id", DataType::Utf8, false),
-        f("file", DataType::Utf8, false),
         f("label", DataType::Utf8, false),
         f("controller", DataType::Utf8, false),
         f("params_hash", DataType::Utf8, false),
@@ -229,6 +360,7 @@ fn schema() -> Arc<Schema> {
     for k in SCORE_KEYS {
         fields.push(f(k, DataType::Float64, true));
     }
+    fields.push(f("baseline_t_reach", DataType::Float64, true));
     for k in RATIO_KEYS {
         fields.push(f(&format!("{k}_ratio"), DataType::Float64, true));
     }
@@ -265,6 +397,34 @@ fn part_path(out: &Path, variant_slug: &str, run_id: &str) -> PathBuf {
         .join(format!("part-{run_id}.parquet"))
 }
 
+/// The labels and partition values of a campaign (the baseline first), checked: no empty
+/// label, no two mapping to one directory (compared without case, for file systems that
+/// ignore it).
+fn partitions(variants: &[Variant]) -> Result<Vec<(String, String)>, AnalysisError> {
+    let mut out = vec![("baseline".to_string(), "baseline".to_string())];
+    for v in variants {
+        if v.label.trim().is_empty() {
+            return Err(AnalysisError::Input {
+                file: v.origin.clone(),
+                why: "a variant's label is empty".into(),
+            });
+        }
+        out.push((v.label.clone(), slug(&v.label)));
+    }
+    let mut seen: BTreeMap<String, &str> = BTreeMap::new();
+    for (label, s) in &out {
+        if let Some(other) = seen.insert(s.to_lowercase(), label) {
+            return Err(AnalysisError::Input {
+                file: "variants".into(),
+                why: format!(
+                    "`{other}` and `{label}` would share the directory `variant={s}` (labels are compared without case)"
+                ),
+            });
+        }
+    }
+    Ok(out)
+}
+
 /// Runs the campaign over `logs` (expanded inputs); `progress` is called after each log
 /// with (done, total).
 pub fn run_campaign(
@@ -272,35 +432,82 @@ pub fn run_campaign(
     opts: &CampaignOptions,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<CampaignRun, AnalysisError> {
-    // The directory exists even for a shard with no logs, so that a merge finds it.
+    if opts.out.exists() && !opts.out.is_dir() {
+        return Err(AnalysisError::Input {
+            file: opts.out.display().to_string(),
+            why: "exists and is not a directory: --out names the dataset's directory".into(),
+        });
+    }
+    let parts = partitions(&opts.variants)?;
+    let mut keys: Vec<String> = logs.iter().map(|p| shard_key(p)).collect();
+    keys.sort();
+    keys.dedup();
+    let manifest = Manifest {
+        format: 1,
+        shard: opts.shard,
+        inputs: format!("{:016x}", fnv1a(keys.join("\n").as_bytes())),
+        input_logs: keys.len(),
+        variants: std::iter::once([
+            "baseline".to_string(),
+            "baseline".to_string(),
+            "the controller that ran".to_string(),
+        ])
+        .chain(opts.variants.iter().zip(&parts[1..]).map(|(v, (l, s))| {
+            [
+                s.clone(),
+                l.clone(),
+                format!("{}@{} {}", v.spec.name, v.spec.version, v.overrides_json()),
+            ]
+        }))
+        .collect(),
+        plant: opts.plant.as_ref().map_or("none".to_string(), |(_, f)| {
+            format!("{:016x}", fnv1a(f.to_toml().as_bytes()))
+        }),
+    };
     std::fs::create_dir_all(&opts.out)
         .map_err(|e| AnalysisError::io(&opts.out, "creating the output directory", e))?;
-    let mine: Vec<&PathBuf> = logs
-        .iter()
-        .filter(|p| opts.shard.owns(&p.to_string_lossy()))
-        .collect();
-    let mut labels = vec!["baseline".to_string()];
-    labels.extend(opts.variants.iter().map(|v| v.label.clone()));
-    let slugs: Vec<String> = labels.iter().map(|l| slug(l)).collect();
-    let mut seen = BTreeMap::new();
-    for (l, s) in labels.iter().zip(&slugs) {
-        if let Some(other) = seen.insert(s.clone(), l.clone()) {
+    // A directory written by another campaign (other variants, plant or inputs) is not
+    // mixed into: its parts would be skipped as done.
+    for (path, m) in manifests(&opts.out)? {
+        if let Some(why) = disagreement(&m, &manifest) {
             return Err(AnalysisError::Input {
-                file: "--controller".into(),
-                why: format!("variants `{other}` and `{l}` have the same label"),
+                file: path.display().to_string(),
+                why: format!(
+                    "{} was written by another campaign: {why}; give another --out",
+                    opts.out.display()
+                ),
             });
         }
     }
-    let (mut skipped, mut ran) = (0, 0);
+    schema::write_whole(
+        &opts.out.join(manifest_name(opts.shard)),
+        format!(
+            "{}\n",
+            serde_json::to_string_pretty(&manifest).unwrap_or_default()
+        )
+        .as_bytes(),
+    )?;
+    for (_, s) in &parts {
+        remove_stale_temporaries(&opts.out.join(format!("variant={s}")));
+    }
+    let mine: Vec<&PathBuf> = logs
+        .iter()
+        .filter(|p| opts.shard.owns(&shard_key(p)))
+        .collect();
+    let (mut skipped, mut ran, mut duplicates) = (0, 0, 0);
+    let mut done_now = std::collections::BTreeSet::new();
     for (i, path) in mine.iter().enumerate() {
         let run = LoadedRun::open_identified(path)?;
-        let done = slugs
+        if !done_now.insert(run.run_id.clone()) {
+            // The same log (same content) given twice: its parts are written once.
+            duplicates += 1;
+        } else if parts
             .iter()
-            .all(|s| part_path(&opts.out, s, &run.run_id).is_file());
-        if done {
+            .all(|(_, s)| open_part(&part_path(&opts.out, s, &run.run_id)).is_ok())
+        {
             skipped += 1;
         } else {
-            run_one(&run, opts, &labels, &slugs)?;
+            run_one(&run, opts, &parts)?;
             ran += 1;
         }
         progress(i + 1, mine.len());
@@ -310,6 +517,7 @@ pub fn run_campaign(
         in_shard: mine.len(),
         skipped,
         ran,
+        duplicates,
         summary: summarize(&opts.out)?,
     })
 }
@@ -318,8 +526,7 @@ pub fn run_campaign(
 fn run_one(
     run: &LoadedRun,
     opts: &CampaignOptions,
-    labels: &[String],
-    slugs: &[String],
+    parts: &[(String, String)],
 ) -> Result<(), AnalysisError> {
     let bad = |e: replay::ReplayError| AnalysisError::Input {
         file: run.file(),
@@ -340,7 +547,7 @@ fn run_one(
         .as_ref()
         .map(|b| b.identity.label())
         .unwrap_or_default();
-    for (label, s) in labels.iter().zip(slugs) {
+    for (label, s) in parts {
         // The baseline on its own window; each variant on the baseline's.
         let row = report.rows.iter().find(|r| match (&r.run, label.as_str()) {
             (RunName::Baseline, "baseline") => true,
@@ -358,9 +565,9 @@ fn run_one(
         let segs: Vec<&scores::SegmentScores> = row.segments.iter().filter(|x| !x.hold).collect();
         let n = segs.len();
         let text = |v: &str| -> ArrayRef { Arc::new(StringArray::from(vec![v; n])) };
+        let of_base = |x: &scores::SegmentScores| base_segs.iter().find(|b| b.segment == x.segment);
         let mut cols: Vec<ArrayRef> = vec![
             text(&run.run_id),
-            text(&run.file()),
             text(label),
             text(&row.identity.label()),
             text(&row.identity.params_hash),
@@ -378,11 +585,16 @@ fn run_one(
                 segs.iter().map(|x| score(x, k)).collect::<Vec<_>>(),
             )));
         }
+        cols.push(Arc::new(Float64Array::from(
+            segs.iter()
+                .map(|x| of_base(x).and_then(|b| score(b, "t_reach")))
+                .collect::<Vec<_>>(),
+        )));
         for k in RATIO_KEYS {
             cols.push(Arc::new(Float64Array::from(
                 segs.iter()
                     .map(|x| {
-                        let b = base_segs.iter().find(|b| b.segment == x.segment)?;
+                        let b = of_base(x)?;
                         replay::window::ratio(score(x, k), score(b, k))
                     })
                     .collect::<Vec<_>>(),
@@ -446,40 +658,45 @@ pub struct VariantSummary {
 /// The relative `sigma_rms` increase that counts as a regression in the summary.
 pub const REGRESSION: f64 = 0.05;
 
-/// The summary of the dataset in `dir` (every `variant=*/part-*.parquet`), by variant.
-pub fn summarize(dir: &Path) -> Result<Vec<VariantSummary>, AnalysisError> {
-    use arrow::array::Array;
-    let mut out = Vec::new();
+/// The part files of `dir`, by partition value (sorted).
+fn part_files(dir: &Path) -> Result<BTreeMap<String, Vec<PathBuf>>, AnalysisError> {
+    let mut out = BTreeMap::new();
     if !dir.is_dir() {
         return Ok(out);
     }
-    let mut parts: Vec<PathBuf> = std::fs::read_dir(dir)
+    for e in std::fs::read_dir(dir)
         .map_err(|e| AnalysisError::io(dir, "listing the dataset", e))?
         .flatten()
-        .map(|e| e.path())
-        .filter(|p| {
-            p.is_dir()
-                && p.file_name()
-                    .is_some_and(|n| n.to_string_lossy().starts_with("variant="))
-        })
-        .collect();
-    parts.sort();
-    for vdir in parts {
-        let variant = vdir
-            .file_name()
-            .map(|n| {
-                n.to_string_lossy()
-                    .trim_start_matches("variant=")
-                    .to_string()
-            })
-            .unwrap_or_default();
-        let mut files: Vec<PathBuf> = std::fs::read_dir(&vdir)
-            .map_err(|e| AnalysisError::io(&vdir, "listing the dataset", e))?
+    {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(variant) = name.strip_prefix("variant=") else {
+            continue;
+        };
+        if !e.path().is_dir() {
+            continue;
+        }
+        let mut files: Vec<PathBuf> = std::fs::read_dir(e.path())
+            .map_err(|err| AnalysisError::io(e.path(), "listing the dataset", err))?
             .flatten()
-            .map(|e| e.path())
-            .filter(|p| p.extension().is_some_and(|x| x == "parquet"))
+            .map(|f| f.path())
+            .filter(|p| {
+                p.extension().is_some_and(|x| x == "parquet")
+                    && p.file_name()
+                        .is_some_and(|n| n.to_string_lossy().starts_with("part-"))
+            })
             .collect();
         files.sort();
+        out.insert(variant.to_string(), files);
+    }
+    Ok(out)
+}
+
+/// The summary of the dataset in `dir` (every `variant=*/part-*.parquet`), the baseline
+/// first, then by partition value.
+pub fn summarize(dir: &Path) -> Result<Vec<VariantSummary>, AnalysisError> {
+    use arrow::array::Array;
+    let mut out = Vec::new();
+    for (variant, files) in part_files(dir)? {
         let mut s = VariantSummary {
             variant,
             label: String::new(),
@@ -492,17 +709,8 @@ pub fn summarize(dir: &Path) -> Result<Vec<VariantSummary>, AnalysisError> {
         };
         let mut ratios = Vec::new();
         for f in &files {
-            let file = std::fs::File::open(f).map_err(|e| AnalysisError::io(f, "opening", e))?;
-            let perr = |source| AnalysisError::Parquet {
-                path: f.clone(),
-                source,
-            };
-            let reader =
-                parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
-                    .and_then(|b| b.build())
-                    .map_err(perr)?;
             s.runs += 1;
-            for batch in reader {
+            for batch in open_part(f)? {
                 let batch = batch.map_err(|source| AnalysisError::Arrow {
                     table: "campaign".to_string(),
                     source,
@@ -524,23 +732,22 @@ pub fn summarize(dir: &Path) -> Result<Vec<VariantSummary>, AnalysisError> {
                     s.label = l.value(0).to_string();
                 }
                 let reach = col("t_reach")?;
+                let base_reach = col("baseline_t_reach")?;
                 let ratio = col("sigma_rms_ratio")?;
                 for i in 0..batch.num_rows() {
                     s.segments += 1;
-                    let missed = reach.is_null(i);
-                    if missed {
+                    if reach.is_null(i) {
                         s.missing_band += 1;
-                    }
-                    if ratio.is_valid(i) {
+                        // A regression only where the baseline reached the band.
+                        if base_reach.is_valid(i) {
+                            s.regressions += 1;
+                        }
+                    } else if ratio.is_valid(i) {
                         let r = ratio.value(i);
                         ratios.push(r);
                         if r > 1.0 + REGRESSION {
                             s.regressions += 1;
                         }
-                    } else if missed {
-                        // The band missed: a regression unless the baseline missed it too
-                        // (then the ratio is undefined for both and it is not counted).
-                        s.regressions += usize::from(s.variant != "baseline");
                     }
                 }
             }
@@ -557,61 +764,141 @@ pub fn summarize(dir: &Path) -> Result<Vec<VariantSummary>, AnalysisError> {
         s.worst_sigma_rms_ratio = ratios.last().copied();
         out.push(s);
     }
+    out.sort_by_key(|s| s.variant != "baseline");
     Ok(out)
 }
 
-/// Merges campaign output directories (shards) into `out`: every part file copied (a
-/// part in two inputs must be byte for byte the same, else an error naming both), then
-/// summarised. The result equals the unsharded campaign's.
+/// Merges campaign output directories (shards) into `out`. Every input must hold
+/// manifests of one campaign (the same variants, plant and input set, the same shard
+/// count), and together every shard `1..N` of it; every part is read as Parquet, and a
+/// part in two inputs must be byte for byte the same. All of it is checked before
+/// anything is written; then the parts are copied and the whole campaign's manifest is
+/// written, so the result equals the unsharded campaign's.
 pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Vec<VariantSummary>, AnalysisError> {
+    let mut all = Vec::new();
     for d in dirs {
         if !d.is_dir() {
             return Err(AnalysisError::Input {
                 file: d.display().to_string(),
-                why: "not a campaign output directory".into(),
+                why: "not a directory".into(),
             });
         }
-        let vdirs = std::fs::read_dir(d)
-            .map_err(|e| AnalysisError::io(d, "listing the shard", e))?
-            .flatten()
-            .map(|e| e.path())
-            .filter(|p| {
-                p.is_dir()
-                    && p.file_name()
-                        .is_some_and(|n| n.to_string_lossy().starts_with("variant="))
+        let ms = manifests(d)?;
+        if ms.is_empty() {
+            return Err(AnalysisError::Input {
+                file: d.display().to_string(),
+                why: "has no _campaign-K-of-N.json: not the output of `excavlog replay campaign`"
+                    .into(),
             });
-        for vdir in vdirs {
-            let name = vdir
-                .file_name()
-                .map(|n| n.to_os_string())
-                .unwrap_or_default();
-            for part in std::fs::read_dir(&vdir)
-                .map_err(|e| AnalysisError::io(&vdir, "listing the shard", e))?
-                .flatten()
-                .map(|e| e.path())
-                .filter(|p| p.extension().is_some_and(|x| x == "parquet"))
-            {
-                let bytes =
-                    std::fs::read(&part).map_err(|e| AnalysisError::io(&part, "reading", e))?;
-                let dest = out.join(&name).join(part.file_name().unwrap_or_default());
-                if dest.exists() {
-                    let have =
-                        std::fs::read(&dest).map_err(|e| AnalysisError::io(&dest, "reading", e))?;
-                    if have != bytes {
+        }
+        all.extend(ms);
+    }
+    if out.is_dir() {
+        all.extend(manifests(out)?);
+    }
+    let (first_path, first) = all[0].clone();
+    for (p, m) in &all[1..] {
+        if let Some(why) = disagreement(&first, m) {
+            return Err(AnalysisError::Input {
+                file: p.display().to_string(),
+                why: format!("is not of the campaign of {}: {why}", first_path.display()),
+            });
+        }
+    }
+    let have: std::collections::BTreeSet<u64> = all.iter().map(|(_, m)| m.shard.index).collect();
+    let missing: Vec<String> = (0..first.shard.count)
+        .filter(|k| !have.contains(k))
+        .map(|k| format!("{}/{}", k + 1, first.shard.count))
+        .collect();
+    if !missing.is_empty() {
+        return Err(AnalysisError::Input {
+            file: "merge".into(),
+            why: format!(
+                "shards missing: {} (each shard's output directory must be given)",
+                missing.join(", ")
+            ),
+        });
+    }
+    let known: BTreeMap<&str, &str> = first
+        .variants
+        .iter()
+        .map(|[s, l, _]| (s.as_str(), l.as_str()))
+        .collect();
+    // Check every part, then copy.
+    let mut plan: BTreeMap<PathBuf, (PathBuf, Vec<u8>)> = BTreeMap::new();
+    for d in dirs {
+        for (variant, files) in part_files(d)? {
+            let Some(label) = known.get(variant.as_str()) else {
+                return Err(AnalysisError::Input {
+                    file: d.join(format!("variant={variant}")).display().to_string(),
+                    why: "is no variant of the campaign's manifest".into(),
+                });
+            };
+            for f in files {
+                for batch in open_part(&f)? {
+                    let batch = batch.map_err(|source| AnalysisError::Arrow {
+                        table: "campaign".to_string(),
+                        source,
+                    })?;
+                    let labels = batch
+                        .column_by_name("label")
+                        .and_then(|c| c.as_any().downcast_ref::<StringArray>().cloned());
+                    let ok = labels.is_some_and(|l| l.iter().all(|x| x == Some(*label)));
+                    if !ok {
                         return Err(AnalysisError::Input {
-                            file: part.display().to_string(),
+                            file: f.display().to_string(),
                             why: format!(
-                                "differs from {} (the same log and variant from two runs that disagree)",
-                                dest.display()
+                                "its rows are not of the variant `{label}` its directory names"
                             ),
                         });
                     }
-                    continue;
                 }
-                schema::write_whole(&dest, &bytes)?;
+                let bytes = std::fs::read(&f).map_err(|e| AnalysisError::io(&f, "reading", e))?;
+                let rel = PathBuf::from(format!("variant={variant}"))
+                    .join(f.file_name().unwrap_or_default());
+                let dest = out.join(&rel);
+                let earlier = plan.get(&rel).map(|(src, b)| (src.clone(), b == &bytes));
+                let existing = dest
+                    .is_file()
+                    .then(|| std::fs::read(&dest).map(|b| b == bytes));
+                match (earlier, existing) {
+                    (Some((src, false)), _) => {
+                        return Err(AnalysisError::Input {
+                            file: f.display().to_string(),
+                            why: format!("differs from {} (the same log and variant from two runs that disagree)", src.display()),
+                        })
+                    }
+                    (_, Some(Ok(false))) => {
+                        return Err(AnalysisError::Input {
+                            file: f.display().to_string(),
+                            why: format!("differs from {}, already in --out", dest.display()),
+                        })
+                    }
+                    _ => {
+                        plan.insert(rel, (f.clone(), bytes));
+                    }
+                }
             }
         }
     }
+    for (rel, (_, bytes)) in &plan {
+        let dest = out.join(rel);
+        if !dest.is_file() {
+            schema::write_whole(&dest, bytes)?;
+        }
+    }
+    let whole = Manifest {
+        shard: Shard::default(),
+        ..first
+    };
+    schema::write_whole(
+        &out.join(manifest_name(whole.shard)),
+        format!(
+            "{}\n",
+            serde_json::to_string_pretty(&whole).unwrap_or_default()
+        )
+        .as_bytes(),
+    )?;
     summarize(out)
 }
 
@@ -667,6 +954,40 @@ mod tests {
             ("JOB_COMPLETIONS", "3")
         ]))
         .is_err());
+        // A Slurm array with a step (`--array=1-7:3`: tasks 1, 4, 7).
+        let step = env(&[
+            ("SLURM_ARRAY_TASK_ID", "7"),
+            ("SLURM_ARRAY_TASK_MIN", "1"),
+            ("SLURM_ARRAY_TASK_STEP", "3"),
+            ("SLURM_ARRAY_TASK_COUNT", "3"),
+        ]);
+        assert_eq!(
+            Shard::from_env(&step).unwrap(),
+            Shard { index: 2, count: 3 }
+        );
+        let off = env(&[
+            ("SLURM_ARRAY_TASK_ID", "6"),
+            ("SLURM_ARRAY_TASK_MIN", "1"),
+            ("SLURM_ARRAY_TASK_STEP", "3"),
+            ("SLURM_ARRAY_TASK_COUNT", "3"),
+        ]);
+        assert!(Shard::from_env(&off).is_err());
+        assert!(Shard::from_env(&env(&[
+            ("SLURM_ARRAY_TASK_ID", "1"),
+            ("SLURM_ARRAY_TASK_COUNT", "3")
+        ]))
+        .is_err());
+        // An explicit EXCAVLOG_SHARD wins; `auto` in it is an error, not a loop.
+        let both = env(&[
+            ("EXCAVLOG_SHARD", "1/2"),
+            ("JOB_COMPLETION_INDEX", "2"),
+            ("JOB_COMPLETIONS", "3"),
+        ]);
+        assert_eq!(
+            Shard::from_env(&both).unwrap(),
+            Shard { index: 0, count: 2 }
+        );
+        assert!(Shard::from_env(&env(&[("EXCAVLOG_SHARD", " auto ")])).is_err());
         assert!(Shard::from_env(&env(&[])).is_err());
     }
 

@@ -336,13 +336,21 @@ fn run_campaign(a: CampaignArgs) -> Result<ExitCode> {
         b.finish_and_clear();
     }
     eprintln!(
-        "shard {}/{}: {} of {} logs, {} run, {} already done; dataset {}",
+        "shard {}/{}: {} of {} logs, {} run, {} already done{}; dataset {}",
         shard.index + 1,
         shard.count,
         run.in_shard,
         run.logs,
         run.ran,
         run.skipped,
+        if run.duplicates > 0 {
+            format!(
+                ", {} the same log as an earlier input (run once)",
+                run.duplicates
+            )
+        } else {
+            String::new()
+        },
         a.out.display()
     );
     emit(&campaign_summary(&run.summary, a.json)?)?;
