@@ -165,7 +165,11 @@ def test_recorded_frames_equal_the_witness(guest, name):
     # frame the witness saw from the recorder is in its log, in order, the same (IDs,
     # data, flags); every confirmed one is on the bus, stamped as the witness stamped it
     # (the same skb, within 1 ms); unconfirmed ones come only around a bus outage.
-    spans = outages(t)
+    # The outage as the bus saw it, too: a gap in the witness's traffic (the machine's
+    # gyro alone is 100 Hz). The recorder's own record of it starts when it notices the
+    # failure, which in a TCG guest can be well after a frame sent into the dead link.
+    stamps = sorted(m.timestamp for m in w)
+    spans = outages(t) + [(a * 1e9, b * 1e9) for a, b in zip(stamps, stamps[1:]) if b - a > 0.1]
 
     def near_outage(ns):
         return any(a - 20e6 <= ns <= b + 20e6 for a, b in spans)
