@@ -5,48 +5,12 @@
 
 #![allow(clippy::unwrap_used)] // test helpers: a panic is how a test fails
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn excavlog() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_excavlog"))
-}
+use common::{excavlog, fails, json, ok, sim};
 
-fn ok(o: Output) -> Output {
-    assert!(
-        o.status.success(),
-        "{}\n{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
-    o
-}
-
-fn fails(o: Output) -> String {
-    assert_eq!(
-        o.status.code(),
-        Some(2),
-        "{}",
-        String::from_utf8_lossy(&o.stdout)
-    );
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn sim(dir: &Path, name: &str, extra: &[&str]) -> PathBuf {
-    let out = dir.join(format!("{name}.mcap"));
-    ok(excavlog()
-        .arg("sim")
-        .args(extra)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap());
-    out
-}
-
-fn json(o: Output) -> serde_json::Value {
-    serde_json::from_slice(&ok(o).stdout).unwrap()
-}
+use std::path::Path;
+use std::process::Command;
 
 /// Own-window `sigma_rms` of each run of `replay sim --json` (`baseline` and each
 /// variant's label).

@@ -4,11 +4,9 @@
 
 #![allow(clippy::unwrap_used)] // test helpers: a panic is how a test fails
 
-use std::process::Command;
+mod common;
 
-fn excavlog() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_excavlog"))
-}
+use common::excavlog;
 
 #[test]
 fn the_calibrated_plant_predicts_the_machine_better_than_the_uncalibrated_one() {

@@ -26,7 +26,7 @@
 //! cannot tell the two apart). Its fitted value is still written, with the warning.
 
 use crate::identify::plant_fit::{FitData, FitOptions, FitParam, FitResult, PlantFit};
-use crate::identify::{period_of, plant_of, sample_to_valve_latency};
+use crate::identify::{measured_velocity, period_of, plant_of, sample_to_valve_latency};
 use crate::{AnalysisError, LoadedRun};
 use plant::{CompressibleParams, MachineKind};
 use runlog::plant_file::{FittedParam, PlantFile, Provenance, SourceLog};
@@ -91,13 +91,7 @@ fn input(file: String, why: impl Into<String>) -> AnalysisError {
 fn fit_data(run: &LoadedRun, td_max: f64) -> Result<FitData, AnalysisError> {
     let file = run.file();
     let r = run.require_run()?;
-    // A tick without a gyro reading (NaN: before the first sample, a dropout) is left
-    // out of the residual; the command still drives the model.
-    let v: Vec<f64> = r
-        .ticks
-        .iter()
-        .map(|m| if m.v.is_finite() { m.v } else { 0.0 })
-        .collect();
+    let (v, mask) = measured_velocity(r);
     let n = r.t.len();
     if let Some(i) = (0..n).find(|&i| !(r.t[i].is_finite() && r.u[i].is_finite())) {
         return Err(input(
@@ -125,11 +119,7 @@ fn fit_data(run: &LoadedRun, td_max: f64) -> Result<FitData, AnalysisError> {
         period,
         u: r.u.clone(),
         v,
-        mask: r
-            .ticks
-            .iter()
-            .map(|m| m.fault == 0 && m.v.is_finite())
-            .collect(),
+        mask,
         latency,
     })
 }

@@ -799,6 +799,19 @@ pub fn predictor_error(p_hat: &[f64], p: &[f64], horizon: usize, period: f64) ->
     out
 }
 
+/// The measured velocity of each tick of `r` and whether it enters a fit: a tick with a
+/// gyro fault, or without a reading (NaN: before the first sample, a dropout), is left
+/// out (its velocity 0); its command still drives the model.
+pub(crate) fn measured_velocity(r: &runlog::LogRun) -> (Vec<f64>, Vec<bool>) {
+    r.ticks
+        .iter()
+        .map(|m| {
+            let ok = m.v.is_finite();
+            (if ok { m.v } else { 0.0 }, ok && m.fault == 0)
+        })
+        .unzip()
+}
+
 /// The plant a log's deadtime is fitted with: the log's own (`plant` metadata of
 /// simulations and virtual recordings), else the reference `paper-swing`.
 pub fn plant_of(run: &LoadedRun) -> PlantParams {
@@ -814,18 +827,7 @@ pub fn plant_of(run: &LoadedRun) -> PlantParams {
 pub fn identify(run: &LoadedRun, opts: &DeadtimeOptions) -> Result<Identification> {
     let r = run.require_run()?;
     let file = run.file();
-    // A tick without a gyro reading (NaN: before the first sample, a dropout) is left out
-    // of the fit; the command still drives the model.
-    let v_meas: Vec<f64> = r
-        .ticks
-        .iter()
-        .map(|m| if m.v.is_finite() { m.v } else { 0.0 })
-        .collect();
-    let mask: Vec<bool> = r
-        .ticks
-        .iter()
-        .map(|m| m.fault == 0 && m.v.is_finite())
-        .collect();
+    let (v_meas, mask) = measured_velocity(r);
     let latency = sample_to_valve_latency(run);
     let fit = estimate_deadtime(&plant_of(run), &r.t, &r.u, &v_meas, &mask, latency, opts)
         .map_err(|e| AnalysisError::Identify {

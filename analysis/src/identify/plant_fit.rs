@@ -300,18 +300,38 @@ pub fn simulate_velocity(
         ..Realism::default()
     };
     let mut plant = PaperSwing::new(p, 0).map_err(|e| IdentifyError::Plant(Box::new(e)))?;
-    let sub = (period / p.step).round();
-    if !((1.0..=1e6).contains(&sub) && tau.is_finite() && tau >= 0.0) {
+    if !(tau.is_finite() && tau >= 0.0) {
         return Err(IdentifyError::DelayRange {
             period,
             step: p.step,
             tau,
         });
     }
+    delayed_velocity(&mut plant, p.step, tau, u, period, out, |_, _| Ok(()))
+}
+
+/// Drives `plant` (step `step`) from its state with the commands `u`, each held over
+/// `period` and delayed by `tau` exactly: the command of substep `i` is the average of
+/// the delayed held command over it, `(1 - f) c[i - m] + f c[i - m - 1]` with
+/// `tau / step = m + f`. Pushes the cab velocity at each tick (before its command) into
+/// `out`; `after_tick` sees the state after each tick's substeps and may stop the run.
+fn delayed_velocity<P: plant::SwingPlant>(
+    plant: &mut P,
+    step: f64,
+    tau: f64,
+    u: &[f64],
+    period: f64,
+    out: &mut Vec<f64>,
+    mut after_tick: impl FnMut(usize, &plant::SwingState) -> Result<(), IdentifyError>,
+) -> Result<(), IdentifyError> {
+    let sub = (period / step).round();
+    if !(1.0..=1e6).contains(&sub) {
+        return Err(IdentifyError::DelayRange { period, step, tau });
+    }
     let sub = sub as usize;
     // A delay within 1e-9 substeps of a whole number is that number (0.3 / 1e-4 is
     // 2999.9999999999995 in floating point; the plant's line rounds it too).
-    let x = tau / p.step;
+    let x = tau / step;
     let x = if (x - x.round()).abs() < 1e-9 {
         x.round()
     } else {
@@ -329,6 +349,7 @@ pub fn simulate_velocity(
             let ud = (1.0 - f) * c(i.checked_sub(m)) + f * c(i.checked_sub(m + 1));
             plant.substep(ud);
         }
+        after_tick(k, plant.state())?;
     }
     Ok(())
 }
@@ -904,38 +925,20 @@ pub fn compressible_velocity(
     p.gyro_resolution = 0.0;
     p.gyro_jitter = 0.0;
     let mut plant = SwingCompressible::new(p, 0).map_err(|e| IdentifyError::Plant(Box::new(e)))?;
-    let sub = (period / p.step).round();
-    if !((1.0..=1e6).contains(&sub) && (0.0..=60.0).contains(&tau)) {
+    if !(0.0..=60.0).contains(&tau) {
         return Err(IdentifyError::DelayRange {
             period,
             step: p.step,
             tau,
         });
     }
-    let sub = sub as usize;
-    let x = tau / p.step;
-    let x = if (x - x.round()).abs() < 1e-9 {
-        x.round()
-    } else {
-        x
-    };
-    let m = x.floor();
-    let f = x - m;
-    let m = m as usize;
-    let cmd = |j: Option<usize>| j.and_then(|j| u.get(j / sub)).copied().unwrap_or(0.0);
-    out.clear();
-    for k in 0..u.len() {
-        out.push(plant.state().w_c);
-        for s in 0..sub {
-            let i = k * sub + s;
-            let ud = (1.0 - f) * cmd(i.checked_sub(m)) + f * cmd(i.checked_sub(m + 1));
-            plant.substep(ud);
+    delayed_velocity(&mut plant, p.step, tau, u, period, out, |k, state| {
+        if state.w_c.is_finite() {
+            Ok(())
+        } else {
+            Err(IdentifyError::NonFiniteModel { tick: k })
         }
-        if !plant.state().w_c.is_finite() {
-            return Err(IdentifyError::NonFiniteModel { tick: k });
-        }
-    }
-    Ok(())
+    })
 }
 
 /// Parameter `p` (start value `s`) held in its bounds: the delay in `[lo, hi]`, the bias

@@ -1,0 +1,53 @@
+//! Helpers shared by the CLI tests: the release binary, and a command's output checked
+//! for success (0) or a clear error (2).
+
+#![allow(dead_code)] // not every test binary uses every helper
+#![allow(clippy::unwrap_used)] // test helpers: a panic is how a test fails
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// The binary under test.
+pub fn excavlog() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_excavlog"))
+}
+
+/// `o`, asserted to have succeeded (its stdout and stderr shown if not).
+pub fn ok(o: Output) -> Output {
+    assert!(
+        o.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    o
+}
+
+/// The stderr of `o`, asserted to have exited 2 (an error).
+pub fn fails(o: Output) -> String {
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// The stdout of a successful `o`, as JSON.
+pub fn json(o: Output) -> serde_json::Value {
+    serde_json::from_slice(&ok(o).stdout).unwrap()
+}
+
+/// `excavlog sim EXTRA... --out DIR/NAME.mcap`; returns the log's path.
+pub fn sim(dir: &Path, name: &str, extra: &[&str]) -> PathBuf {
+    let out = dir.join(format!("{name}.mcap"));
+    ok(excavlog()
+        .arg("sim")
+        .args(extra)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap());
+    out
+}
