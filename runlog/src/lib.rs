@@ -7,6 +7,7 @@
 //! says.
 
 pub mod plant_file;
+pub mod shard;
 
 use controller::{Identity, TickInput, TickOutput};
 use plant::{PlantParams, Scenario, TickRecord, Trace, PLANT_NAME};

@@ -300,8 +300,8 @@ pub fn campaign_summary(
 fn run_campaign(a: CampaignArgs) -> Result<ExitCode> {
     let variants = a.controllers.variants()?;
     let shard = match &a.shard {
-        Some(s) => analysis::campaign::Shard::parse(s).map_err(|e| anyhow::anyhow!("{e}"))?,
-        None => analysis::campaign::Shard::default(),
+        Some(s) => runlog::shard::Shard::parse(s)?,
+        None => runlog::shard::Shard::default(),
     };
     let plant = match &a.plant {
         Some(p) => Some((p.clone(), runlog::plant_file::PlantFile::load(p)?)),
