@@ -92,6 +92,98 @@ fn bench(c: &mut Criterion) {
         });
     }
     g.finish();
+    lockstep(c, &long_rec);
+}
+
+/// The baseline and 10 variants of one 60 s log (`replay sim` with 10 variants, the unit
+/// of a campaign), closed loop: one after the other and in lockstep
+/// (`closed::counterfactual_many`) on one thread, and `replay_sim` on every core.
+/// Throughput: simulated seconds of closed loop per wall second (11 x 60 s per iteration).
+fn lockstep(c: &mut Criterion, rec: &Recording) {
+    use controller::{Smc, SmcParams};
+    use replay::closed::counterfactual_many;
+    use replay::variants::{build_all, Variant};
+    let setup = PlantSetup::from_recording(rec).expect("plant");
+    let base = baseline_controller(rec).expect("controller");
+    let p = *base.params();
+    let mut ctls = vec![base];
+    for i in 0..10 {
+        let f = 0.8 + 0.04 * f64::from(i);
+        ctls.push(
+            Smc::new(SmcParams {
+                h: p.h * f,
+                m_p: p.m_p * (2.0 - f),
+                ..p
+            })
+            .expect("variant"),
+        );
+    }
+    let mut g = c.benchmark_group("baseline_and_10_variants_60s");
+    g.sample_size(10);
+    g.throughput(criterion::Throughput::Elements(11 * 60));
+    g.bench_function("one_core_one_after_the_other", |b| {
+        b.iter(|| {
+            let n: usize = ctls
+                .iter()
+                .map(|c| {
+                    let mut c = c.clone();
+                    counterfactual(rec, &setup, &mut c)
+                        .expect("run")
+                        .ticks
+                        .len()
+                })
+                .sum();
+            black_box(n)
+        })
+    });
+    g.bench_function("one_core_lockstep", |b| {
+        b.iter(|| {
+            let mut cs = ctls.clone();
+            let mut refs: Vec<&mut dyn Controller> =
+                cs.iter_mut().map(|c| c as &mut dyn Controller).collect();
+            let n: usize = counterfactual_many(rec, &setup, &mut refs)
+                .into_iter()
+                .map(|t| t.expect("run").ticks.len())
+                .sum();
+            black_box(n)
+        })
+    });
+    let variants: Vec<Variant> = (0..10)
+        .map(|i| {
+            let f = 0.8 + 0.04 * f64::from(i);
+            Variant::parse(&format!("smc@1,h={},m_p={}", p.h * f, p.m_p * (2.0 - f)))
+                .expect("variant")
+        })
+        .collect();
+    let built = build_all(&variants, &p).expect("variants");
+    // `replay sim` with 10 variants, all cores: 11 closed loops and the fidelity run.
+    g.throughput(criterion::Throughput::Elements(12 * 60));
+    // What `replay_sim` ran before the lockstep groups: one closed loop per rayon job,
+    // then the fidelity run (scores left out, a few percent of the time).
+    g.bench_function("runs_one_per_job_all_cores_then_fidelity", |b| {
+        use rayon::prelude::*;
+        b.iter(|| {
+            let n: usize = ctls
+                .par_iter()
+                .map(|c| {
+                    let mut c = c.clone();
+                    counterfactual(rec, &setup, &mut c)
+                        .expect("run")
+                        .ticks
+                        .len()
+                })
+                .sum();
+            let f = replay::closed::fidelity(rec, &setup).expect("fidelity");
+            black_box((n, f.ticks))
+        })
+    });
+    g.bench_function("replay_sim_all_cores", |b| {
+        b.iter(|| {
+            let r = replay::counterfactual::replay_sim(rec, &built, None).expect("sim");
+            black_box(r.rows.len())
+        })
+    });
+    g.finish();
 }
 
 criterion_group!(benches, bench);

@@ -103,6 +103,159 @@ pub fn counterfactual(
     })
 }
 
+/// How many closed loops [`counterfactual_many`] runs in lockstep on one thread at most.
+pub const LOCKSTEP_WIDTH: usize = 6;
+
+/// Runs every controller of `ctls` (each reset first) against its own plant built from
+/// `setup`, in lockstep on the calling thread: tick by tick, and within each period the
+/// plants' substeps in turn, so the processor overlaps their independent dependency
+/// chains (one plant's substep is bound by the latency of its chain of divisions and a
+/// square root). Result `i` is bit for bit [`counterfactual`]`(rec, setup, ctls[i])`, the
+/// same operations in the same order for each run; a run that cannot be built or that
+/// panics is run again alone, to report its own error.
+pub fn counterfactual_many(
+    rec: &Recording,
+    setup: &PlantSetup,
+    ctls: &mut [&mut dyn Controller],
+) -> Vec<Result<Trace>> {
+    let plants: Result<Vec<Machine>> = ctls.iter().map(|_| setup.build(rec.file())).collect();
+    let at = Cell::new(0);
+    let together = plants.and_then(|mut plants| {
+        guard(rec.file(), "closed loops in lockstep", &at, || {
+            run_many(rec, &mut plants, ctls, &at)
+        })
+    });
+    match together {
+        Ok(traces) => traces.into_iter().map(Ok).collect(),
+        Err(_) => ctls
+            .iter_mut()
+            .map(|c| counterfactual(rec, setup, &mut **c))
+            .collect(),
+    }
+}
+
+/// [`run_loop`] for several controllers, each against its own plant, in lockstep.
+fn run_many(
+    rec: &Recording,
+    plants: &mut [Machine],
+    ctls: &mut [&mut dyn Controller],
+    at: &Cell<u64>,
+) -> Vec<Trace> {
+    for c in ctls.iter_mut() {
+        c.reset();
+    }
+    let period = rec.period;
+    let p0 = rec.p0;
+    let ticks = rec.ticks();
+    let last = ticks.len().saturating_sub(1);
+    let mut outs: Vec<Vec<TickRecord>> = ctls
+        .iter()
+        .map(|_| Vec::with_capacity(ticks.len()))
+        .collect();
+    let mut sent = vec![0.0; ctls.len()];
+    // Substeps per period, as `SwingPlant::advance` rounds them.
+    let substeps: Vec<usize> = plants
+        .iter()
+        .map(|m| (period / m.step()).round() as usize)
+        .collect();
+    let most = substeps.iter().copied().max().unwrap_or(0);
+    for (k, t) in ticks.iter().enumerate() {
+        at.set(t.tick);
+        for (((plant, ctl), out), u) in plants
+            .iter_mut()
+            .zip(ctls.iter_mut())
+            .zip(outs.iter_mut())
+            .zip(sent.iter_mut())
+        {
+            let (p, v) = plant.read_sensors(period);
+            let input = TickInput {
+                p,
+                v,
+                p_d: t.p_d - p0,
+            };
+            let (o, u_sent) = controller::tick_then_override(&mut **ctl, &input, |o| {
+                if t.overridden {
+                    t.u
+                } else {
+                    o.u
+                }
+            });
+            out.push(TickRecord {
+                tick: t.tick,
+                t: t.t,
+                input,
+                out: o,
+                u_sent,
+                plant: *plant.state(),
+            });
+            *u = u_sent;
+        }
+        if k < last {
+            advance_lockstep(plants, &sent, &substeps, most);
+        }
+    }
+    outs.into_iter()
+        .zip(ctls.iter())
+        .map(|(mut out, ctl)| {
+            shift_back(&mut out, ticks, p0);
+            Trace {
+                ticks: out,
+                horizon: ctl.horizon(),
+                period,
+            }
+        })
+        .collect()
+}
+
+/// One period of every plant, substep by substep in turn: plant `i` gets exactly the
+/// `substeps[i]` substeps of `sent[i]` that `SwingPlant::advance` would give it.
+fn advance_lockstep(plants: &mut [Machine], sent: &[f64], substeps: &[usize], most: usize) {
+    let all_paper = plants.iter().all(|m| matches!(m, Machine::PaperSwing(_)));
+    let same = substeps.iter().all(|&n| n == most);
+    if all_paper && same {
+        // The common case, without the per-substep match on the model.
+        let mut paper: Vec<&mut PaperSwing> = plants
+            .iter_mut()
+            .filter_map(|m| match m {
+                Machine::PaperSwing(p) => Some(p),
+                Machine::SwingCompressible(_) => None,
+            })
+            .collect();
+        for (chunk, u) in paper
+            .chunks_mut(LOCKSTEP_WIDTH)
+            .zip(sent.chunks(LOCKSTEP_WIDTH))
+        {
+            for _ in 0..most {
+                for (p, &u) in chunk.iter_mut().zip(u) {
+                    p.substep(u);
+                }
+            }
+        }
+        return;
+    }
+    for j in 0..most {
+        for ((plant, &u), &n) in plants.iter_mut().zip(sent).zip(substeps) {
+            if j < n {
+                plant.substep(u);
+            }
+        }
+    }
+}
+
+/// Shifts a run made in coordinates relative to `p0` back into the log's.
+fn shift_back(out: &mut [TickRecord], ticks: &[pb::Tick], p0: f64) {
+    if p0 != 0.0 {
+        for (r, t) in out.iter_mut().zip(ticks) {
+            r.input.p += p0;
+            r.input.p_d = t.p_d;
+            r.out.p_hat += p0;
+            r.plant.x_c += p0;
+            r.plant.x_l += p0;
+            r.plant.x_a += p0;
+        }
+    }
+}
+
 fn run_loop(
     rec: &Recording,
     plant: &mut Machine,
@@ -137,16 +290,7 @@ fn run_loop(
             plant.advance(u_sent, period);
         }
     }
-    if p0 != 0.0 {
-        for (r, t) in out.iter_mut().zip(ticks) {
-            r.input.p += p0;
-            r.input.p_d = t.p_d;
-            r.out.p_hat += p0;
-            r.plant.x_c += p0;
-            r.plant.x_l += p0;
-            r.plant.x_a += p0;
-        }
-    }
+    shift_back(&mut out, ticks, p0);
     Trace {
         ticks: out,
         horizon: ctl.horizon(),

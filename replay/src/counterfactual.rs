@@ -142,38 +142,54 @@ pub fn replay_sim(
             .iter()
             .map(|v| (v.variant.label.clone(), v.controller.clone())),
     );
-    let runs: Vec<Result<(plant::Trace, Option<PathBuf>)>> = jobs
-        .par_iter()
-        .enumerate()
-        .map(|(i, (label, ctl))| {
-            let mut ctl = ctl.clone();
-            let trace = closed::counterfactual(rec, &setup, &mut ctl)?;
-            let log = match out_dir {
-                Some(dir) => {
-                    let name = if i == 0 {
-                        "baseline.mcap".to_string()
-                    } else {
-                        format!("{i:02}-{}.mcap", file_stem(label))
-                    };
-                    Some(closed::write_log(
-                        &dir.join(name),
-                        rec,
-                        ctl.identity(),
-                        &setup,
-                        &trace,
-                        label,
-                    )?)
-                }
-                None => None,
+    // The runs in lockstep groups (`closed::counterfactual_many`: each run's bits as alone,
+    // more runs per core), one group per thread where the runs fill them, next to the
+    // open-loop fidelity run.
+    let groups = rayon::current_num_threads()
+        .max(jobs.len().div_ceil(closed::LOCKSTEP_WIDTH))
+        .clamp(1, jobs.len());
+    let size = jobs.len().div_ceil(groups);
+    let write = |i: usize, label: &str, ctl: &Smc, trace: &plant::Trace| match out_dir {
+        Some(dir) => {
+            let name = if i == 0 {
+                "baseline.mcap".to_string()
+            } else {
+                format!("{i:02}-{}.mcap", file_stem(label))
             };
-            Ok((trace, log))
-        })
-        .collect();
+            closed::write_log(&dir.join(name), rec, ctl.identity(), &setup, trace, label).map(Some)
+        }
+        None => Ok(None),
+    };
+    let (runs, fidelity) = rayon::join(
+        || {
+            jobs.par_chunks(size)
+                .enumerate()
+                .flat_map_iter(|(g, chunk)| {
+                    let mut ctls: Vec<Smc> = chunk.iter().map(|(_, c)| c.clone()).collect();
+                    let mut refs: Vec<&mut dyn Controller> =
+                        ctls.iter_mut().map(|c| c as &mut dyn Controller).collect();
+                    let traces = closed::counterfactual_many(rec, &setup, &mut refs);
+                    traces
+                        .into_iter()
+                        .zip(chunk)
+                        .zip(&ctls)
+                        .enumerate()
+                        .map(|(j, ((trace, (label, _)), ctl))| {
+                            let trace = trace?;
+                            let log = write(g * size + j, label, ctl, &trace)?;
+                            Ok((trace, log))
+                        })
+                        .collect::<Vec<Result<(plant::Trace, Option<PathBuf>)>>>()
+                })
+                .collect::<Vec<_>>()
+        },
+        || closed::fidelity(rec, &setup),
+    );
     let mut done = Vec::with_capacity(runs.len());
     for r in runs {
         done.push(r?);
     }
-    let fidelity = closed::fidelity(rec, &setup)?;
+    let fidelity = fidelity?;
 
     let mut rows = vec![RunScores {
         run: RunName::Recorded,
