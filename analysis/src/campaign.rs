@@ -17,6 +17,7 @@
 
 pub use runlog::shard::{fnv1a, shard_key, Shard};
 
+use crate::store::Tree;
 use crate::{AnalysisError, LoadedRun};
 use arrow::array::{ArrayRef, Float64Array, RecordBatch, StringArray, UInt32Array};
 use arrow::datatypes::{DataType, Field, Schema};
@@ -30,11 +31,41 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 /// The logs of `inputs`: files as given, directories by their `*.mcap` files (sorted, not
-/// recursive). Duplicates (the same path twice) are kept once.
+/// recursive), and globs on the file name (`logs/trial-*.mcap`). Each may also be an
+/// object-storage URL: an object, a prefix ending in `/` (its `*.mcap` objects, not
+/// recursive) or a glob. Duplicates (the same path twice) are kept once. A glob or a
+/// prefix that matches nothing is an error (a typo would otherwise run nothing).
 pub fn expand_inputs(inputs: &[PathBuf]) -> Result<Vec<PathBuf>, AnalysisError> {
+    use crate::store::{glob_match, is_url, list_dir, ObjectUrl};
+    let is_glob = |s: &str| s.contains(['*', '?']);
     let mut out = Vec::new();
     for p in inputs {
-        if p.is_dir() {
+        let text = p.to_string_lossy().into_owned();
+        let before = out.len();
+        if is_url(&text) {
+            let u = ObjectUrl::parse(&text)?;
+            let name = u.file_name().to_string();
+            let (dir, pat) = if text.ends_with('/') || u.key.is_empty() {
+                (u.clone(), "*.mcap".to_string())
+            } else if is_glob(&name) {
+                let parent = u.key.rsplit_once('/').map_or("", |(d, _)| d).to_string();
+                (
+                    ObjectUrl {
+                        root: u.root.clone(),
+                        key: parent,
+                    },
+                    name,
+                )
+            } else {
+                out.push(p.clone());
+                continue;
+            };
+            for (n, is_dir) in list_dir(&dir)? {
+                if !is_dir && glob_match(&pat, &n) {
+                    out.push(PathBuf::from(dir.join(&n).to_string()));
+                }
+            }
+        } else if p.is_dir() {
             let mut v: Vec<PathBuf> = std::fs::read_dir(p)
                 .map_err(|e| AnalysisError::io(p, "listing the logs", e))?
                 .flatten()
@@ -43,8 +74,40 @@ pub fn expand_inputs(inputs: &[PathBuf]) -> Result<Vec<PathBuf>, AnalysisError> 
                 .collect();
             v.sort();
             out.extend(v);
+            continue;
+        } else if is_glob(
+            &p.file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+        ) && !p.exists()
+        {
+            let pat = p
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            let dir = p
+                .parent()
+                .filter(|d| !d.as_os_str().is_empty())
+                .unwrap_or(Path::new("."));
+            let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+                .map_err(|e| AnalysisError::io(dir, "listing the logs", e))?
+                .flatten()
+                .filter(|e| {
+                    glob_match(&pat, &e.file_name().to_string_lossy()) && e.path().is_file()
+                })
+                .map(|e| p.with_file_name(e.file_name()))
+                .collect();
+            v.sort();
+            out.extend(v);
         } else {
             out.push(p.clone());
+            continue;
+        }
+        if out.len() == before {
+            return Err(AnalysisError::Input {
+                file: text,
+                why: "matches no log".into(),
+            });
         }
     }
     let mut seen = std::collections::BTreeSet::new();
@@ -80,7 +143,7 @@ pub struct CampaignOptions {
     pub variants: Vec<Variant>,
     /// A plant file every log runs on, with its path (default: each log's own plant).
     pub plant: Option<(PathBuf, PlantFile)>,
-    /// The output directory.
+    /// The output directory, or an object-storage prefix (`s3://bucket/prefix`).
     pub out: PathBuf,
     /// This process's shard.
     pub shard: Shard,
@@ -127,26 +190,20 @@ fn manifest_name(shard: Shard) -> String {
     format!("_campaign-{}-of-{}.json", shard.index + 1, shard.count)
 }
 
-/// The manifests in `dir`, sorted by file name.
-pub fn manifests(dir: &Path) -> Result<Vec<(PathBuf, Manifest)>, AnalysisError> {
+/// The manifests in `dir` (a local directory or a prefix), by file name: `(name, manifest)`.
+pub fn manifests(dir: &Tree) -> Result<Vec<(String, Manifest)>, AnalysisError> {
     let mut out = Vec::new();
-    for e in std::fs::read_dir(dir)
-        .map_err(|e| AnalysisError::io(dir, "listing the campaign directory", e))?
-        .flatten()
-    {
-        let name = e.file_name().to_string_lossy().into_owned();
-        if name.starts_with("_campaign-") && name.ends_with(".json") {
-            let p = e.path();
-            let text =
-                std::fs::read_to_string(&p).map_err(|e| AnalysisError::io(&p, "reading", e))?;
-            let m: Manifest = serde_json::from_str(&text).map_err(|e| AnalysisError::Input {
-                file: p.display().to_string(),
+    for (name, is_dir) in dir.list("")? {
+        if !is_dir && name.starts_with("_campaign-") && name.ends_with(".json") {
+            let shown = dir.name(&name);
+            let text = dir.read(&name)?;
+            let m: Manifest = serde_json::from_slice(&text).map_err(|e| AnalysisError::Input {
+                file: shown.clone(),
                 why: format!("not a campaign manifest: {e}"),
             })?;
-            out.push((p, m));
+            out.push((shown, m));
         }
     }
-    out.sort_by(|a, b| a.0.cmp(&b.0));
     Ok(out)
 }
 
@@ -198,17 +255,27 @@ fn remove_stale_temporaries(dir: &Path) {
     }
 }
 
-/// Opens a part file for reading, or says why it is not one.
+/// Reads a part file (`rel` in `dir`), or says why it is not one.
 fn open_part(
-    path: &Path,
-) -> Result<parquet::arrow::arrow_reader::ParquetRecordBatchReader, AnalysisError> {
-    let file = std::fs::File::open(path).map_err(|e| AnalysisError::io(path, "opening", e))?;
-    parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
-        .and_then(|b| b.build())
-        .map_err(|e| AnalysisError::Input {
-            file: path.display().to_string(),
-            why: format!("not a readable Parquet part: {e}"),
-        })
+    dir: &Tree,
+    rel: &str,
+) -> Result<
+    (
+        Vec<u8>,
+        parquet::arrow::arrow_reader::ParquetRecordBatchReader,
+    ),
+    AnalysisError,
+> {
+    let bytes = dir.read(rel)?;
+    let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(
+        bytes::Bytes::from(bytes.clone()),
+    )
+    .and_then(|b| b.build())
+    .map_err(|e| AnalysisError::Input {
+        file: dir.name(rel),
+        why: format!("not a readable Parquet part: {e}"),
+    })?;
+    Ok((bytes, reader))
 }
 
 /// The dataset's columns.
@@ -259,9 +326,8 @@ fn score(s: &scores::SegmentScores, key: &str) -> Option<f64> {
 }
 
 /// The part file of `run_id` under `variant`.
-fn part_path(out: &Path, variant_slug: &str, run_id: &str) -> PathBuf {
-    out.join(format!("variant={variant_slug}"))
-        .join(format!("part-{run_id}.parquet"))
+fn part_path(variant_slug: &str, run_id: &str) -> String {
+    format!("variant={variant_slug}/part-{run_id}.parquet")
 }
 
 /// The labels and partition values of a campaign (the baseline first), checked: no empty
@@ -299,7 +365,8 @@ pub fn run_campaign(
     opts: &CampaignOptions,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<CampaignRun, AnalysisError> {
-    if opts.out.exists() && !opts.out.is_dir() {
+    let out = Tree::parse(&opts.out)?;
+    if opts.out.exists() && !opts.out.is_dir() && out.local().is_some() {
         return Err(AnalysisError::Input {
             file: opts.out.display().to_string(),
             why: "exists and is not a directory: --out names the dataset's directory".into(),
@@ -331,14 +398,16 @@ pub fn run_campaign(
             format!("{:016x}", fnv1a(f.to_toml().as_bytes()))
         }),
     };
-    std::fs::create_dir_all(&opts.out)
-        .map_err(|e| AnalysisError::io(&opts.out, "creating the output directory", e))?;
+    if let Some(d) = out.local() {
+        std::fs::create_dir_all(d)
+            .map_err(|e| AnalysisError::io(d, "creating the output directory", e))?;
+    }
     // A directory written by another campaign (other variants, plant or inputs) is not
     // mixed into: its parts would be skipped as done.
-    for (path, m) in manifests(&opts.out)? {
+    for (path, m) in manifests(&out)? {
         if let Some(why) = disagreement(&m, &manifest) {
             return Err(AnalysisError::Input {
-                file: path.display().to_string(),
+                file: path,
                 why: format!(
                     "{} was written by another campaign: {why}; give another --out",
                     opts.out.display()
@@ -346,8 +415,8 @@ pub fn run_campaign(
             });
         }
     }
-    schema::write_whole(
-        &opts.out.join(manifest_name(opts.shard)),
+    out.write(
+        &manifest_name(opts.shard),
         format!(
             "{}\n",
             serde_json::to_string_pretty(&manifest).unwrap_or_default()
@@ -355,7 +424,9 @@ pub fn run_campaign(
         .as_bytes(),
     )?;
     for (_, s) in &parts {
-        remove_stale_temporaries(&opts.out.join(format!("variant={s}")));
+        if let Some(d) = out.local() {
+            remove_stale_temporaries(&d.join(format!("variant={s}")));
+        }
     }
     let mine: Vec<&PathBuf> = logs
         .iter()
@@ -370,11 +441,11 @@ pub fn run_campaign(
             duplicates += 1;
         } else if parts
             .iter()
-            .all(|(_, s)| open_part(&part_path(&opts.out, s, &run.run_id)).is_ok())
+            .all(|(_, s)| open_part(&out, &part_path(s, &run.run_id)).is_ok())
         {
             skipped += 1;
         } else {
-            run_one(&run, opts, &parts)?;
+            run_one(&run, opts, &out, &parts)?;
             ran += 1;
         }
         progress(i + 1, mine.len());
@@ -385,7 +456,7 @@ pub fn run_campaign(
         skipped,
         ran,
         duplicates,
-        summary: summarize(&opts.out)?,
+        summary: summarize(&out)?,
     })
 }
 
@@ -393,6 +464,7 @@ pub fn run_campaign(
 fn run_one(
     run: &LoadedRun,
     opts: &CampaignOptions,
+    out: &Tree,
     parts: &[(String, String)],
 ) -> Result<(), AnalysisError> {
     let bad = |e: replay::ReplayError| AnalysisError::Input {
@@ -480,7 +552,8 @@ fn run_one(
                 table: "campaign".to_string(),
                 source,
             })?;
-        let path = part_path(&opts.out, s, &run.run_id);
+        let rel = part_path(s, &run.run_id);
+        let path = PathBuf::from(out.name(&rel));
         let mut bytes = Vec::new();
         {
             let mut w = parquet::arrow::ArrowWriter::try_new(&mut bytes, batch.schema(), None)
@@ -495,7 +568,7 @@ fn run_one(
                     source,
                 })?;
         }
-        schema::write_whole(&path, &bytes)?;
+        out.write(&rel, &bytes)?;
     }
     Ok(())
 }
@@ -525,34 +598,23 @@ pub struct VariantSummary {
 /// The relative `sigma_rms` increase that counts as a regression in the summary.
 pub const REGRESSION: f64 = 0.05;
 
-/// The part files of `dir`, by partition value (sorted).
-fn part_files(dir: &Path) -> Result<BTreeMap<String, Vec<PathBuf>>, AnalysisError> {
+/// The part files of `dir` (`variant=<v>/part-….parquet`, relative), by partition value
+/// (sorted).
+fn part_files(dir: &Tree) -> Result<BTreeMap<String, Vec<String>>, AnalysisError> {
     let mut out = BTreeMap::new();
-    if !dir.is_dir() {
-        return Ok(out);
-    }
-    for e in std::fs::read_dir(dir)
-        .map_err(|e| AnalysisError::io(dir, "listing the dataset", e))?
-        .flatten()
-    {
-        let name = e.file_name().to_string_lossy().into_owned();
+    for (name, is_dir) in dir.list("")? {
         let Some(variant) = name.strip_prefix("variant=") else {
             continue;
         };
-        if !e.path().is_dir() {
+        if !is_dir {
             continue;
         }
-        let mut files: Vec<PathBuf> = std::fs::read_dir(e.path())
-            .map_err(|err| AnalysisError::io(e.path(), "listing the dataset", err))?
-            .flatten()
-            .map(|f| f.path())
-            .filter(|p| {
-                p.extension().is_some_and(|x| x == "parquet")
-                    && p.file_name()
-                        .is_some_and(|n| n.to_string_lossy().starts_with("part-"))
-            })
+        let files: Vec<String> = dir
+            .list(&name)?
+            .into_iter()
+            .filter(|(f, is_dir)| !is_dir && f.starts_with("part-") && f.ends_with(".parquet"))
+            .map(|(f, _)| format!("{name}/{f}"))
             .collect();
-        files.sort();
         out.insert(variant.to_string(), files);
     }
     Ok(out)
@@ -560,7 +622,7 @@ fn part_files(dir: &Path) -> Result<BTreeMap<String, Vec<PathBuf>>, AnalysisErro
 
 /// The summary of the dataset in `dir` (every `variant=*/part-*.parquet`), the baseline
 /// first, then by partition value.
-pub fn summarize(dir: &Path) -> Result<Vec<VariantSummary>, AnalysisError> {
+pub fn summarize(dir: &Tree) -> Result<Vec<VariantSummary>, AnalysisError> {
     use arrow::array::Array;
     let mut out = Vec::new();
     for (variant, files) in part_files(dir)? {
@@ -577,7 +639,7 @@ pub fn summarize(dir: &Path) -> Result<Vec<VariantSummary>, AnalysisError> {
         let mut ratios = Vec::new();
         for f in &files {
             s.runs += 1;
-            for batch in open_part(f)? {
+            for batch in open_part(dir, f)?.1 {
                 let batch = batch.map_err(|source| AnalysisError::Arrow {
                     table: "campaign".to_string(),
                     source,
@@ -587,7 +649,7 @@ pub fn summarize(dir: &Path) -> Result<Vec<VariantSummary>, AnalysisError> {
                         .column_by_name(name)
                         .and_then(|c| c.as_any().downcast_ref::<Float64Array>().cloned())
                         .ok_or_else(|| AnalysisError::Input {
-                            file: f.display().to_string(),
+                            file: dir.name(f),
                             why: format!("no Float64 column `{name}`: not a campaign part"),
                         })
                 };
@@ -642,33 +704,40 @@ pub fn summarize(dir: &Path) -> Result<Vec<VariantSummary>, AnalysisError> {
 /// anything is written; then the parts are copied and the whole campaign's manifest is
 /// written, so the result equals the unsharded campaign's.
 pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Vec<VariantSummary>, AnalysisError> {
+    let dirs = dirs
+        .iter()
+        .map(|d| Tree::parse(d))
+        .collect::<Result<Vec<_>, _>>()?;
+    merge_trees(&dirs, &Tree::parse(out)?)
+}
+
+/// [`merge`] on directories or object-storage prefixes.
+pub fn merge_trees(dirs: &[Tree], out: &Tree) -> Result<Vec<VariantSummary>, AnalysisError> {
     let mut all = Vec::new();
     for d in dirs {
-        if !d.is_dir() {
+        if let Some(p) = d.local().filter(|p| !p.is_dir()) {
             return Err(AnalysisError::Input {
-                file: d.display().to_string(),
+                file: p.display().to_string(),
                 why: "not a directory".into(),
             });
         }
         let ms = manifests(d)?;
         if ms.is_empty() {
             return Err(AnalysisError::Input {
-                file: d.display().to_string(),
+                file: d.name(""),
                 why: "has no _campaign-K-of-N.json: not the output of `excavlog replay campaign`"
                     .into(),
             });
         }
         all.extend(ms);
     }
-    if out.is_dir() {
-        all.extend(manifests(out)?);
-    }
+    all.extend(manifests(out)?);
     let (first_path, first) = all[0].clone();
     for (p, m) in &all[1..] {
         if let Some(why) = disagreement(&first, m) {
             return Err(AnalysisError::Input {
-                file: p.display().to_string(),
-                why: format!("is not of the campaign of {}: {why}", first_path.display()),
+                file: p.clone(),
+                why: format!("is not of the campaign of {first_path}: {why}"),
             });
         }
     }
@@ -691,18 +760,21 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Vec<VariantSummary>, Analys
         .iter()
         .map(|[s, l, _]| (s.as_str(), l.as_str()))
         .collect();
+    let already = part_files(out)?;
+    let in_out = |rel: &str| already.values().any(|v| v.iter().any(|f| f == rel));
     // Check every part, then copy.
-    let mut plan: BTreeMap<PathBuf, (PathBuf, Vec<u8>)> = BTreeMap::new();
+    let mut plan: BTreeMap<String, (String, Vec<u8>)> = BTreeMap::new();
     for d in dirs {
         for (variant, files) in part_files(d)? {
             let Some(label) = known.get(variant.as_str()) else {
                 return Err(AnalysisError::Input {
-                    file: d.join(format!("variant={variant}")).display().to_string(),
+                    file: d.name(&format!("variant={variant}")),
                     why: "is no variant of the campaign's manifest".into(),
                 });
             };
-            for f in files {
-                for batch in open_part(&f)? {
+            for rel in files {
+                let (bytes, reader) = open_part(d, &rel)?;
+                for batch in reader {
                     let batch = batch.map_err(|source| AnalysisError::Arrow {
                         table: "campaign".to_string(),
                         source,
@@ -713,53 +785,50 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Vec<VariantSummary>, Analys
                     let ok = labels.is_some_and(|l| l.iter().all(|x| x == Some(*label)));
                     if !ok {
                         return Err(AnalysisError::Input {
-                            file: f.display().to_string(),
+                            file: d.name(&rel),
                             why: format!(
                                 "its rows are not of the variant `{label}` its directory names"
                             ),
                         });
                     }
                 }
-                let bytes = std::fs::read(&f).map_err(|e| AnalysisError::io(&f, "reading", e))?;
-                let rel = PathBuf::from(format!("variant={variant}"))
-                    .join(f.file_name().unwrap_or_default());
-                let dest = out.join(&rel);
                 let earlier = plan.get(&rel).map(|(src, b)| (src.clone(), b == &bytes));
-                let existing = dest
-                    .is_file()
-                    .then(|| std::fs::read(&dest).map(|b| b == bytes));
+                let existing = if in_out(&rel) {
+                    Some(out.read(&rel).map(|b| b == bytes))
+                } else {
+                    None
+                };
                 match (earlier, existing) {
                     (Some((src, false)), _) => {
                         return Err(AnalysisError::Input {
-                            file: f.display().to_string(),
-                            why: format!("differs from {} (the same log and variant from two runs that disagree)", src.display()),
+                            file: d.name(&rel),
+                            why: format!("differs from {src} (the same log and variant from two runs that disagree)"),
                         })
                     }
                     (_, Some(Ok(false))) => {
                         return Err(AnalysisError::Input {
-                            file: f.display().to_string(),
-                            why: format!("differs from {}, already in --out", dest.display()),
+                            file: d.name(&rel),
+                            why: format!("differs from {}, already in --out", out.name(&rel)),
                         })
                     }
                     _ => {
-                        plan.insert(rel, (f.clone(), bytes));
+                        plan.insert(rel.clone(), (d.name(&rel), bytes));
                     }
                 }
             }
         }
     }
     for (rel, (_, bytes)) in &plan {
-        let dest = out.join(rel);
-        if !dest.is_file() {
-            schema::write_whole(&dest, bytes)?;
+        if !in_out(rel) {
+            out.write(rel, bytes)?;
         }
     }
     let whole = Manifest {
         shard: Shard::default(),
         ..first
     };
-    schema::write_whole(
-        &out.join(manifest_name(whole.shard)),
+    out.write(
+        &manifest_name(whole.shard),
         format!(
             "{}\n",
             serde_json::to_string_pretty(&whole).unwrap_or_default()

@@ -35,6 +35,7 @@ pub mod load;
 pub mod overlay;
 pub mod plot;
 pub mod report;
+pub mod store;
 pub mod tables;
 pub mod validate;
 pub mod view;

@@ -56,7 +56,8 @@ impl LoadedRun {
         Ok(r)
     }
 
-    /// Reads the log at `path`; its run id is [`content_run_id`].
+    /// Reads the log at `path` (a file, or an object-storage URL); its run id is
+    /// [`content_run_id`].
     pub fn open_identified(path: &Path) -> Result<Self> {
         if path.is_dir() {
             return Err(AnalysisError::Input {
@@ -64,8 +65,8 @@ impl LoadedRun {
                 why: "is a directory, not a log file".into(),
             });
         }
-        let bytes =
-            std::fs::read(path).map_err(|e| AnalysisError::io(path, "reading the log", e))?;
+        // A local file, or an object (`s3://…`) read by ranges.
+        let bytes = crate::store::read_log_bytes(path)?;
         let log = Log::from_bytes_named(&bytes, &path.display().to_string())?;
         let sha = hex(&Sha256::digest(&bytes));
         let id = content_run_id(&log, path, &sha);
