@@ -44,6 +44,8 @@ use parquet::file::metadata::KeyValue;
 use parquet::file::properties::{EnabledStatistics, WriterProperties};
 use parquet::file::writer::SerializedColumnWriter;
 use parquet::schema::types::ColumnPath;
+use runlog::shard::{fnv1a, shard_key, Shard};
+use serde::{Deserialize, Serialize};
 use std::fs;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -401,6 +403,453 @@ pub fn export_run(run: &LoadedRun, dir: &Path) -> Result<RunExport> {
     Ok(RunExport {
         run_id: run.run_id.clone(),
         files,
+    })
+}
+
+/// The format of [`ExportManifest`].
+pub const EXPORT_MANIFEST_FORMAT: u32 = 1;
+
+/// A sharded export's manifest (`DIR/_export-K-of-N.json`, written whole once the shard
+/// exported every log it owns): what `excavlog merge` checks before it copies anything.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExportManifest {
+    /// The format ([`EXPORT_MANIFEST_FORMAT`]).
+    pub format: u32,
+    /// The shard that wrote it (1/1 for a whole export or a merge).
+    pub shard: Shard,
+    /// Fingerprint of the whole input set: FNV-1a of the sorted, distinct file names, hex.
+    pub inputs: String,
+    /// Distinct file names in the whole input set.
+    pub input_logs: usize,
+    /// The run ids the shard exported, sorted.
+    pub run_ids: Vec<String>,
+}
+
+impl ExportManifest {
+    /// The manifest of `shard` of an export of `logs` (all the shards' inputs), with no
+    /// run yet.
+    pub fn new(shard: Shard, logs: &[PathBuf]) -> Self {
+        let mut keys: Vec<String> = logs.iter().map(|p| shard_key(p)).collect();
+        keys.sort();
+        keys.dedup();
+        Self {
+            format: EXPORT_MANIFEST_FORMAT,
+            shard,
+            inputs: format!("{:016x}", fnv1a(keys.join("\n").as_bytes())),
+            input_logs: keys.len(),
+            run_ids: Vec::new(),
+        }
+    }
+
+    /// Its file name, `_export-K-of-N.json`.
+    pub fn file_name(&self) -> String {
+        format!(
+            "_export-{}-of-{}.json",
+            self.shard.index + 1,
+            self.shard.count
+        )
+    }
+
+    /// Why `other` is not of the same export as `self` (inputs, count, format), or `None`.
+    fn disagreement(&self, other: &Self) -> Option<String> {
+        if self.format != other.format {
+            Some(format!("formats {} and {}", other.format, self.format))
+        } else if self.inputs != other.inputs || self.input_logs != other.input_logs {
+            Some(format!(
+                "the input sets differ ({} logs, fingerprint {}, against {} logs, {})",
+                other.input_logs, other.inputs, self.input_logs, self.inputs
+            ))
+        } else {
+            None
+        }
+    }
+
+    /// Writes it into `dir` (whole); returns the path.
+    pub fn write(&self, dir: &Path) -> Result<PathBuf> {
+        let path = dir.join(self.file_name());
+        let text = serde_json::to_string_pretty(self).map_err(|e| AnalysisError::Input {
+            file: path.display().to_string(),
+            why: format!("cannot serialise the manifest: {e}"),
+        })?;
+        schema::write_whole(&path, format!("{text}\n").as_bytes())?;
+        Ok(path)
+    }
+}
+
+/// Whether `name` is an export manifest's file name (`_export-K-of-N.json`).
+pub fn is_manifest_name(name: &str) -> bool {
+    name.strip_prefix("_export-")
+        .and_then(|n| n.strip_suffix(".json"))
+        .and_then(|n| n.split_once("-of-"))
+        .is_some_and(|(k, n)| {
+            !k.is_empty()
+                && !n.is_empty()
+                && k.bytes().all(|b| b.is_ascii_digit())
+                && n.bytes().all(|b| b.is_ascii_digit())
+        })
+}
+
+/// The export manifests in `dir` (none when it does not exist), sorted by file name; each
+/// checked for its format and that its name is its shard's.
+pub fn export_manifests(dir: &Path) -> Result<Vec<(PathBuf, ExportManifest)>> {
+    let rd = match fs::read_dir(dir) {
+        Ok(rd) => rd,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => return Err(AnalysisError::io(dir, "listing the dataset", e)),
+    };
+    let mut out = Vec::new();
+    for e in rd {
+        let e = e.map_err(|e| AnalysisError::io(dir, "listing the dataset", e))?;
+        let name = e.file_name().to_string_lossy().into_owned();
+        if !is_manifest_name(&name) {
+            continue;
+        }
+        let p = e.path();
+        let bad = |why: String| AnalysisError::Input {
+            file: p.display().to_string(),
+            why,
+        };
+        let text = fs::read_to_string(&p).map_err(|e| AnalysisError::io(&p, "reading", e))?;
+        let m: ExportManifest =
+            serde_json::from_str(&text).map_err(|e| bad(format!("not an export manifest: {e}")))?;
+        if m.format != EXPORT_MANIFEST_FORMAT {
+            return Err(bad(format!(
+                "format {} (this excavlog reads format {EXPORT_MANIFEST_FORMAT})",
+                m.format
+            )));
+        }
+        if m.shard.count == 0 || m.shard.index >= m.shard.count {
+            return Err(bad(format!(
+                "shard index {} of {}: not a shard",
+                m.shard.index, m.shard.count
+            )));
+        }
+        if m.file_name() != name {
+            return Err(bad(format!(
+                "holds shard {}/{} but is named {name}",
+                m.shard.index + 1,
+                m.shard.count
+            )));
+        }
+        out.push((p, m));
+    }
+    out.sort_by(|a, b| a.0.cmp(&b.0));
+    Ok(out)
+}
+
+/// Refuses to export `manifest`'s shard into `dir` when `dir` holds the manifest of
+/// another export (other inputs, or another shard count): the shards would not merge.
+pub fn check_export_dir(dir: &Path, manifest: &ExportManifest) -> Result<()> {
+    for (p, m) in export_manifests(dir)? {
+        let why = manifest.disagreement(&m).or_else(|| {
+            (m.shard.count != manifest.shard.count)
+                .then(|| format!("{} shards against {}", m.shard.count, manifest.shard.count))
+        });
+        if let Some(why) = why {
+            return Err(AnalysisError::Input {
+                file: p.display().to_string(),
+                why: format!(
+                    "{} holds another export: {why}; give another --parquet",
+                    dir.display()
+                ),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// The logs of `inputs`: files as given, directories by their `*.mcap` files (sorted, not
+/// recursive). Unlike `campaign::expand_inputs` a file given twice is kept twice, so
+/// the loader can warn about it.
+pub fn expand_dirs(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for p in inputs {
+        if p.is_dir() {
+            let mut v = Vec::new();
+            for e in fs::read_dir(p).map_err(|e| AnalysisError::io(p, "listing the logs", e))? {
+                let q = e
+                    .map_err(|e| AnalysisError::io(p, "listing the logs", e))?
+                    .path();
+                if q.extension().is_some_and(|x| x == "mcap") && q.is_file() {
+                    v.push(q);
+                }
+            }
+            v.sort();
+            out.extend(v);
+        } else {
+            out.push(p.clone());
+        }
+    }
+    Ok(out)
+}
+
+/// What [`merge_exports`] wrote.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ExportMerge {
+    /// The whole export's manifest (written into `--out`).
+    pub manifest: ExportManifest,
+    /// Files copied (those already in `--out`, identical, are not counted).
+    pub copied: usize,
+    /// Files in the merged dataset.
+    pub files: usize,
+}
+
+/// The visible entries (not `.hidden`, not `_manifests`) of `dir` that are directories,
+/// sorted by name.
+fn sub_dirs(dir: &Path) -> Result<Vec<(String, PathBuf)>> {
+    let mut out = Vec::new();
+    for e in fs::read_dir(dir).map_err(|e| AnalysisError::io(dir, "listing the dataset", e))? {
+        let e = e.map_err(|e| AnalysisError::io(dir, "listing the dataset", e))?;
+        let name = e.file_name().to_string_lossy().into_owned();
+        if name.starts_with('.') || name.starts_with('_') {
+            continue;
+        }
+        let p = e.path();
+        if p.is_dir() {
+            out.push((name, p));
+        } else {
+            return Err(AnalysisError::Input {
+                file: p.display().to_string(),
+                why: "is a file where the dataset holds table directories: not an export".into(),
+            });
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+/// Reads a partition file's footer and checks it is `table` of `run_id`; returns its
+/// SHA-256.
+fn check_partition(path: &Path, table: &str, run_id: &str) -> Result<[u8; 32]> {
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+    use sha2::Digest;
+    let bytes = fs::read(path).map_err(|e| AnalysisError::io(path, "reading", e))?;
+    let bad = |why: String| AnalysisError::Input {
+        file: path.display().to_string(),
+        why,
+    };
+    let file = fs::File::open(path).map_err(|e| AnalysisError::io(path, "opening", e))?;
+    let reader =
+        SerializedFileReader::new(file).map_err(|e| bad(format!("not readable Parquet: {e}")))?;
+    let kv = reader.metadata().file_metadata().key_value_metadata();
+    let get = |k: &str| {
+        kv.and_then(|kv| kv.iter().find(|x| x.key == k))
+            .and_then(|x| x.value.clone())
+    };
+    if get("excavlog.run_id").as_deref() != Some(run_id)
+        || get("excavlog.table").as_deref() != Some(table)
+    {
+        return Err(bad(format!(
+            "holds table {:?} of run {:?}, not the {table} of {run_id} its path names",
+            get("excavlog.table").unwrap_or_default(),
+            get("excavlog.run_id").unwrap_or_default()
+        )));
+    }
+    Ok(sha2::Sha256::digest(&bytes).into())
+}
+
+/// Merges the outputs of `export --shard` in `dirs` into `out` (see [`ExportManifest`]).
+///
+/// Checked before anything is written: every input holds export manifests, all of one
+/// export (same inputs) and together every shard `1..N`; every partition of an input is
+/// of a run its manifests list, every listed run has every table, each file reads as
+/// Parquet and names the table and run of its path; a partition two inputs (or an input
+/// and `out`) both hold must be byte for byte the same. Then each file is copied whole
+/// and the whole export's manifest (`_export-1-of-1.json`, every run id) is written last,
+/// so the result equals `export --shard 1/1` of all the inputs.
+pub fn merge_exports(dirs: &[PathBuf], out: &Path) -> Result<ExportMerge> {
+    use std::collections::{BTreeMap, BTreeSet};
+    let mut all: Vec<(PathBuf, PathBuf, ExportManifest)> = Vec::new();
+    for d in dirs {
+        if !d.is_dir() {
+            return Err(AnalysisError::Input {
+                file: d.display().to_string(),
+                why: "not a directory".into(),
+            });
+        }
+        let ms = export_manifests(d)?;
+        if ms.is_empty() {
+            return Err(AnalysisError::Input {
+                file: d.display().to_string(),
+                why: "holds no _export-K-of-N.json: not the output of `excavlog export --shard`"
+                    .into(),
+            });
+        }
+        all.extend(ms.into_iter().map(|(p, m)| (d.clone(), p, m)));
+    }
+    if out.exists() && !out.is_dir() {
+        return Err(AnalysisError::Input {
+            file: out.display().to_string(),
+            why: "exists and is not a directory: --out names the merged dataset's directory".into(),
+        });
+    }
+    let (_, first_path, first) = all[0].clone();
+    for (_, p, m) in &all[1..] {
+        let why = first.disagreement(m).or_else(|| {
+            (m.shard.count != first.shard.count)
+                .then(|| format!("{} shards against {}", m.shard.count, first.shard.count))
+        });
+        if let Some(why) = why {
+            return Err(AnalysisError::Input {
+                file: p.display().to_string(),
+                why: format!("is not of the export of {}: {why}", first_path.display()),
+            });
+        }
+    }
+    for (p, m) in export_manifests(out)? {
+        if let Some(why) = first.disagreement(&m) {
+            return Err(AnalysisError::Input {
+                file: p.display().to_string(),
+                why: format!("--out {} holds another export: {why}", out.display()),
+            });
+        }
+    }
+    let mut shards: BTreeMap<u64, (PathBuf, ExportManifest)> = BTreeMap::new();
+    for (_, p, m) in &all {
+        if let Some((q, other)) = shards.get(&m.shard.index) {
+            if other != m {
+                return Err(AnalysisError::Input {
+                    file: p.display().to_string(),
+                    why: format!(
+                        "shard {}/{} is given twice, with other runs than {}",
+                        m.shard.index + 1,
+                        m.shard.count,
+                        q.display()
+                    ),
+                });
+            }
+        }
+        shards.insert(m.shard.index, (p.clone(), m.clone()));
+    }
+    let missing: Vec<String> = (0..first.shard.count)
+        .filter(|k| !shards.contains_key(k))
+        .map(|k| format!("{}/{}", k + 1, first.shard.count))
+        .collect();
+    if !missing.is_empty() {
+        return Err(AnalysisError::Input {
+            file: "merge".into(),
+            why: format!(
+                "shards missing: {} (each shard's --parquet directory must be given)",
+                missing.join(", ")
+            ),
+        });
+    }
+    // Every partition of every input, checked; then the plan of what to copy.
+    let mut plan: BTreeMap<PathBuf, (PathBuf, [u8; 32])> = BTreeMap::new();
+    let mut run_ids = BTreeSet::new();
+    let mut seen_dirs = BTreeSet::new();
+    for d in dirs {
+        if !seen_dirs.insert(d.canonicalize().unwrap_or_else(|_| d.clone())) {
+            continue;
+        }
+        let listed: BTreeSet<&str> = all
+            .iter()
+            .filter(|(x, _, _)| x == d)
+            .flat_map(|(_, _, m)| m.run_ids.iter().map(String::as_str))
+            .collect();
+        let mut found: BTreeMap<&str, BTreeSet<String>> = BTreeMap::new();
+        for (table, tdir) in sub_dirs(d)? {
+            if !tables::TABLES.contains(&table.as_str()) {
+                return Err(AnalysisError::Input {
+                    file: tdir.display().to_string(),
+                    why: format!("is no table of an export ({})", tables::TABLES.join(", ")),
+                });
+            }
+            for (part, pdir) in sub_dirs(&tdir)? {
+                let Some(run_id) = part.strip_prefix("run_id=") else {
+                    return Err(AnalysisError::Input {
+                        file: pdir.display().to_string(),
+                        why: "is not a run_id=<id> partition".into(),
+                    });
+                };
+                let Some(run_id) = listed.get(run_id).copied() else {
+                    return Err(AnalysisError::Input {
+                        file: pdir.display().to_string(),
+                        why: format!(
+                            "run {run_id} is in no manifest of {}: not exported by its shards",
+                            d.display()
+                        ),
+                    });
+                };
+                let file = pdir.join("part-0.parquet");
+                let hash = check_partition(&file, &table, run_id)?;
+                found.entry(run_id).or_default().insert(table.clone());
+                let rel = PathBuf::from(&table).join(&part).join("part-0.parquet");
+                if let Some((src, h)) = plan.get(&rel) {
+                    if *h != hash {
+                        return Err(AnalysisError::Input {
+                            file: file.display().to_string(),
+                            why: format!(
+                                "differs from {} (the same partition from two shards that disagree)",
+                                src.display()
+                            ),
+                        });
+                    }
+                    continue;
+                }
+                let dest = out.join(&rel);
+                if dest.is_file() {
+                    use sha2::Digest;
+                    let b = fs::read(&dest).map_err(|e| AnalysisError::io(&dest, "reading", e))?;
+                    let h: [u8; 32] = sha2::Sha256::digest(&b).into();
+                    if h != hash {
+                        return Err(AnalysisError::Input {
+                            file: file.display().to_string(),
+                            why: format!("differs from {}, already in --out", dest.display()),
+                        });
+                    }
+                }
+                plan.insert(rel, (file, hash));
+            }
+        }
+        for id in &listed {
+            let have = found.get(id);
+            let lacking: Vec<&str> = tables::TABLES
+                .iter()
+                .copied()
+                .filter(|t| !have.is_some_and(|h| h.contains(*t)))
+                .collect();
+            if !lacking.is_empty() {
+                return Err(AnalysisError::Input {
+                    file: d.display().to_string(),
+                    why: format!(
+                        "its manifest lists run {id} but the tables {} of it are missing",
+                        lacking.join(", ")
+                    ),
+                });
+            }
+            run_ids.insert((*id).to_string());
+        }
+    }
+    let mut copied = 0;
+    for (rel, (src, hash)) in &plan {
+        let dest = out.join(rel);
+        if dest.is_file() {
+            continue;
+        }
+        use sha2::Digest;
+        let bytes = fs::read(src).map_err(|e| AnalysisError::io(src, "reading", e))?;
+        let h: [u8; 32] = sha2::Sha256::digest(&bytes).into();
+        if h != *hash {
+            return Err(AnalysisError::Input {
+                file: src.display().to_string(),
+                why: "changed while it was being merged".into(),
+            });
+        }
+        schema::write_whole(&dest, &bytes)?;
+        copied += 1;
+    }
+    let manifest = ExportManifest {
+        shard: Shard::default(),
+        run_ids: run_ids.into_iter().collect(),
+        ..first
+    };
+    manifest.write(out)?;
+    Ok(ExportMerge {
+        manifest,
+        copied,
+        files: plan.len(),
     })
 }
 

@@ -20,12 +20,18 @@ use std::process::ExitCode;
 /// Arguments of `excavlog export`.
 #[derive(Debug, Args)]
 pub struct ExportArgs {
-    /// Logs to export (simulated, recorded or replayed).
+    /// Logs to export (simulated, recorded or replayed), or directories of `*.mcap`.
     #[arg(required = true)]
     pub files: Vec<PathBuf>,
     /// Output directory of the Parquet dataset (`table/run_id=…/part-0.parquet`).
     #[arg(long, value_name = "DIR")]
     pub parquet: PathBuf,
+    /// Export only this process's part of the logs (by a hash of their file names) and
+    /// write DIR/_export-K-of-N.json for `excavlog merge`: K/N (1-based), or auto
+    /// (JOB_COMPLETION_INDEX with JOB_COMPLETIONS, SLURM_ARRAY_TASK_ID with
+    /// SLURM_ARRAY_TASK_COUNT, or EXCAVLOG_SHARD=K/N).
+    #[arg(long, value_name = "K/N|auto")]
+    pub shard: Option<String>,
 }
 
 /// Arguments of `excavlog view`.
@@ -377,7 +383,28 @@ fn load_strict(files: &[PathBuf]) -> Result<Vec<LoadedRun>> {
 
 /// `excavlog export`.
 pub fn run_export(a: ExportArgs) -> Result<ExitCode> {
-    let (runs, errors) = open_noting(&a.files);
+    let inputs = analysis::export::expand_dirs(&a.files).map_err(flat)?;
+    if inputs.is_empty() {
+        bail!("no logs in {:?}", a.files);
+    }
+    let shard = a
+        .shard
+        .as_deref()
+        .map(runlog::shard::Shard::parse)
+        .transpose()?;
+    let mut manifest = shard.map(|s| analysis::export::ExportManifest::new(s, &inputs));
+    if let Some(m) = &manifest {
+        analysis::export::check_export_dir(&a.parquet, m).map_err(flat)?;
+    }
+    let files: Vec<PathBuf> = match shard {
+        Some(s) => inputs
+            .iter()
+            .filter(|p| s.owns(&runlog::shard::shard_key(p)))
+            .cloned()
+            .collect(),
+        None => inputs.clone(),
+    };
+    let (runs, errors) = open_noting(&files);
     let mut failed = errors.len();
     for e in &errors {
         eprintln!("error: {}", describe(e));
@@ -403,10 +430,30 @@ pub fn run_export(a: ExportArgs) -> Result<ExitCode> {
     }
     if failed > 0 {
         bail!(
-            "{failed} of {} logs were not exported (see above); {} exported into {}",
-            a.files.len(),
+            "{failed} of {} logs were not exported (see above); {} exported into {}{}",
+            files.len(),
             rows.len(),
-            a.parquet.display()
+            a.parquet.display(),
+            if manifest.is_some() {
+                "; no shard manifest written"
+            } else {
+                ""
+            }
+        );
+    }
+    if let (Some(m), Some(s)) = (&mut manifest, shard) {
+        let mut ids: Vec<String> = rows.iter().map(|x| x.run_id.clone()).collect();
+        ids.sort();
+        ids.dedup();
+        m.run_ids = ids;
+        let p = m.write(&a.parquet).map_err(flat)?;
+        eprintln!(
+            "shard {}/{}: {} of {} logs; manifest {}",
+            s.index + 1,
+            s.count,
+            files.len(),
+            inputs.len(),
+            p.display()
         );
     }
     println!("{} runs exported into {}", rows.len(), a.parquet.display());

@@ -206,6 +206,15 @@ pub struct CiArgs {
     /// plant and of the manifest's `plant` (with --bless: expectations on that plant).
     #[arg(long, value_name = "FILE")]
     pub plant: Option<PathBuf>,
+    /// Check only this process's part of the logs (by a hash of their file names): K/N
+    /// (1-based), or auto (JOB_COMPLETION_INDEX with JOB_COMPLETIONS, SLURM_ARRAY_TASK_ID
+    /// with SLURM_ARRAY_TASK_COUNT, or EXCAVLOG_SHARD=K/N). Not with --bless.
+    #[arg(long, value_name = "K/N|auto", conflicts_with = "bless")]
+    pub shard: Option<String>,
+    /// Write the machine-readable result as DIR/_ci-K-of-N.json (1-of-1 unsharded), which
+    /// `excavlog merge` combines into the unsharded reports.
+    #[arg(long, value_name = "DIR", conflicts_with = "bless")]
+    pub results: Option<PathBuf>,
 }
 
 /// Runs a replay subcommand.
@@ -473,6 +482,14 @@ fn run_sweep(a: SweepArgs) -> Result<ExitCode> {
 }
 
 fn run_ci(a: CiArgs) -> Result<ExitCode> {
+    if a.bless && a.shard.is_some() {
+        bail!("--bless cannot be sharded (--shard): blessing rewrites the one manifest from every log; bless in one unsharded run");
+    }
+    let shard = a
+        .shard
+        .as_deref()
+        .map(runlog::shard::Shard::parse)
+        .transpose()?;
     let opts = CiOptions {
         bless: a.bless,
         accept_regressions: a.accept_regressions,
@@ -481,10 +498,24 @@ fn run_ci(a: CiArgs) -> Result<ExitCode> {
             Some(p) => Some((p.clone(), runlog::plant_file::PlantFile::load(p)?)),
             None => None,
         },
+        shard,
     };
     let report = ci::run_ci(&a.dir, &opts)?;
+    if let Some(s) = shard {
+        eprintln!(
+            "shard {}/{}: {} of {} logs",
+            s.index + 1,
+            s.count,
+            report.logs.len(),
+            report.entries.len()
+        );
+    }
     // The reports first: a reader that stops early (`| head`) must not cost them.
     let mut text = ci::report_text(&report);
+    if let Some(d) = &a.results {
+        let p = ci::shard::write_results(d, &report)?;
+        text.push_str(&format!("results: {}\n", p.display()));
+    }
     if let Some(p) = &a.junit {
         ci::write_atomic(p, ci::report_junit(&report).as_bytes())?;
         text.push_str(&format!("JUnit report: {}\n", p.display()));
@@ -500,18 +531,89 @@ fn run_ci(a: CiArgs) -> Result<ExitCode> {
 /// Arguments of `excavlog merge`.
 #[derive(Debug, Args)]
 pub struct MergeArgs {
-    /// The shards' output directories.
+    /// The shards' output directories: of `replay campaign --out`, `replay ci --results`
+    /// or `export --parquet`, all of one kind.
     #[arg(required = true)]
     pub dirs: Vec<PathBuf>,
-    /// The merged dataset's directory.
+    /// The merged output's directory.
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
-    /// Print the summary as JSON.
+    /// Print the summary (campaign), the merged result (ci) or the manifest (export) as
+    /// JSON.
     #[arg(long)]
     pub json: bool,
 }
 
-/// `excavlog merge`.
+/// What a directory given to `merge` holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum MergeKind {
+    Campaign,
+    Ci,
+    Export,
+}
+
+impl MergeKind {
+    fn what(self) -> &'static str {
+        match self {
+            Self::Campaign => "a campaign (_campaign-K-of-N.json)",
+            Self::Ci => "replay ci shard results (_ci-K-of-N.json)",
+            Self::Export => "an export (_export-K-of-N.json)",
+        }
+    }
+}
+
+/// The kind of shard output in `dir`, from the manifests it holds.
+fn merge_kind(dir: &Path) -> Result<MergeKind> {
+    if !dir.is_dir() {
+        bail!("{}: not a directory", dir.display());
+    }
+    let mut kinds = Vec::new();
+    let mut merged_ci = false;
+    for e in std::fs::read_dir(dir)
+        .map_err(|e| anyhow::anyhow!("{}: listing: {e}", dir.display()))?
+        .flatten()
+    {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let kind = if name.starts_with("_campaign-") && name.ends_with(".json") {
+            MergeKind::Campaign
+        } else if ci::shard::is_results_name(&name) {
+            MergeKind::Ci
+        } else if analysis::export::is_manifest_name(&name) {
+            MergeKind::Export
+        } else {
+            merged_ci |= name == ci::shard::MERGED_RESULTS;
+            continue;
+        };
+        if !kinds.contains(&kind) {
+            kinds.push(kind);
+        }
+    }
+    match kinds[..] {
+        [k] => Ok(k),
+        [] if merged_ci => bail!(
+            "{}: holds a merged {} only: give the shards' --results directories",
+            dir.display(),
+            ci::shard::MERGED_RESULTS
+        ),
+        [] => bail!(
+            "{}: holds no shard output (_campaign-K-of-N.json, _ci-K-of-N.json or \
+             _export-K-of-N.json): not the output of `replay campaign`, `replay ci --results` \
+             or `export --shard`",
+            dir.display()
+        ),
+        _ => bail!(
+            "{}: holds the outputs of {}: merge one kind at a time",
+            dir.display(),
+            kinds
+                .iter()
+                .map(|k| k.what())
+                .collect::<Vec<_>>()
+                .join(" and ")
+        ),
+    }
+}
+
+/// `excavlog merge`: dispatches on what the directories hold (all of one kind).
 pub fn run_merge(a: MergeArgs) -> Result<ExitCode> {
     for d in &a.dirs {
         if d.canonicalize().ok() == a.out.canonicalize().ok() && a.out.exists() {
@@ -521,6 +623,26 @@ pub fn run_merge(a: MergeArgs) -> Result<ExitCode> {
             );
         }
     }
+    let mut kind = None;
+    for d in &a.dirs {
+        let k = merge_kind(d)?;
+        match kind {
+            None => kind = Some((k, d)),
+            Some((k0, d0)) if k0 != k => bail!(
+                "{}: holds {}, but {} holds {}: merge one kind at a time",
+                d.display(),
+                k.what(),
+                d0.display(),
+                k0.what()
+            ),
+            Some(_) => {}
+        }
+    }
+    match kind.map(|(k, _)| k) {
+        Some(MergeKind::Ci) => return merge_ci(&a),
+        Some(MergeKind::Export) => return merge_export(&a),
+        _ => {}
+    }
     let summary = analysis::campaign::merge(&a.dirs, &a.out).map_err(|e| anyhow::anyhow!("{e}"))?;
     eprintln!(
         "merged {} directories into {}",
@@ -528,5 +650,49 @@ pub fn run_merge(a: MergeArgs) -> Result<ExitCode> {
         a.out.display()
     );
     emit(&campaign_summary(&summary, a.json)?)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `merge` of `replay ci --shard … --results` directories: the unsharded gate's reports
+/// and exit code.
+fn merge_ci(a: &MergeArgs) -> Result<ExitCode> {
+    let report = ci::shard::merge(&a.dirs)?;
+    ci::shard::write_merged(&a.out, &report)?;
+    eprintln!(
+        "merged {} directories, {} logs, into {} ({})",
+        a.dirs.len(),
+        report.logs.len(),
+        a.out.display(),
+        ci::shard::MERGED_FILES.join(", ")
+    );
+    if a.json {
+        emit(&ci::shard::CiResults::of(&report).to_json()?)?;
+    } else {
+        emit(&ci::report_text(&report))?;
+    }
+    Ok(ExitCode::from(report.exit_code()))
+}
+
+/// `merge` of `export --shard` directories: the unsharded dataset.
+fn merge_export(a: &MergeArgs) -> Result<ExitCode> {
+    let m = analysis::export::merge_exports(&a.dirs, &a.out)
+        .map_err(|e| anyhow::anyhow!("{}", analysis::error::describe(&e)))?;
+    eprintln!(
+        "merged {} directories into {}: {} runs, {} files ({} copied)",
+        a.dirs.len(),
+        a.out.display(),
+        m.manifest.run_ids.len(),
+        m.files,
+        m.copied
+    );
+    if a.json {
+        emit(&format!("{}\n", serde_json::to_string_pretty(&m.manifest)?))?;
+    } else {
+        emit(&format!(
+            "{} runs merged into {}\n",
+            m.manifest.run_ids.len(),
+            a.out.display()
+        ))?;
+    }
     Ok(ExitCode::SUCCESS)
 }

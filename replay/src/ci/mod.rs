@@ -34,6 +34,7 @@ mod bless;
 mod evaluate;
 mod manifest;
 mod report;
+pub mod shard;
 #[cfg(test)]
 mod tests;
 
@@ -47,11 +48,14 @@ pub use report::{report_junit, report_markdown, report_text};
 use crate::error::{ReplayError, Result};
 use crate::variants::Variant;
 use rayon::prelude::*;
+use runlog::shard::{shard_key, Shard};
+use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// Verdict of one test case.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Status {
     /// As expected.
     Pass,
@@ -63,7 +67,8 @@ pub enum Status {
 
 /// One test case of one log (`open_loop`, `recorded_scores`, `closed_loop_scores`,
 /// `fidelity`, `candidate NAME`).
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Case {
     /// Case name.
     pub name: String,
@@ -89,8 +94,10 @@ impl Case {
     }
 }
 
-/// The cases of one log, and what it gives now (for `--bless`).
-#[derive(Debug, Clone)]
+/// The cases of one log, and what it gives now (for `--bless`; not kept in a shard's
+/// result file).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct LogResult {
     /// File name.
     pub file: String,
@@ -99,6 +106,7 @@ pub struct LogResult {
     /// The cases, in order.
     pub cases: Vec<Case>,
     /// What the log gives now, as manifest expectations.
+    #[serde(skip)]
     pub actual: Option<Entry>,
 }
 
@@ -138,6 +146,54 @@ pub struct CiReport {
     pub unblessed: usize,
     /// Wall time [s].
     pub time: f64,
+    /// The part of the logs this report covers (1/1: all of them).
+    pub shard: Shard,
+    /// Every log of the gate (the manifest's entries, then the unlisted `.mcap` files), in
+    /// the unsharded order, whichever shard this report covers.
+    pub entries: Vec<String>,
+    /// What the results depend on besides the logs, for merging shards.
+    pub fingerprints: Fingerprints,
+}
+
+/// Fingerprints (FNV-1a, 64 bit, hex) of what a gate's results depend on besides the
+/// logs: shards can only be merged when they agree.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Fingerprints {
+    /// The manifest file's bytes (`none` when there is none).
+    pub manifest: String,
+    /// The candidate controllers: label, name, version and overrides of each, in order.
+    pub candidates: String,
+    /// The `--plant` file's TOML, or `none`.
+    pub plant: String,
+}
+
+impl Fingerprints {
+    /// The fingerprints of a gate over the manifest `manifest_bytes` with `opts`.
+    pub fn of(manifest_bytes: Option<&[u8]>, opts: &CiOptions) -> Self {
+        let hex = |b: &[u8]| format!("{:016x}", runlog::shard::fnv1a(b));
+        let cands: Vec<String> = opts
+            .candidates
+            .iter()
+            .map(|v| {
+                format!(
+                    "{}\t{}@{} {}",
+                    v.label,
+                    v.spec.name,
+                    v.spec.version,
+                    v.overrides_json()
+                )
+            })
+            .collect();
+        Self {
+            manifest: manifest_bytes.map_or_else(|| "none".into(), hex),
+            candidates: hex(cands.join("\n").as_bytes()),
+            plant: opts
+                .plant
+                .as_ref()
+                .map_or_else(|| "none".into(), |(_, f)| hex(f.to_toml().as_bytes())),
+        }
+    }
 }
 
 impl CiReport {
@@ -180,6 +236,8 @@ pub struct CiOptions {
     /// A plant file every log's closed loop and fidelity run on, in place of its own plant
     /// and of the manifest's `plant` (path, file).
     pub plant: Option<(std::path::PathBuf, runlog::plant_file::PlantFile)>,
+    /// Evaluate only the logs whose file name this shard owns (not with `bless`).
+    pub shard: Option<Shard>,
 }
 
 /// The `.mcap` files of `dir`, sorted.
@@ -220,6 +278,13 @@ fn panic_message(p: &(dyn std::any::Any + Send)) -> String {
 pub fn run_ci(dir: &Path, opts: &CiOptions) -> Result<CiReport> {
     let t0 = Instant::now();
     let mpath = dir.join(MANIFEST);
+    if opts.bless && opts.shard.is_some() {
+        return Err(ReplayError::input(
+            "--bless",
+            "cannot be sharded (--shard): blessing rewrites the one manifest from every \
+             log's results; bless in one unsharded run",
+        ));
+    }
     let manifest = if mpath.exists() || !opts.bless {
         Manifest::load(&mpath)?
     } else {
@@ -242,6 +307,15 @@ pub fn run_ci(dir: &Path, opts: &CiOptions) -> Result<CiReport> {
             ),
         ));
     }
+    let shard = opts.shard.unwrap_or_default();
+    let order: Vec<String> = entries.iter().map(|(e, _)| e.file.clone()).collect();
+    let manifest_bytes = if mpath.exists() {
+        Some(std::fs::read(&mpath).map_err(|e| ReplayError::io(&mpath, "reading", e))?)
+    } else {
+        None
+    };
+    let fingerprints = Fingerprints::of(manifest_bytes.as_deref(), opts);
+    entries.retain(|(e, _)| shard.owns(&shard_key(Path::new(&e.file))));
     let mut logs: Vec<LogResult> = entries
         .par_iter()
         .map(|(e, listed)| {
@@ -309,5 +383,8 @@ pub fn run_ci(dir: &Path, opts: &CiOptions) -> Result<CiReport> {
         refused: b.refused,
         unblessed: b.unblessed,
         time: t0.elapsed().as_secs_f64(),
+        shard,
+        entries: order,
+        fingerprints,
     })
 }
