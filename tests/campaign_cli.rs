@@ -299,3 +299,58 @@ fn a_sharded_campaign_merges_into_the_unsharded_one() {
         );
     }
 }
+
+/// More variants than one pass holds (`VARIANTS_PER_PASS` = 32): the passes give each
+/// variant the very part it gets when run alone, and the baseline once.
+#[test]
+fn variants_beyond_one_pass_give_the_parts_they_give_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let log = d.join("trial.mcap");
+    ok(excavlog()
+        .args(["sim", "--duration", "6", "--seed", "3", "--out"])
+        .arg(&log)
+        .output()
+        .unwrap());
+    let variants: Vec<String> = (0..34)
+        .map(|i| format!("smc@1,td_hat={:.3}", 0.2 + 0.01 * f64::from(i)))
+        .collect();
+    let many = d.join("many");
+    let mut c = excavlog();
+    c.args(["replay", "campaign"])
+        .arg(&log)
+        .arg("--out")
+        .arg(&many)
+        .arg("--quiet");
+    for v in &variants {
+        c.args(["--controller", v]);
+    }
+    ok(c.output().unwrap());
+    let all = tree(&many);
+    let parts: Vec<&PathBuf> = all
+        .keys()
+        .filter(|k| k.extension().is_some_and(|x| x == "parquet"))
+        .collect();
+    assert_eq!(parts.len(), 35, "{parts:?}");
+    for i in [0, 31, 32, 33] {
+        let v = &variants[i];
+        let alone = d.join(format!("alone-{i}"));
+        ok(excavlog()
+            .args(["replay", "campaign"])
+            .arg(&log)
+            .arg("--out")
+            .arg(&alone)
+            .args(["--quiet", "--controller", v])
+            .output()
+            .unwrap());
+        let one = tree(&alone);
+        let mut compared = 0;
+        for (k, bytes) in &one {
+            if k.extension().is_some_and(|x| x == "parquet") {
+                assert_eq!(all.get(k), Some(bytes), "{v}: {}", k.display());
+                compared += 1;
+            }
+        }
+        assert_eq!(compared, 2, "{v}: the baseline and the variant");
+    }
+}

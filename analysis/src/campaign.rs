@@ -476,7 +476,42 @@ fn run_one(
         rec.use_plant_file(p, f);
     }
     let built = build_all(&opts.variants, &rec.base_params).map_err(bad)?;
-    let report = replay_sim(&rec, &built, None).map_err(bad)?;
+    // Bounded memory: the variants run [`VARIANTS_PER_PASS`] at a time (each pass holds
+    // their traces, and runs the baseline again for its window: the same bits each time).
+    let passes: Vec<&[replay::variants::Built]> = if built.is_empty() {
+        vec![&built[..]]
+    } else {
+        built.chunks(VARIANTS_PER_PASS).collect()
+    };
+    for (i, pass) in passes.into_iter().enumerate() {
+        let first = 1 + i * VARIANTS_PER_PASS;
+        let mine: Vec<(String, String)> = (i == 0)
+            .then(|| parts[0].clone())
+            .into_iter()
+            .chain(parts[first..first + pass.len()].iter().cloned())
+            .collect();
+        write_parts(run, out, &rec, pass, &mine)?;
+    }
+    Ok(())
+}
+
+/// Variants replayed together on one log (a pass): their traces are what a campaign holds
+/// in memory, about 1.2 MB per variant and minute of log.
+pub const VARIANTS_PER_PASS: usize = 32;
+
+/// One pass of [`run_one`]: `built` replayed on `rec`, and the parts of `parts` written.
+fn write_parts(
+    run: &LoadedRun,
+    out: &Tree,
+    rec: &Recording,
+    built: &[replay::variants::Built],
+    parts: &[(String, String)],
+) -> Result<(), AnalysisError> {
+    let bad = |e: replay::ReplayError| AnalysisError::Input {
+        file: run.file(),
+        why: format!("{e:#}"),
+    };
+    let report = replay_sim(rec, built, None).map_err(bad)?;
     let base = report.baseline().cloned();
     let base_segs = base
         .as_ref()
