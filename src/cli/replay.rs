@@ -209,7 +209,7 @@ pub struct CiArgs {
     /// Check only this process's part of the logs (by a hash of their file names): K/N
     /// (1-based), or auto (JOB_COMPLETION_INDEX with JOB_COMPLETIONS, SLURM_ARRAY_TASK_ID
     /// with SLURM_ARRAY_TASK_COUNT, or EXCAVLOG_SHARD=K/N). Not with --bless.
-    #[arg(long, value_name = "K/N|auto", conflicts_with = "bless")]
+    #[arg(long, value_name = "K/N|auto")]
     pub shard: Option<String>,
     /// Write the machine-readable result as DIR/_ci-K-of-N.json (1-of-1 unsharded), which
     /// `excavlog merge` combines into the unsharded reports.
@@ -564,6 +564,10 @@ impl MergeKind {
 
 /// The kind of shard output in `dir`, from the manifests it holds.
 fn merge_kind(dir: &Path) -> Result<MergeKind> {
+    if analysis::store::is_url_path(dir) {
+        // Object storage holds campaign outputs (the campaign's merge checks for them).
+        return Ok(MergeKind::Campaign);
+    }
     if !dir.is_dir() {
         bail!("{}: not a directory", dir.display());
     }
