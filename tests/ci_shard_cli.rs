@@ -62,7 +62,7 @@ fn mask(text: &str) -> String {
         out.push_str(&rest[..i + 6]);
         rest = &rest[i + 6..];
         let j = rest.find('"').unwrap();
-        out.push_str("T");
+        out.push('T');
         rest = &rest[j..];
     }
     out.push_str(rest);
