@@ -47,7 +47,8 @@ enum Cmd {
     #[command(subcommand)]
     Replay(replay::ReplayCmd),
     /// Export logs as a Parquet dataset: one table per kind of data, Hive-partitioned by
-    /// run (`table/run_id=…/part-0.parquet`), plus a `runs` table of metadata and scores.
+    /// run (`table/run_id=…/part-0.parquet`), plus a `runs` table of metadata and scores;
+    /// sharded with `--shard K/N|auto`.
     Export(analysis::ExportArgs),
     /// Show logs in Rerun: save a `.rrd` recording or stream to a spawned viewer.
     View(analysis::ViewArgs),
@@ -64,8 +65,9 @@ enum Cmd {
     /// controller variants by replay on a calibrated and an uncalibrated plant, run them
     /// on the machine, and compare.
     Validate(analysis::ValidateArgs),
-    /// Merge the output directories of a sharded `replay campaign` into one dataset (what
-    /// one process would have written) and print its summary.
+    /// Merge the shards' outputs of `replay campaign`, `replay ci --results` or
+    /// `export --shard` into what one process would have written (for `replay ci`: the
+    /// reports and the gate's exit code) and print its summary.
     Merge(replay::MergeArgs),
 }
 
