@@ -319,14 +319,78 @@ pub struct RangedRead {
     pub summary: u64,
 }
 
+/// Where an MCAP file's bytes come from, by ranges: a local file or an object.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Source {
+    /// A local file.
+    File(PathBuf),
+    /// An object.
+    Object(ObjectUrl),
+}
+
+impl std::fmt::Display for Source {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Source::File(p) => write!(f, "{}", p.display()),
+            Source::Object(u) => write!(f, "{u}"),
+        }
+    }
+}
+
+impl Source {
+    /// A URL (`s3://…`) or a local path.
+    pub fn parse(p: &Path) -> Result<Self, AnalysisError> {
+        match p.to_str() {
+            Some(s) if is_url(s) => Ok(Source::Object(ObjectUrl::parse(s)?)),
+            _ => Ok(Source::File(p.to_path_buf())),
+        }
+    }
+
+    fn size(&self) -> Result<u64, AnalysisError> {
+        match self {
+            Source::File(p) => std::fs::metadata(p)
+                .map(|m| m.len())
+                .map_err(|e| AnalysisError::io(p, "reading its size", e)),
+            Source::Object(u) => size(u),
+        }
+    }
+
+    fn get_range(&self, r: Range<u64>) -> Result<Bytes, AnalysisError> {
+        Ok(self
+            .get_ranges(std::slice::from_ref(&r))?
+            .pop()
+            .unwrap_or_default())
+    }
+
+    fn get_ranges(&self, ranges: &[Range<u64>]) -> Result<Vec<Bytes>, AnalysisError> {
+        match self {
+            Source::File(p) => {
+                use std::io::{Read, Seek, SeekFrom};
+                let io = |e| AnalysisError::io(p, "reading", e);
+                let mut f = std::fs::File::open(p).map_err(io)?;
+                ranges
+                    .iter()
+                    .map(|r| {
+                        f.seek(SeekFrom::Start(r.start)).map_err(io)?;
+                        let mut b = vec![0; usize::try_from(r.end - r.start).unwrap_or(0)];
+                        f.read_exact(&mut b).map_err(io)?;
+                        Ok(Bytes::from(b))
+                    })
+                    .collect()
+            }
+            Source::Object(u) => get_ranges(u, ranges),
+        }
+    }
+}
+
 /// The footer and summary of an MCAP object: `(size, summary_start, summary bytes)`.
-fn footer_and_summary(url: &ObjectUrl) -> Result<(u64, u64, Bytes, Bytes), AnalysisError> {
-    let size = size(url)?;
+fn footer_and_summary(url: &Source) -> Result<(u64, u64, Bytes, Bytes), AnalysisError> {
+    let size = url.size()?;
     let bad = |why: String| store_err(&url.to_string(), why);
     if size < 8 + TAIL {
         return Err(bad(format!("{size} bytes: too short to be an MCAP file")));
     }
-    let tail = get_range(url, size - TAIL..size)?;
+    let tail = url.get_range(size - TAIL..size)?;
     if tail.len() as u64 != TAIL || &tail[29..37] != MAGIC {
         return Err(bad(
             "does not end with the MCAP magic: not an MCAP file, or a truncated one (`excavlog recover` rebuilds a local copy)".into(),
@@ -347,13 +411,13 @@ fn footer_and_summary(url: &ObjectUrl) -> Result<(u64, u64, Bytes, Bytes), Analy
             "its footer puts the summary at byte {summary_start}, outside the file of {size} bytes"
         )));
     }
-    let summary = get_range(url, summary_start..size - TAIL)?;
+    let summary = url.get_range(summary_start..size - TAIL)?;
     Ok((size, summary_start, summary, tail))
 }
 
 /// The records of a summary section, or why it does not parse.
 fn summary_records(
-    url: &ObjectUrl,
+    url: &Source,
     summary: &[u8],
 ) -> Result<Vec<mcap::records::Record<'static>>, AnalysisError> {
     let mut out = Vec::new();
@@ -371,12 +435,14 @@ fn summary_records(
 
 /// Reads an MCAP object by ranges (see the [module documentation](self)): the bytes of the
 /// whole file, and how they were read.
-pub fn read_log(url: &ObjectUrl) -> Result<(Vec<u8>, RangedRead), AnalysisError> {
+pub fn read_log(object: &ObjectUrl) -> Result<(Vec<u8>, RangedRead), AnalysisError> {
+    let src = Source::Object(object.clone());
+    let url = &src;
     let (size, summary_start, summary, tail) = footer_and_summary(url)?;
     let bad = |why: String| store_err(&url.to_string(), why);
     if summary_start == 0 {
         // No summary to plan by: the file whole.
-        let b = get(url)?;
+        let b = get(object)?;
         return Ok((
             b.to_vec(),
             RangedRead {
@@ -423,7 +489,7 @@ pub fn read_log(url: &ObjectUrl) -> Result<(Vec<u8>, RangedRead), AnalysisError>
     if at < summary_start {
         ranges.push(at..summary_start);
     }
-    let parts = get_ranges(url, &ranges)?;
+    let parts = url.get_ranges(&ranges)?;
     let mut bytes = Vec::with_capacity(usize::try_from(size).unwrap_or(0));
     for p in &parts {
         bytes.extend_from_slice(p);
@@ -468,9 +534,9 @@ pub struct LogSummary {
     pub fetched: u64,
 }
 
-/// Reads the footer, the summary and the metadata records of an MCAP object, and nothing
-/// else: no chunk is fetched.
-pub fn read_summary(url: &ObjectUrl) -> Result<LogSummary, AnalysisError> {
+/// Reads the footer, the summary and the metadata records of an MCAP file or object, and
+/// nothing else: no chunk is read.
+pub fn read_summary(url: &Source) -> Result<LogSummary, AnalysisError> {
     let (size, summary_start, summary, _) = footer_and_summary(url)?;
     let bad = |why: String| store_err(&url.to_string(), why);
     if summary_start == 0 {
@@ -522,7 +588,7 @@ pub fn read_summary(url: &ObjectUrl) -> Result<LogSummary, AnalysisError> {
         })
         .collect();
     out.topics.sort();
-    for b in get_ranges(url, &meta_ranges)? {
+    for b in url.get_ranges(&meta_ranges)? {
         out.fetched += b.len() as u64;
         for r in mcap::read::LinearReader::sans_magic(&b) {
             if let Ok(mcap::records::Record::Metadata(m)) = r {

@@ -5,6 +5,7 @@
 
 pub mod analysis;
 pub mod args;
+pub mod ls;
 pub mod record;
 pub mod replay;
 pub mod sim;
@@ -69,6 +70,9 @@ enum Cmd {
     /// `export --shard` into what one process would have written (for `replay ci`: the
     /// reports and the gate's exit code) and print its summary.
     Merge(replay::MergeArgs),
+    /// List logs (files, directories, globs, s3:// prefixes) with their size, duration,
+    /// messages and trial, from each file's summary alone (no chunk is read).
+    Ls(ls::LsArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
@@ -89,6 +93,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Cmd::Calibrate(a) => analysis::run_calibrate(a),
         Cmd::Validate(a) => analysis::run_validate(a),
         Cmd::Merge(a) => replay::run_merge(a),
+        Cmd::Ls(a) => ls::run_ls(a),
     }
 }
 
