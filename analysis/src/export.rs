@@ -822,6 +822,18 @@ pub fn merge_exports(dirs: &[PathBuf], out: &Path) -> Result<ExportMerge> {
             run_ids.insert((*id).to_string());
         }
     }
+    // An earlier merge's manifest would make a merge that stops half-way look complete:
+    // it is written again last.
+    let whole = out.join(
+        ExportManifest {
+            shard: Shard::default(),
+            ..first.clone()
+        }
+        .file_name(),
+    );
+    if whole.is_file() {
+        fs::remove_file(&whole).map_err(|e| AnalysisError::io(&whole, "removing", e))?;
+    }
     let mut copied = 0;
     for (rel, (src, hash)) in &plan {
         let dest = out.join(rel);
