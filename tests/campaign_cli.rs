@@ -354,3 +354,138 @@ fn variants_beyond_one_pass_give_the_parts_they_give_alone() {
         assert_eq!(compared, 2, "{v}: the baseline and the variant");
     }
 }
+
+fn sim_log(path: &Path, seed: u32) {
+    ok(excavlog()
+        .args([
+            "sim",
+            "--duration",
+            "5",
+            "--seed",
+            &seed.to_string(),
+            "--out",
+        ])
+        .arg(path)
+        .output()
+        .unwrap());
+}
+
+/// Found by an adversary: a shard that stopped partway (here on a truncated log) or a
+/// shard manifest copied into a directory without its parts was merged into a dataset
+/// that looked complete; a log re-recorded under its old name was run into the same
+/// dataset beside the old one; a merge could not be rerun into its own output.
+#[test]
+fn incomplete_shards_changed_logs_and_remerges() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let logs = d.join("logs");
+    std::fs::create_dir_all(&logs).unwrap();
+    for i in 0..6 {
+        sim_log(&logs.join(format!("t{i}.mcap")), i);
+    }
+    let shard =
+        |k: u32, input: &Path, out: &Path| campaign(input, out, &["--shard", &format!("{k}/2")]);
+    let (s1, s2) = (d.join("s1"), d.join("s2"));
+    ok(shard(1, &logs, &s1));
+    ok(shard(2, &logs, &s2));
+    let merged = d.join("merged");
+    ok(excavlog()
+        .arg("merge")
+        .args([&s1, &s2])
+        .arg("--out")
+        .arg(&merged)
+        .output()
+        .unwrap());
+    let first = tree(&merged);
+    // A rerun of the same merge into its own output: nothing changes.
+    ok(excavlog()
+        .arg("merge")
+        .args([&s1, &s2])
+        .arg("--out")
+        .arg(&merged)
+        .output()
+        .unwrap());
+    assert_eq!(tree(&merged), first);
+
+    // A shard stopped by a damaged log: its manifest is not complete, merge refuses it.
+    let broken = d.join("broken");
+    std::fs::create_dir_all(&broken).unwrap();
+    for e in std::fs::read_dir(&logs).unwrap().flatten() {
+        std::fs::copy(e.path(), broken.join(e.file_name())).unwrap();
+    }
+    // A name shard 2 owns, then cut short.
+    let owned = (0..100)
+        .map(|i| format!("x{i}.mcap"))
+        .find(|n| runlog::shard::fnv1a(n.as_bytes()) % 2 == 1)
+        .unwrap();
+    let bytes = std::fs::read(logs.join("t0.mcap")).unwrap();
+    std::fs::write(broken.join(&owned), &bytes[..bytes.len() / 2]).unwrap();
+    let (b1, b2) = (d.join("b1"), d.join("b2"));
+    ok(shard(1, &broken, &b1));
+    let e = fails(shard(2, &broken, &b2));
+    assert!(e.contains(&owned), "{e}");
+    let out = d.join("bm");
+    let e = fails(
+        excavlog()
+            .arg("merge")
+            .args([&b1, &b2])
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap(),
+    );
+    assert!(
+        e.contains("did not finish") && e.contains("_campaign-2-of-2.json"),
+        "{e}"
+    );
+    assert!(!out.exists(), "nothing written");
+
+    // A complete shard manifest copied beside another shard's parts: its runs are missing.
+    let forged = d.join("forged");
+    std::fs::create_dir_all(&forged).unwrap();
+    for (rel, b) in tree(&s1) {
+        let p = forged.join(rel);
+        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+        std::fs::write(p, b).unwrap();
+    }
+    std::fs::copy(
+        s2.join("_campaign-2-of-2.json"),
+        forged.join("_campaign-2-of-2.json"),
+    )
+    .unwrap();
+    let out = d.join("fm");
+    let e = fails(
+        excavlog()
+            .arg("merge")
+            .arg(&forged)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap(),
+    );
+    assert!(e.contains("the shard's output is incomplete"), "{e}");
+    assert!(!out.exists(), "nothing written");
+
+    // The same file name with other content, into the same dataset: refused, naming it.
+    let whole = d.join("whole");
+    ok(campaign(&logs, &whole, &[]));
+    let before = tree(&whole);
+    sim_log(&logs.join("t3.mcap"), 99);
+    let e = fails(campaign(&logs, &whole, &[]));
+    assert!(
+        e.contains("t3.mcap") && e.contains("its content is not"),
+        "{e}"
+    );
+    let after = tree(&whole);
+    let parts = |t: &BTreeMap<PathBuf, Vec<u8>>| {
+        t.keys()
+            .filter(|k| k.extension().is_some_and(|x| x == "parquet"))
+            .cloned()
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(
+        parts(&after),
+        parts(&before),
+        "no part of the new content written"
+    );
+}

@@ -183,6 +183,14 @@ pub struct Manifest {
     pub variants: Vec<[String; 3]>,
     /// FNV-1a of the plant file's TOML (hex), or `none` (each log's own plant).
     pub plant: String,
+    /// The logs this shard has run or found done, by file name: their run ids (rewritten
+    /// after each log, so a rerun knows which content each name had).
+    #[serde(default)]
+    pub runs: BTreeMap<String, String>,
+    /// Whether the shard went through every log it owns (written last): `merge` takes
+    /// only complete shards.
+    #[serde(default)]
+    pub complete: bool,
 }
 
 /// The file name of `shard`'s manifest.
@@ -397,14 +405,22 @@ pub fn run_campaign(
         plant: opts.plant.as_ref().map_or("none".to_string(), |(_, f)| {
             format!("{:016x}", fnv1a(f.to_toml().as_bytes()))
         }),
+        runs: BTreeMap::new(),
+        complete: false,
     };
+    let mut manifest = manifest;
     if let Some(d) = out.local() {
         std::fs::create_dir_all(d)
             .map_err(|e| AnalysisError::io(d, "creating the output directory", e))?;
     }
     // A directory written by another campaign (other variants, plant or inputs) is not
     // mixed into: its parts would be skipped as done.
+    let mine_name = manifest_name(opts.shard);
     for (path, m) in manifests(&out)? {
+        if path == out.name(&mine_name) {
+            // This shard's earlier run: what each file name held then.
+            manifest.runs = m.runs.clone();
+        }
         if let Some(why) = disagreement(&m, &manifest) {
             return Err(AnalysisError::Input {
                 file: path,
@@ -415,14 +431,13 @@ pub fn run_campaign(
             });
         }
     }
-    out.write(
-        &manifest_name(opts.shard),
-        format!(
-            "{}\n",
-            serde_json::to_string_pretty(&manifest).unwrap_or_default()
+    let write_manifest = |m: &Manifest| {
+        out.write(
+            &mine_name,
+            format!("{}\n", serde_json::to_string_pretty(m).unwrap_or_default()).as_bytes(),
         )
-        .as_bytes(),
-    )?;
+    };
+    write_manifest(&manifest)?;
     for (_, s) in &parts {
         if let Some(d) = out.local() {
             remove_stale_temporaries(&d.join(format!("variant={s}")));
@@ -436,6 +451,19 @@ pub fn run_campaign(
     let mut done_now = std::collections::BTreeSet::new();
     for (i, path) in mine.iter().enumerate() {
         let run = LoadedRun::open_identified(path)?;
+        let key = shard_key(path);
+        if let Some(old) = manifest.runs.get(&key).filter(|old| **old != run.run_id) {
+            return Err(AnalysisError::Input {
+                file: run.file(),
+                why: format!(
+                    "its content is not that of the log `{key}` this campaign already ran into \
+                     {} (run {old}, now {}): a log re-recorded or recovered under its old \
+                     name would put two runs of one name in the dataset; give another --out",
+                    opts.out.display(),
+                    run.run_id
+                ),
+            });
+        }
         if !done_now.insert(run.run_id.clone()) {
             // The same log (same content) given twice: its parts are written once.
             duplicates += 1;
@@ -448,7 +476,30 @@ pub fn run_campaign(
             run_one(&run, opts, &out, &parts)?;
             ran += 1;
         }
+        if manifest.runs.insert(key, run.run_id.clone()).is_none() {
+            write_manifest(&manifest)?;
+        }
         progress(i + 1, mine.len());
+    }
+    manifest.complete = true;
+    write_manifest(&manifest)?;
+    let summary = summarize(&out)?;
+    // The dataset as listed must hold at least this shard's runs: a listing the store
+    // answered wrongly (or not at all) is not taken for an empty dataset.
+    let held = summary
+        .iter()
+        .find(|s| s.variant == "baseline")
+        .map_or(0, |s| s.runs);
+    let distinct: std::collections::BTreeSet<&String> = manifest.runs.values().collect();
+    if held < distinct.len() {
+        return Err(AnalysisError::Input {
+            file: out.name(""),
+            why: format!(
+                "its listing shows {held} baseline parts, fewer than the {} runs this shard \
+                 holds: the store's listing is incomplete or unreadable",
+                distinct.len()
+            ),
+        });
     }
     Ok(CampaignRun {
         logs: logs.len(),
@@ -456,7 +507,7 @@ pub fn run_campaign(
         skipped,
         ran,
         duplicates,
-        summary: summarize(&out)?,
+        summary,
     })
 }
 
@@ -748,6 +799,15 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Vec<VariantSummary>, Analys
 
 /// [`merge`] on directories or object-storage prefixes.
 pub fn merge_trees(dirs: &[Tree], out: &Tree) -> Result<Vec<VariantSummary>, AnalysisError> {
+    let norm = |t: &Tree| t.name("").trim_end_matches('/').to_string();
+    if let Tree::Prefix(_) = out {
+        if let Some(d) = dirs.iter().find(|d| norm(d) == norm(out)) {
+            return Err(AnalysisError::Input {
+                file: d.name(""),
+                why: "merge would read and write the same prefix; give another --out".into(),
+            });
+        }
+    }
     let mut all = Vec::new();
     for d in dirs {
         if let Some(p) = d.local().filter(|p| !p.is_dir()) {
@@ -760,13 +820,18 @@ pub fn merge_trees(dirs: &[Tree], out: &Tree) -> Result<Vec<VariantSummary>, Ana
         if ms.is_empty() {
             return Err(AnalysisError::Input {
                 file: d.name(""),
-                why: "has no _campaign-K-of-N.json: not the output of `excavlog replay campaign`"
-                    .into(),
+                why: if d.local().is_some() {
+                    "has no _campaign-K-of-N.json: not the output of `excavlog replay campaign`"
+                        .into()
+                } else {
+                    "holds no _campaign-K-of-N.json: not the output of `excavlog replay \
+                     campaign` (object storage holds campaign outputs only)"
+                        .into()
+                },
             });
         }
         all.extend(ms);
     }
-    all.extend(manifests(out)?);
     let (first_path, first) = all[0].clone();
     for (p, m) in &all[1..] {
         if let Some(why) = disagreement(&first, m) {
@@ -774,6 +839,43 @@ pub fn merge_trees(dirs: &[Tree], out: &Tree) -> Result<Vec<VariantSummary>, Ana
                 file: p.clone(),
                 why: format!("is not of the campaign of {first_path}: {why}"),
             });
+        }
+    }
+    // An earlier merge of the same campaign in --out (its manifest is shard 1/1).
+    for (p, m) in manifests(out)? {
+        let as_shard = Manifest {
+            shard: Shard {
+                index: m.shard.index,
+                count: first.shard.count,
+            },
+            ..m.clone()
+        };
+        if let Some(why) = disagreement(&first, &as_shard) {
+            return Err(AnalysisError::Input {
+                file: p,
+                why: format!("is not of the campaign of {first_path}: {why}; give another --out"),
+            });
+        }
+    }
+    if let Some((p, m)) = all.iter().find(|(_, m)| !m.complete) {
+        return Err(AnalysisError::Input {
+            file: p.clone(),
+            why: format!(
+                "shard {}/{} did not finish (it went through {} of its logs, then stopped or \
+                 failed): run it again, then merge",
+                m.shard.index + 1,
+                m.shard.count,
+                m.runs.len()
+            ),
+        });
+    }
+    // Every run a shard lists, with the manifest that lists it.
+    let mut expected: BTreeMap<String, String> = BTreeMap::new();
+    let mut names: BTreeMap<String, String> = BTreeMap::new();
+    for (p, m) in &all {
+        for (name, id) in &m.runs {
+            expected.entry(id.clone()).or_insert_with(|| p.clone());
+            names.insert(name.clone(), id.clone());
         }
     }
     let have: std::collections::BTreeSet<u64> = all.iter().map(|(_, m)| m.shard.index).collect();
@@ -853,6 +955,34 @@ pub fn merge_trees(dirs: &[Tree], out: &Tree) -> Result<Vec<VariantSummary>, Ana
             }
         }
     }
+    for rel in plan.keys() {
+        let id = rel
+            .rsplit('/')
+            .next()
+            .and_then(|f| f.strip_prefix("part-"))
+            .and_then(|f| f.strip_suffix(".parquet"))
+            .unwrap_or_default();
+        if !expected.contains_key(id) {
+            return Err(AnalysisError::Input {
+                file: plan[rel].0.clone(),
+                why: format!("is a part of run `{id}`, which no shard's manifest lists"),
+            });
+        }
+    }
+    for (id, listed_by) in &expected {
+        for (slug, label) in &known {
+            let rel = part_path(slug, id);
+            if !plan.contains_key(&rel) && !in_out(&rel) {
+                return Err(AnalysisError::Input {
+                    file: listed_by.clone(),
+                    why: format!(
+                        "lists run `{id}`, but its part of variant `{label}` ({rel}) is in no \
+                         directory given: the shard's output is incomplete"
+                    ),
+                });
+            }
+        }
+    }
     for (rel, (_, bytes)) in &plan {
         if !in_out(rel) {
             out.write(rel, bytes)?;
@@ -860,6 +990,8 @@ pub fn merge_trees(dirs: &[Tree], out: &Tree) -> Result<Vec<VariantSummary>, Ana
     }
     let whole = Manifest {
         shard: Shard::default(),
+        runs: names,
+        complete: true,
         ..first
     };
     out.write(

@@ -150,24 +150,34 @@ fn runtime() -> Result<&'static tokio::runtime::Runtime, AnalysisError> {
     })
 }
 
-/// Retries per request (`EXCAVLOG_STORE_RETRIES`, default 5).
-fn max_retries() -> usize {
-    std::env::var("EXCAVLOG_STORE_RETRIES")
-        .ok()
-        .and_then(|v| v.trim().parse().ok())
-        .unwrap_or(5)
+/// Retries per request (`EXCAVLOG_STORE_RETRIES`, 0 to 100, default 5).
+fn max_retries() -> Result<usize, AnalysisError> {
+    match std::env::var("EXCAVLOG_STORE_RETRIES") {
+        Err(_) => Ok(5),
+        Ok(v) => v
+            .trim()
+            .parse::<usize>()
+            .ok()
+            .filter(|n| *n <= 100)
+            .ok_or_else(|| {
+                store_err(
+                    "EXCAVLOG_STORE_RETRIES",
+                    format!("`{v}`: expected a whole number of retries, 0 to 100"),
+                )
+            }),
+    }
 }
 
-fn retry() -> RetryConfig {
-    RetryConfig {
+fn retry() -> Result<RetryConfig, AnalysisError> {
+    Ok(RetryConfig {
         backoff: BackoffConfig {
             init_backoff: Duration::from_millis(50),
             max_backoff: Duration::from_secs(2),
             base: 2.0,
         },
-        max_retries: max_retries(),
+        max_retries: max_retries()?,
         retry_timeout: Duration::from_secs(60),
-    }
+    })
 }
 
 /// The client of `root` (`scheme://bucket`), built once per process.
@@ -188,20 +198,21 @@ fn store(root: &str) -> Result<Arc<dyn ObjectStore>, AnalysisError> {
         return Ok(s.clone());
     }
     let scheme = root.split("://").next().unwrap_or("");
+    let retry = retry()?;
     let built: Result<Arc<dyn ObjectStore>, object_store::Error> = match scheme {
         "s3" => object_store::aws::AmazonS3Builder::from_env()
             .with_url(root)
-            .with_retry(retry())
+            .with_retry(retry.clone())
             .build()
             .map(|s| Arc::new(s) as Arc<dyn ObjectStore>),
         "gs" => object_store::gcp::GoogleCloudStorageBuilder::from_env()
             .with_url(root)
-            .with_retry(retry())
+            .with_retry(retry.clone())
             .build()
             .map(|s| Arc::new(s) as Arc<dyn ObjectStore>),
         _ => object_store::azure::MicrosoftAzureBuilder::from_env()
             .with_url(root)
-            .with_retry(retry())
+            .with_retry(retry.clone())
             .build()
             .map(|s| Arc::new(s) as Arc<dyn ObjectStore>),
     };
@@ -220,20 +231,106 @@ fn block<T>(
     what: &str,
     f: impl std::future::Future<Output = object_store::Result<T>>,
 ) -> Result<T, AnalysisError> {
-    runtime()?.block_on(f).map_err(|e| {
-        let why = match &e {
-            object_store::Error::NotFound { .. } => "no such object".to_string(),
-            _ => format!("{e}"),
-        };
-        store_err(&url.to_string(), format!("{what}: {why}"))
-    })
+    runtime()?
+        .block_on(f)
+        .map_err(|e| object_err(url, what, &e))
 }
 
-/// An object's size [bytes].
-pub fn size(url: &ObjectUrl) -> Result<u64, AnalysisError> {
+/// An object-store error as a message naming the object: its whole chain of causes (a
+/// refused connection or a timeout is in a source), with a hint where one helps.
+fn object_err(url: &ObjectUrl, what: &str, e: &object_store::Error) -> AnalysisError {
+    let why = match e {
+        object_store::Error::NotFound { .. } if !url.key.ends_with(".mcap") => format!(
+            "no such object (a prefix of logs ends with `/`: {}/)",
+            url.to_string().trim_end_matches('/')
+        ),
+        object_store::Error::NotFound { .. } => "no such object".to_string(),
+        object_store::Error::Precondition { .. } => {
+            "the object changed while it was read (its ETag no longer matches): read it again"
+                .to_string()
+        }
+        _ => schema::error_chain(e),
+    };
+    store_err(&url.to_string(), format!("{what}: {why}"))
+}
+
+/// An object's size [bytes] and ETag.
+pub fn head(url: &ObjectUrl) -> Result<(u64, Option<String>), AnalysisError> {
     let s = store(&url.root)?;
     let p = url.path()?;
-    Ok(block(url, "reading its size", s.head(&p))?.size)
+    let m = block(url, "reading its size", s.head(&p))?;
+    Ok((m.size, m.e_tag))
+}
+
+/// Ranges closer than this are fetched in one request.
+const COALESCE: u64 = 1 << 20;
+/// The largest request made of merged ranges.
+const MAX_REQUEST: u64 = 16 << 20;
+/// Requests in flight per object.
+const IN_FLIGHT: usize = 8;
+
+/// Byte ranges of one version of an object (`If-Match: etag`), fetched concurrently, with
+/// neighbouring ranges merged into one request.
+pub fn get_ranges_pinned(
+    url: &ObjectUrl,
+    etag: Option<&str>,
+    ranges: &[Range<u64>],
+) -> Result<Vec<Bytes>, AnalysisError> {
+    use futures::StreamExt;
+    let s = store(&url.root)?;
+    let p = url.path()?;
+    // Merge: sorted by start, a range joins the previous request if it starts within
+    // COALESCE of its end and the request stays under MAX_REQUEST.
+    let mut order: Vec<usize> = (0..ranges.len()).collect();
+    order.sort_by_key(|&i| ranges[i].start);
+    let mut requests: Vec<Range<u64>> = Vec::new();
+    for &i in &order {
+        let r = &ranges[i];
+        match requests.last_mut() {
+            Some(q) if r.start <= q.end + COALESCE && r.end.max(q.end) - q.start <= MAX_REQUEST => {
+                q.end = q.end.max(r.end);
+            }
+            _ => requests.push(r.clone()),
+        }
+    }
+    let fetched: Vec<Bytes> = block(url, "reading byte ranges", async {
+        futures::stream::iter(requests.iter().cloned())
+            .map(|r| {
+                let s = s.clone();
+                let p = p.clone();
+                let opts = object_store::GetOptions {
+                    range: Some(object_store::GetRange::Bounded(r)),
+                    if_match: etag.map(str::to_string),
+                    ..Default::default()
+                };
+                async move { s.get_opts(&p, opts).await?.bytes().await }
+            })
+            .buffered(IN_FLIGHT)
+            .try_collect()
+            .await
+    })?;
+    let mut out = Vec::with_capacity(ranges.len());
+    for r in ranges {
+        let k = requests
+            .iter()
+            .position(|q| q.start <= r.start && r.end <= q.end)
+            .unwrap_or(0);
+        let (q, b) = (&requests[k], &fetched[k]);
+        let (a, z) = ((r.start - q.start) as usize, (r.end - q.start) as usize);
+        if z > b.len() {
+            return Err(store_err(
+                &url.to_string(),
+                format!(
+                    "asked for bytes {}..{}, the server sent {} of them",
+                    q.start,
+                    q.end,
+                    b.len()
+                ),
+            ));
+        }
+        out.push(b.slice(a..z));
+    }
+    Ok(out)
 }
 
 /// The whole object.
@@ -346,15 +443,33 @@ impl Source {
         }
     }
 
-    fn size(&self) -> Result<u64, AnalysisError> {
-        match self {
-            Source::File(p) => std::fs::metadata(p)
-                .map(|m| m.len())
-                .map_err(|e| AnalysisError::io(p, "reading its size", e)),
-            Source::Object(u) => size(u),
-        }
+    /// Its size, and for an object the version (ETag) every later range must be of.
+    fn open(&self) -> Result<Pinned<'_>, AnalysisError> {
+        let (size, etag) = match self {
+            Source::File(p) => (
+                std::fs::metadata(p)
+                    .map(|m| m.len())
+                    .map_err(|e| AnalysisError::io(p, "reading its size", e))?,
+                None,
+            ),
+            Source::Object(u) => head(u)?,
+        };
+        Ok(Pinned {
+            src: self,
+            size,
+            etag,
+        })
     }
+}
 
+/// A [`Source`] of a known size and version.
+struct Pinned<'a> {
+    src: &'a Source,
+    size: u64,
+    etag: Option<String>,
+}
+
+impl Pinned<'_> {
     fn get_range(&self, r: Range<u64>) -> Result<Bytes, AnalysisError> {
         Ok(self
             .get_ranges(std::slice::from_ref(&r))?
@@ -363,7 +478,7 @@ impl Source {
     }
 
     fn get_ranges(&self, ranges: &[Range<u64>]) -> Result<Vec<Bytes>, AnalysisError> {
-        match self {
+        match self.src {
             Source::File(p) => {
                 use std::io::{Read, Seek, SeekFrom};
                 let io = |e| AnalysisError::io(p, "reading", e);
@@ -378,15 +493,17 @@ impl Source {
                     })
                     .collect()
             }
-            Source::Object(u) => get_ranges(u, ranges),
+            Source::Object(u) => get_ranges_pinned(u, self.etag.as_deref(), ranges),
         }
     }
 }
 
 /// The footer and summary of an MCAP object: `(size, summary_start, summary bytes)`.
-fn footer_and_summary(url: &Source) -> Result<(u64, u64, Bytes, Bytes), AnalysisError> {
-    let size = url.size()?;
-    let bad = |why: String| store_err(&url.to_string(), why);
+#[allow(clippy::type_complexity)]
+fn footer_and_summary(src: &Source) -> Result<(Pinned<'_>, u64, u64, Bytes, Bytes), AnalysisError> {
+    let url = src.open()?;
+    let size = url.size;
+    let bad = |why: String| store_err(&src.to_string(), why);
     if size < 8 + TAIL {
         return Err(bad(format!("{size} bytes: too short to be an MCAP file")));
     }
@@ -404,7 +521,7 @@ fn footer_and_summary(url: &Source) -> Result<(u64, u64, Bytes, Bytes), Analysis
     }
     let summary_start = le(&tail[9..17]);
     if summary_start == 0 {
-        return Ok((size, 0, Bytes::new(), tail));
+        return Ok((url, size, 0, Bytes::new(), tail));
     }
     if summary_start < 8 || summary_start > size - TAIL {
         return Err(bad(format!(
@@ -412,7 +529,7 @@ fn footer_and_summary(url: &Source) -> Result<(u64, u64, Bytes, Bytes), Analysis
         )));
     }
     let summary = url.get_range(summary_start..size - TAIL)?;
-    Ok((size, summary_start, summary, tail))
+    Ok((url, size, summary_start, summary, tail))
 }
 
 /// The records of a summary section, or why it does not parse.
@@ -437,12 +554,11 @@ fn summary_records(
 /// whole file, and how they were read.
 pub fn read_log(object: &ObjectUrl) -> Result<(Vec<u8>, RangedRead), AnalysisError> {
     let src = Source::Object(object.clone());
-    let url = &src;
-    let (size, summary_start, summary, tail) = footer_and_summary(url)?;
-    let bad = |why: String| store_err(&url.to_string(), why);
+    let (url, size, summary_start, summary, tail) = footer_and_summary(&src)?;
+    let bad = |why: String| store_err(&src.to_string(), why);
     if summary_start == 0 {
         // No summary to plan by: the file whole.
-        let b = get(object)?;
+        let b = url.get_range(0..size)?;
         return Ok((
             b.to_vec(),
             RangedRead {
@@ -453,7 +569,7 @@ pub fn read_log(object: &ObjectUrl) -> Result<(Vec<u8>, RangedRead), AnalysisErr
         ));
     }
     let mut chunks: Vec<Range<u64>> = Vec::new();
-    for r in summary_records(url, &summary)? {
+    for r in summary_records(&src, &summary)? {
         if let mcap::records::Record::ChunkIndex(ci) = r {
             let end = ci.chunk_start_offset.checked_add(ci.chunk_length);
             match end {
@@ -537,7 +653,7 @@ pub struct LogSummary {
 /// Reads the footer, the summary and the metadata records of an MCAP file or object, and
 /// nothing else: no chunk is read.
 pub fn read_summary(url: &Source) -> Result<LogSummary, AnalysisError> {
-    let (size, summary_start, summary, _) = footer_and_summary(url)?;
+    let (pinned, size, summary_start, summary, _) = footer_and_summary(url)?;
     let bad = |why: String| store_err(&url.to_string(), why);
     if summary_start == 0 {
         return Err(bad("has no summary section to read".into()));
@@ -588,7 +704,7 @@ pub fn read_summary(url: &Source) -> Result<LogSummary, AnalysisError> {
         })
         .collect();
     out.topics.sort();
-    for b in url.get_ranges(&meta_ranges)? {
+    for b in pinned.get_ranges(&meta_ranges)? {
         out.fetched += b.len() as u64;
         for r in mcap::read::LinearReader::sans_magic(&b) {
             if let Ok(mcap::records::Record::Metadata(m)) = r {

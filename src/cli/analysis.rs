@@ -383,6 +383,7 @@ fn load_strict(files: &[PathBuf]) -> Result<Vec<LoadedRun>> {
 
 /// `excavlog export`.
 pub fn run_export(a: ExportArgs) -> Result<ExitCode> {
+    super::replay::local_only(&a.parquet, "--parquet")?;
     let inputs = analysis::export::expand_dirs(&a.files).map_err(flat)?;
     if inputs.is_empty() {
         bail!("no logs in {:?}", a.files);

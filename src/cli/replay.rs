@@ -481,7 +481,23 @@ fn run_sweep(a: SweepArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// Refuses an object-storage URL where only a local path is supported.
+pub fn local_only(p: &Path, what: &str) -> Result<()> {
+    if analysis::store::is_url_path(p) {
+        bail!(
+            "{}: {what} must be a local path (object storage holds campaign inputs and outputs \
+             only: `replay campaign`, `merge` of campaigns, `ls`)",
+            p.display()
+        );
+    }
+    Ok(())
+}
+
 fn run_ci(a: CiArgs) -> Result<ExitCode> {
+    local_only(&a.dir, "the golden-log directory")?;
+    if let Some(d) = &a.results {
+        local_only(d, "--results")?;
+    }
     if a.bless && a.shard.is_some() {
         bail!("--bless cannot be sharded (--shard): blessing rewrites the one manifest from every log; bless in one unsharded run");
     }
@@ -660,6 +676,7 @@ pub fn run_merge(a: MergeArgs) -> Result<ExitCode> {
 /// `merge` of `replay ci --shard … --results` directories: the unsharded gate's reports
 /// and exit code.
 fn merge_ci(a: &MergeArgs) -> Result<ExitCode> {
+    local_only(&a.out, "--out of a merge of replay ci results")?;
     let report = ci::shard::merge(&a.dirs)?;
     ci::shard::write_merged(&a.out, &report)?;
     eprintln!(
@@ -679,6 +696,7 @@ fn merge_ci(a: &MergeArgs) -> Result<ExitCode> {
 
 /// `merge` of `export --shard` directories: the unsharded dataset.
 fn merge_export(a: &MergeArgs) -> Result<ExitCode> {
+    local_only(&a.out, "--out of a merge of exports")?;
     let m = analysis::export::merge_exports(&a.dirs, &a.out)
         .map_err(|e| anyhow::anyhow!("{}", analysis::error::describe(&e)))?;
     eprintln!(
