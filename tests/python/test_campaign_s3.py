@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from analysis_helpers import excavlog_bin, run
+from analysis_helpers import REPO, excavlog_bin, run
 
 boto3 = pytest.importorskip("boto3")
 moto_server = pytest.importorskip("moto.server")
@@ -197,6 +197,10 @@ class FaultyProxy:
     def __init__(self, upstream_port):
         self.every = 0
         self.key = None
+        # Answer listings with a page that is no S3 listing.
+        self.garbage_list = False
+        # Serve ranged reads after the first two (footer, summary) from another object.
+        self.swap = None
         self.count = 0
         self.failed = 0
         self.gets = []
@@ -222,6 +226,19 @@ class FaultyProxy:
                         proxy.gets.append((self.path, self.headers.get("Range")))
                     if fail:
                         proxy.failed += 1
+                if proxy.garbage_list and "list-type=2" in self.path:
+                    msg = b"<html>hello</html>"
+                    self.send_response(200)
+                    self.send_header("Content-Length", str(len(msg)))
+                    self.end_headers()
+                    self.wfile.write(msg)
+                    return
+                path = self.path
+                if proxy.swap and self.command == "GET" and proxy.swap[0] in path:
+                    with proxy.lock:
+                        n = sum(1 for g in proxy.gets if proxy.swap[0] in g[0])
+                    if n > 2:
+                        path = path.replace(proxy.swap[0], proxy.swap[1])
                 if fail:
                     msg = b"<Error><Code>InternalError</Code><Message>injected</Message></Error>"
                     self.send_response(503 if proxy.every else 500)
@@ -231,7 +248,7 @@ class FaultyProxy:
                     return
                 c = http.client.HTTPConnection("127.0.0.1", upstream_port, timeout=30)
                 headers = {k: v for k, v in self.headers.items()}
-                c.request(self.command, self.path, body=body, headers=headers)
+                c.request(self.command, path, body=body, headers=headers)
                 r = c.getresponse()
                 data = r.read()
                 self.send_response(r.status)
@@ -377,3 +394,55 @@ def test_ls_reads_the_summary_and_metadata_only(fleet, proxy):
             fetched += int(b) - int(a) + 1
         assert fetched == x["bytes_read"], (fetched, x)
         assert fetched < x["size"] / 5, (fetched, x["size"])
+
+
+def test_a_garbled_listing_is_not_an_empty_dataset(fleet, proxy, tmp_path):
+    _, files = fleet
+    p, client = proxy
+    upload(client, files[:1], "garbled")
+    env = env_for(f"http://127.0.0.1:{p.port}")
+    p.garbage_list = True
+    r = excavlog("replay", "campaign", f"s3://{BUCKET}/garbled/{files[0].name}", "--out",
+                 f"s3://{BUCKET}/garbled-out", "--quiet", env=env, check=False)
+    assert r.returncode == 2, (r.returncode, r.stdout, r.stderr)
+    assert f"s3://{BUCKET}/garbled-out" in r.stderr and "listing" in r.stderr, r.stderr
+
+
+def test_an_object_that_changes_while_read_is_refused(fleet, proxy, tmp_path):
+    _, files = fleet
+    p, client = proxy
+    # Two logs of one size, so that only the content tells them apart.
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    run("sim", "--duration", 20, "--seed", 1, "--out", a)
+    run("sim", "--duration", 20, "--seed", 2, "--out", b)
+    assert a.stat().st_size == b.stat().st_size
+    client.upload_file(str(a), BUCKET, "swap/a.mcap")
+    client.upload_file(str(b), BUCKET, "swap/b.mcap")
+    env = env_for(f"http://127.0.0.1:{p.port}")
+    p.swap = ("swap/a.mcap", "swap/b.mcap")
+    r = excavlog("replay", "campaign", f"s3://{BUCKET}/swap/a.mcap", "--out", tmp_path / "o",
+                 "--quiet", env=env, check=False)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert "s3://fleet/swap/a.mcap" in r.stderr and "changed while it was read" in r.stderr, r.stderr
+    assert not list((tmp_path / "o").rglob("*.parquet"))
+
+
+def test_urls_where_only_local_paths_work_are_refused(fleet, s3, tmp_path):
+    logs, files = fleet
+    endpoint, client = s3
+    env = env_for(endpoint)
+    for args in (
+        ["export", files[0], "--parquet", f"s3://{BUCKET}/ex"],
+        ["replay", "ci", REPO / "logs", "--shard", "1/2", "--results", f"s3://{BUCKET}/ci"],
+        ["replay", "ci", f"s3://{BUCKET}/logs/"],
+    ):
+        r = excavlog(*args, env=env, check=False)
+        assert r.returncode == 2 and "must be a local path" in r.stderr, (args, r.stderr)
+    assert not Path("s3:").exists()
+    # merge into the prefix it reads
+    excavlog("replay", "campaign", files[0], "--out", f"s3://{BUCKET}/self", "--quiet", env=env)
+    r = excavlog("merge", f"s3://{BUCKET}/self", "--out", f"s3://{BUCKET}/self/", env=env, check=False)
+    assert r.returncode == 2 and "same prefix" in r.stderr, r.stderr
+    bad = dict(env, EXCAVLOG_STORE_RETRIES="-1")
+    r = excavlog("ls", f"s3://{BUCKET}/logs/", env=bad, check=False)
+    assert r.returncode == 2 and "EXCAVLOG_STORE_RETRIES" in r.stderr, r.stderr
