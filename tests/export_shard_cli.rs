@@ -7,31 +7,10 @@
 
 mod common;
 
-use common::{excavlog, fails, ok, sim};
+use common::{excavlog, fails, ok, sim, tree};
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
-
-/// Every file under `dir` (relative path → bytes).
-fn tree(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
-    let mut out = BTreeMap::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap().flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                out.insert(
-                    p.strip_prefix(dir).unwrap().to_path_buf(),
-                    std::fs::read(&p).unwrap(),
-                );
-            }
-        }
-    }
-    out
-}
 
 /// `export INPUTS... --parquet OUT EXTRA...`, with no shard variables from the environment.
 fn export(inputs: &[&Path], out: &Path, extra: &[&str]) -> Command {

@@ -878,18 +878,11 @@ pub fn merge_trees(dirs: &[Tree], out: &Tree) -> Result<Vec<VariantSummary>, Ana
             names.insert(name.clone(), id.clone());
         }
     }
-    let have: std::collections::BTreeSet<u64> = all.iter().map(|(_, m)| m.shard.index).collect();
-    let missing: Vec<String> = (0..first.shard.count)
-        .filter(|k| !have.contains(k))
-        .map(|k| format!("{}/{}", k + 1, first.shard.count))
-        .collect();
-    if !missing.is_empty() {
+    let have = all.iter().map(|(_, m)| m.shard.index).collect();
+    if let Some(missing) = runlog::shard::missing(first.shard.count, &have) {
         return Err(AnalysisError::Input {
             file: "merge".into(),
-            why: format!(
-                "shards missing: {} (each shard's output directory must be given)",
-                missing.join(", ")
-            ),
+            why: format!("shards missing: {missing} (each shard's output directory must be given)"),
         });
     }
     let known: BTreeMap<&str, &str> = first

@@ -479,15 +479,7 @@ impl ExportManifest {
 
 /// Whether `name` is an export manifest's file name (`_export-K-of-N.json`).
 pub fn is_manifest_name(name: &str) -> bool {
-    name.strip_prefix("_export-")
-        .and_then(|n| n.strip_suffix(".json"))
-        .and_then(|n| n.split_once("-of-"))
-        .is_some_and(|(k, n)| {
-            !k.is_empty()
-                && !n.is_empty()
-                && k.bytes().all(|b| b.is_ascii_digit())
-                && n.bytes().all(|b| b.is_ascii_digit())
-        })
+    runlog::shard::is_shard_file(name, "export")
 }
 
 /// The export manifests in `dir` (none when it does not exist), sorted by file name; each
@@ -722,16 +714,12 @@ pub fn merge_exports(dirs: &[PathBuf], out: &Path) -> Result<ExportMerge> {
         }
         shards.insert(m.shard.index, (p.clone(), m.clone()));
     }
-    let missing: Vec<String> = (0..first.shard.count)
-        .filter(|k| !shards.contains_key(k))
-        .map(|k| format!("{}/{}", k + 1, first.shard.count))
-        .collect();
-    if !missing.is_empty() {
+    let have = shards.keys().copied().collect();
+    if let Some(missing) = runlog::shard::missing(first.shard.count, &have) {
         return Err(AnalysisError::Input {
             file: "merge".into(),
             why: format!(
-                "shards missing: {} (each shard's --parquet directory must be given)",
-                missing.join(", ")
+                "shards missing: {missing} (each shard's --parquet directory must be given)"
             ),
         });
     }

@@ -143,9 +143,47 @@ pub fn shard_key(path: &Path) -> String {
     )
 }
 
+/// Whether `name` is a shard's output file of `kind`: `_<kind>-K-of-N.json` (K, N digits).
+pub fn is_shard_file(name: &str, kind: &str) -> bool {
+    name.strip_prefix('_')
+        .and_then(|n| n.strip_prefix(kind))
+        .and_then(|n| n.strip_prefix('-'))
+        .and_then(|n| n.strip_suffix(".json"))
+        .and_then(|n| n.split_once("-of-"))
+        .is_some_and(|(k, n)| {
+            !k.is_empty()
+                && !n.is_empty()
+                && k.bytes().all(|b| b.is_ascii_digit())
+                && n.bytes().all(|b| b.is_ascii_digit())
+        })
+}
+
+/// The shards `K/N` of `count` whose 0-based index is not in `have`, as `"2/3, 3/3"`, or
+/// `None` when none is missing.
+pub fn missing(count: u64, have: &std::collections::BTreeSet<u64>) -> Option<String> {
+    let m: Vec<String> = (0..count)
+        .filter(|k| !have.contains(k))
+        .map(|k| format!("{}/{count}", k + 1))
+        .collect();
+    (!m.is_empty()).then(|| m.join(", "))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn shard_file_names_and_missing_shards() {
+        assert!(is_shard_file("_ci-1-of-3.json", "ci"));
+        assert!(is_shard_file("_export-12-of-40.json", "export"));
+        assert!(!is_shard_file("_ci-1-of-3.json", "export"));
+        assert!(!is_shard_file("_ci--of-3.json", "ci"));
+        assert!(!is_shard_file("_ci-1-of-x.json", "ci"));
+        assert!(!is_shard_file("_ci.json", "ci"));
+        let have: std::collections::BTreeSet<u64> = [0, 2].into_iter().collect();
+        assert_eq!(missing(4, &have).as_deref(), Some("2/4, 4/4"));
+        assert_eq!(missing(1, &[0].into_iter().collect()), None);
+    }
 
     #[test]
     fn shards_partition_the_inputs() {

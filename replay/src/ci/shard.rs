@@ -90,15 +90,7 @@ pub fn write_results(dir: &Path, report: &CiReport) -> Result<PathBuf> {
 
 /// Whether `name` is a shard's result file name (`_ci-K-of-N.json`).
 pub fn is_results_name(name: &str) -> bool {
-    name.strip_prefix("_ci-")
-        .and_then(|n| n.strip_suffix(".json"))
-        .and_then(|n| n.split_once("-of-"))
-        .is_some_and(|(k, n)| {
-            !k.is_empty()
-                && !n.is_empty()
-                && k.bytes().all(|b| b.is_ascii_digit())
-                && n.bytes().all(|b| b.is_ascii_digit())
-        })
+    runlog::shard::is_shard_file(name, "ci")
 }
 
 /// The shard result files in `dir`, sorted by name.
@@ -253,17 +245,11 @@ pub fn merge(dirs: &[PathBuf]) -> Result<CiReport> {
         return Err(ReplayError::input("merge", "no shard results given"));
     };
     let n = first.shard.count;
-    let missing: Vec<String> = (0..n)
-        .filter(|k| !shards.contains_key(k))
-        .map(|k| format!("{}/{n}", k + 1))
-        .collect();
-    if !missing.is_empty() {
+    let have = shards.keys().copied().collect();
+    if let Some(missing) = runlog::shard::missing(n, &have) {
         return Err(ReplayError::input(
             "merge",
-            format!(
-                "shards missing: {} (give every shard's --results directory)",
-                missing.join(", ")
-            ),
+            format!("shards missing: {missing} (give every shard's --results directory)"),
         ));
     }
     let mut by_file: BTreeMap<String, (PathBuf, LogResult)> = BTreeMap::new();
