@@ -469,3 +469,24 @@ fn incomplete_shards_changed_logs_and_remerges() {
         "no part of the new content written"
     );
 }
+
+/// A log is read whole: a path that is no regular file is refused before it is read (it
+/// used to read `/dev/zero` until memory ran out), and `ls` of nothing is an error.
+#[test]
+fn inputs_that_are_not_files_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let e = fails(campaign(Path::new("/dev/zero"), &dir.path().join("o"), &[]));
+    assert!(e.contains("/dev/zero: not a regular file"), "{e}");
+    let e = fails(
+        excavlog()
+            .args(["export", "/dev/zero", "--parquet"])
+            .arg(dir.path().join("x"))
+            .output()
+            .unwrap(),
+    );
+    assert!(e.contains("/dev/zero: not a regular file"), "{e}");
+    let empty = dir.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let e = fails(excavlog().arg("ls").arg(&empty).output().unwrap());
+    assert!(e.contains("no logs"), "{e}");
+}

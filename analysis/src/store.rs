@@ -814,12 +814,52 @@ impl Tree {
 }
 
 /// A log's bytes, from a local file or an object (by ranges).
+///
+/// A log is read into memory whole: one larger than [`MAX_LOG_BYTES`], or a local path
+/// that is not a regular file (`/dev/zero`, a fifo), is refused before it is read.
 pub fn read_log_bytes(path: &Path) -> Result<Vec<u8>, AnalysisError> {
+    let too_big = |size: u64| AnalysisError::Input {
+        file: path.display().to_string(),
+        why: format!(
+            "{size} bytes: larger than the {} GiB a log may have here",
+            MAX_LOG_BYTES >> 30
+        ),
+    };
     match path.to_str() {
-        Some(s) if is_url(s) => Ok(read_log(&ObjectUrl::parse(s)?)?.0),
-        _ => std::fs::read(path).map_err(|e| AnalysisError::io(path, "reading the log", e)),
+        Some(s) if is_url(s) => {
+            let u = ObjectUrl::parse(s)?;
+            let (size, _) = head(&u)?;
+            if size > MAX_LOG_BYTES {
+                return Err(too_big(size));
+            }
+            Ok(read_log(&u)?.0)
+        }
+        _ => {
+            use std::io::Read;
+            let io = |e| AnalysisError::io(path, "reading the log", e);
+            let f = std::fs::File::open(path).map_err(io)?;
+            let meta = f.metadata().map_err(io)?;
+            if !meta.is_file() {
+                return Err(AnalysisError::Input {
+                    file: path.display().to_string(),
+                    why: "not a regular file (a log is a file)".into(),
+                });
+            }
+            if meta.len() > MAX_LOG_BYTES {
+                return Err(too_big(meta.len()));
+            }
+            let mut b = Vec::with_capacity(usize::try_from(meta.len()).unwrap_or(0));
+            f.take(MAX_LOG_BYTES + 1).read_to_end(&mut b).map_err(io)?;
+            if b.len() as u64 > MAX_LOG_BYTES {
+                return Err(too_big(b.len() as u64));
+            }
+            Ok(b)
+        }
     }
 }
+
+/// The largest log read (16 GiB: about a week of a recorder's log, CAN frames included).
+pub const MAX_LOG_BYTES: u64 = 16 << 30;
 
 /// Whether `name` matches the glob `pat` (`*` any run of characters, `?` one).
 pub fn glob_match(pat: &str, name: &str) -> bool {

@@ -24,6 +24,9 @@ pub struct LsArgs {
 pub fn run_ls(a: LsArgs) -> Result<ExitCode> {
     use analysis::store::{read_summary, Source};
     let logs = analysis::campaign::expand_inputs(&a.inputs)?;
+    if logs.is_empty() {
+        anyhow::bail!("no logs in {:?}", a.inputs);
+    }
     let mut rows = Vec::new();
     let mut json = Vec::new();
     let mut failed = 0;
