@@ -3,7 +3,9 @@
 //! * [`Actuator::gamma`]: the set-valued force model Γ(v, u) (an interval at `v = 0`),
 //! * [`Actuator::theta_s`]: its single-valued inverse Θ_s(v, f) in `u`,
 //! * [`Actuator::gamma_s`]: the implicit model Γ_s(η, v, u), the unique `f` with
-//!   `f ∈ Γ(v + η f, u)`, computed in closed form (no iteration).
+//!   `f ∈ Γ(v + η f, u)`, computed in closed form (no iteration);
+//! * [`avx2::GammaSX4`] (x86_64): Γ_s of four actuators at fixed `η` in the lanes of one
+//!   AVX2 register, bit for bit the scalar result in each lane.
 //!
 //! Everything is at the swing axis: velocities in rad/s, forces are torques in N m.
 //! The negative-velocity half of each function is the positive half of the mirrored
@@ -13,6 +15,8 @@
 // `!(x > 0.0)` is meant: NaN must take the same branch as 0 (no flow, no root).
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+#[cfg(target_arch = "x86_64")]
+pub mod avx2;
 mod params;
 pub mod reference;
 

@@ -455,3 +455,106 @@ proptest! {
         prop_assert!(same(want.0, fixed.0) && same(want.1, fixed.1), "{:?} vs {:?}", fixed, want);
     }
 }
+
+/// [`hydraulics::avx2::GammaSX4`] (AVX2) gives each of its four lanes the old bits (and
+/// those of the scalar [`hydraulics::GammaS`]): lanes of different actuators and `η`, and
+/// of the same, over the inputs above (NaN, ±inf, ±0, subnormals, both sides of every
+/// branch, rest and either side of motion mixed across the lanes).
+/// On a processor without AVX2, only that `GammaSX4::new` refuses.
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn gamma_s_x4_gives_each_lane_the_old_bits() {
+    use hydraulics::avx2::{available, GammaSX4};
+    if !available() {
+        // No AVX2: `GammaSX4::new` gives `None` and the plant uses the scalar code.
+        assert!(GammaSX4::new([&Actuator::default().with_eta(1.0); 4]).is_none());
+        return;
+    }
+    let mut m = Mix(2029);
+    let mut n = 0u64;
+    for i in 0..40 {
+        let idx: [usize; 4] = std::array::from_fn(|l| (i * (2 * l + 1) + 5 * l) % 40);
+        let ps = idx.map(|j| actuator(&mut m, j));
+        let olds = ps.map(|p| old::OldActuator::new(&p));
+        let news = ps.map(|p| Actuator::new(p).unwrap());
+        for j in 0..20 {
+            let mut etas: [f64; 4] = std::array::from_fn(|_| eta(&mut m));
+            if j % 4 == 0 {
+                etas = [etas[0]; 4];
+            }
+            let gs: [hydraulics::GammaS; 4] = std::array::from_fn(|l| news[l].with_eta(etas[l]));
+            let x4 = GammaSX4::new(std::array::from_fn(|l| &gs[l])).unwrap();
+            let same_x4 = GammaSX4::new([&gs[0]; 4]).unwrap();
+            // Now and then every lane at rest, or all but one.
+            for r in 0..2_000 {
+                let mut v: [f64; 4] = std::array::from_fn(|_| velocity(&mut m));
+                let mut u: [f64; 4] = std::array::from_fn(|_| input(&mut m));
+                if r % 16 == 0 {
+                    v = [0.0; 4];
+                    u = [0.0; 4];
+                    if r % 32 == 0 {
+                        v[(r / 32) % 4] = velocity(&mut m);
+                        u[(r / 32) % 4] = input(&mut m);
+                    }
+                }
+                let (f, w) = x4.eval_with_velocity_array(v, u);
+                let (f2, w2) = same_x4.eval_with_velocity_array(v, u);
+                for l in 0..4 {
+                    let want = olds[l].gamma_s_with_velocity(etas[l], v[l], u[l]);
+                    let scalar = gs[l].eval_with_velocity(v[l], u[l]);
+                    assert!(
+                        same(f[l], want.0) && same(w[l], want.1),
+                        "lane {l} (actuator {}, eta {:e}) at v {:e}, u {:e}: ({}, {}), was {want:?}",
+                        idx[l],
+                        etas[l],
+                        v[l],
+                        u[l],
+                        f[l],
+                        w[l]
+                    );
+                    assert!(same(scalar.0, want.0) && same(scalar.1, want.1));
+                    let want0 = olds[0].gamma_s_with_velocity(etas[0], v[l], u[l]);
+                    assert!(
+                        same(f2[l], want0.0) && same(w2[l], want0.1),
+                        "lane {l} of one actuator four times"
+                    );
+                }
+                n += 1;
+            }
+        }
+    }
+    assert_eq!(n, 40 * 20 * 2_000);
+}
+
+#[cfg(target_arch = "x86_64")]
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(20_000))]
+
+    /// Any bits in any lane (proptest's `any::<f64>()` includes NaN payloads, infinities,
+    /// subnormals and both zeros): each lane of [`hydraulics::avx2::GammaSX4`] is the old
+    /// closed form's result.
+    #[test]
+    fn gamma_s_x4_matches_the_old_bits(
+        v in proptest::array::uniform4(prop_oneof![-3.0f64..3.0, -1e-6f64..1e-6, any::<f64>()]),
+        u in proptest::array::uniform4(prop_oneof![-1.2f64..1.2, -1e-6f64..1e-6, any::<f64>()]),
+        eta in proptest::array::uniform4(
+            prop_oneof![1e-9f64..1e-3, Just(1.0 / 305_000.0), any::<f64>()]
+        ),
+    ) {
+        if hydraulics::avx2::available() {
+            let p = ActuatorParams::default();
+            let old = old::OldActuator::new(&p);
+            let a = Actuator::new(p).unwrap();
+            let gs = eta.map(|e| a.with_eta(e));
+            let x4 = hydraulics::avx2::GammaSX4::new(std::array::from_fn(|l| &gs[l])).unwrap();
+            let (f, w) = x4.eval_with_velocity_array(v, u);
+            for l in 0..4 {
+                let want = old.gamma_s_with_velocity(eta[l], v[l], u[l]);
+                prop_assert!(
+                    same(want.0, f[l]) && same(want.1, w[l]),
+                    "lane {}: ({}, {}) vs {:?}", l, f[l], w[l], want
+                );
+            }
+        }
+    }
+}

@@ -4,7 +4,9 @@
 //! trial, and the 200-trial robustness study on all cores.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use plant::{simulate, simulate_batch, study, PaperSwing, PlantParams, Pose, Scenario, Setting};
+use plant::{
+    simulate, simulate_batch, study, Lockstep, PaperSwing, PlantParams, Pose, Scenario, Setting,
+};
 use rayon::prelude::*;
 use std::hint::black_box;
 
@@ -80,6 +82,55 @@ fn bench(c: &mut Criterion) {
             black_box(plant.state().x_c)
         })
     });
+    g.finish();
+
+    // The plant alone, one simulated second (100 periods of 100 substeps, a moving
+    // command) of K plants on one core: stepped alone (K = 1), their scalar substeps in
+    // turn, and through `Lockstep` (four plants to an AVX2 register where the processor
+    // has it). Throughput: simulated seconds per wall second, summed over the K plants
+    // (aggregate x real time of one core).
+    let mut g = c.benchmark_group("plant_lanes");
+    let cmd = |j: usize, i: usize| {
+        0.6 * ((j % 400) as f64 / 400.0 * std::f64::consts::TAU + i as f64).sin()
+    };
+    for k in [1usize, 4, 8, 11, 12] {
+        g.throughput(Throughput::Elements(k as u64));
+        let fresh = || -> Vec<PaperSwing> {
+            (0..k)
+                .map(|_| PaperSwing::new(PlantParams::default(), 0).expect("valid plant"))
+                .collect()
+        };
+        g.bench_function(format!("{k}_scalar_in_turn"), |b| {
+            let mut ps = fresh();
+            let mut j = 0;
+            b.iter(|| {
+                for _ in 0..100 {
+                    j += 1;
+                    let u: Vec<f64> = (0..k).map(|i| cmd(j, i)).collect();
+                    for _ in 0..100 {
+                        for (p, &u) in ps.iter_mut().zip(&u) {
+                            p.substep(black_box(u));
+                        }
+                    }
+                }
+                black_box(ps[0].state().x_c)
+            })
+        });
+        g.bench_function(format!("{k}_lockstep"), |b| {
+            let mut ps = fresh();
+            let mut plan = Lockstep::new(&ps.iter().collect::<Vec<_>>());
+            let mut j = 0;
+            b.iter(|| {
+                for _ in 0..100 {
+                    j += 1;
+                    let u: Vec<f64> = (0..k).map(|i| cmd(j, i)).collect();
+                    let mut refs: Vec<&mut PaperSwing> = ps.iter_mut().collect();
+                    plan.advance(&mut refs, black_box(&u), 100);
+                }
+                black_box(ps[0].state().x_c)
+            })
+        });
+    }
     g.finish();
 
     c.bench_function("closed_loop_reference_trial_12s", |b| {

@@ -354,3 +354,88 @@ impl PaperSwing {
         (p, v)
     }
 }
+
+#[cfg(target_arch = "x86_64")]
+mod avx2;
+
+/// A fixed set of `paper-swing` plants advanced together, period by period, on one thread
+/// ([`Lockstep::advance`]): plant `i` ends each period in exactly the bits
+/// [`PaperSwing::advance`] gives it alone, in a fraction of the time per plant.
+///
+/// With AVX2 (detected at run time) and one integration step for all, the plants go four
+/// to a register (`hydraulics::avx2`; the substep's branches as lane-wise selects, every
+/// operation the scalar one) and two or three registers are stepped in turn, so their
+/// dependency chains of divisions and square roots overlap. Otherwise, or on another
+/// processor, the plants' scalar substeps run in turn, [`LOCKSTEP_SCALAR_WIDTH`] at a
+/// time. Either way the results are the same bits.
+#[derive(Debug, Clone)]
+pub struct Lockstep {
+    /// The plants' parameters, to check that [`Lockstep::advance`] gets the same plants.
+    params: Vec<PlantParams>,
+    #[cfg(target_arch = "x86_64")]
+    groups: Option<Vec<avx2::Group>>,
+}
+
+/// How many plants [`Lockstep`] steps in turn without AVX2.
+pub const LOCKSTEP_SCALAR_WIDTH: usize = 6;
+
+impl Lockstep {
+    /// The plan for advancing `plants` (in this order) together.
+    pub fn new(plants: &[&PaperSwing]) -> Self {
+        let params: Vec<PlantParams> = plants.iter().map(|p| p.params).collect();
+        #[cfg(target_arch = "x86_64")]
+        let groups = match params.first() {
+            Some(p0) if params.iter().all(|p| p.step.to_bits() == p0.step.to_bits()) => {
+                avx2::groups(plants)
+            }
+            _ => None,
+        };
+        Lockstep {
+            params,
+            #[cfg(target_arch = "x86_64")]
+            groups,
+        }
+    }
+
+    /// Whether the plants go to AVX2 registers (else scalar substeps in turn).
+    pub fn vectorised(&self) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        {
+            self.groups.is_some()
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            false
+        }
+    }
+
+    /// One period of `substeps` substeps of every plant, plant `i` holding `commands[i]`:
+    /// bit for bit `substeps` calls of [`PaperSwing::substep`]`(commands[i])` on each.
+    ///
+    /// # Panics
+    /// If `plants` are not (by their parameters) the plants this plan was made for, or
+    /// `commands` is not one per plant.
+    pub fn advance(&mut self, plants: &mut [&mut PaperSwing], commands: &[f64], substeps: usize) {
+        assert!(
+            plants.len() == self.params.len()
+                && plants.iter().zip(&self.params).all(|(p, q)| p.params == *q),
+            "Lockstep::advance: not the plants of this plan"
+        );
+        assert_eq!(commands.len(), plants.len(), "one command per plant");
+        #[cfg(target_arch = "x86_64")]
+        if let Some(groups) = &mut self.groups {
+            avx2::advance(groups, plants, commands, substeps);
+            return;
+        }
+        for (chunk, u) in plants
+            .chunks_mut(LOCKSTEP_SCALAR_WIDTH)
+            .zip(commands.chunks(LOCKSTEP_SCALAR_WIDTH))
+        {
+            for _ in 0..substeps {
+                for (p, &u) in chunk.iter_mut().zip(u) {
+                    p.substep(u);
+                }
+            }
+        }
+    }
+}

@@ -20,8 +20,8 @@ use crate::error::{guard, ReplayError, Result};
 use crate::recording::{Recording, SEED_KEY};
 use controller::{Controller, Identity, TickInput};
 use plant::{
-    run_open_loop, CompressibleParams, Machine, PaperSwing, PlantParams, SwingCompressible,
-    SwingPlant, TickRecord, Trace, COMPRESSIBLE_NAME, PLANT_NAME,
+    run_open_loop, CompressibleParams, Lockstep, Machine, PaperSwing, PlantParams,
+    SwingCompressible, SwingPlant, TickRecord, Trace, COMPRESSIBLE_NAME, PLANT_NAME,
 };
 use runlog::PlantInfo;
 use schema::{keys, pb, LogWriter, RunKind, RunMetadata};
@@ -103,14 +103,16 @@ pub fn counterfactual(
     })
 }
 
-/// How many closed loops [`counterfactual_many`] runs in lockstep on one thread at most.
+/// How many closed loops `replay sim` gives one thread's [`counterfactual_many`] before
+/// it spreads them over more threads ([`counterfactual_many`] itself takes any number).
 pub const LOCKSTEP_WIDTH: usize = 6;
 
 /// Runs every controller of `ctls` (each reset first) against its own plant built from
 /// `setup`, in lockstep on the calling thread: tick by tick, and within each period the
 /// plants' substeps in turn, so the processor overlaps their independent dependency
 /// chains (one plant's substep is bound by the latency of its chain of divisions and a
-/// square root). Result `i` is bit for bit [`counterfactual`]`(rec, setup, ctls[i])`, the
+/// square root); `paper-swing` plants go four to an AVX2 register where the processor
+/// has it ([`Lockstep`]). Result `i` is bit for bit [`counterfactual`]`(rec, setup, ctls[i])`, the
 /// same operations in the same order for each run; a run that cannot be built or that
 /// panics is run again alone, to report its own error.
 pub fn counterfactual_many(
@@ -159,6 +161,20 @@ fn run_many(
         .map(|m| (period / m.step()).round() as usize)
         .collect();
     let most = substeps.iter().copied().max().unwrap_or(0);
+    // All `paper-swing` with one substep count: one plan for every period (AVX2 lanes
+    // where the processor has them).
+    let mut plan = if substeps.iter().all(|&n| n == most) {
+        let paper: Option<Vec<&PaperSwing>> = plants
+            .iter()
+            .map(|m| match m {
+                Machine::PaperSwing(p) => Some(p),
+                Machine::SwingCompressible(_) => None,
+            })
+            .collect();
+        paper.map(|p| Lockstep::new(&p))
+    } else {
+        None
+    };
     for (k, t) in ticks.iter().enumerate() {
         at.set(t.tick);
         for (((plant, ctl), out), u) in plants
@@ -191,7 +207,7 @@ fn run_many(
             *u = u_sent;
         }
         if k < last {
-            advance_lockstep(plants, &sent, &substeps, most);
+            advance_lockstep(plants, &mut plan, &sent, &substeps, most);
         }
     }
     outs.into_iter()
@@ -207,13 +223,18 @@ fn run_many(
         .collect()
 }
 
-/// One period of every plant, substep by substep in turn: plant `i` gets exactly the
-/// `substeps[i]` substeps of `sent[i]` that `SwingPlant::advance` would give it.
-fn advance_lockstep(plants: &mut [Machine], sent: &[f64], substeps: &[usize], most: usize) {
-    let all_paper = plants.iter().all(|m| matches!(m, Machine::PaperSwing(_)));
-    let same = substeps.iter().all(|&n| n == most);
-    if all_paper && same {
-        // The common case, without the per-substep match on the model.
+/// One period of every plant: plant `i` gets exactly the `substeps[i]` substeps of
+/// `sent[i]` that `SwingPlant::advance` would give it. All `paper-swing` with one
+/// substep count (`plan`): through [`Lockstep`] (four plants to an AVX2 register, or their
+/// substeps in turn); otherwise substep by substep in turn.
+fn advance_lockstep(
+    plants: &mut [Machine],
+    plan: &mut Option<Lockstep>,
+    sent: &[f64],
+    substeps: &[usize],
+    most: usize,
+) {
+    if let Some(plan) = plan {
         let mut paper: Vec<&mut PaperSwing> = plants
             .iter_mut()
             .filter_map(|m| match m {
@@ -221,16 +242,7 @@ fn advance_lockstep(plants: &mut [Machine], sent: &[f64], substeps: &[usize], mo
                 Machine::SwingCompressible(_) => None,
             })
             .collect();
-        for (chunk, u) in paper
-            .chunks_mut(LOCKSTEP_WIDTH)
-            .zip(sent.chunks(LOCKSTEP_WIDTH))
-        {
-            for _ in 0..most {
-                for (p, &u) in chunk.iter_mut().zip(u) {
-                    p.substep(u);
-                }
-            }
-        }
+        plan.advance(&mut paper, sent, most);
         return;
     }
     for j in 0..most {

@@ -1,7 +1,8 @@
 //! `closed::counterfactual_many` (several closed loops in lockstep on one thread, as
 //! `replay sim` runs the baseline and its variants) gives each run the bits of
 //! `closed::counterfactual` run alone: on a 60 s log with every realism option, on every
-//! golden log (overrides, faults, calibrated plant files), and on swing-compressible.
+//! golden log (overrides, faults, calibrated plant files; 1 to 9 runs, so one plant
+//! alone and full and partial groups of four AVX2 lanes), and on swing-compressible.
 
 #![allow(clippy::unwrap_used)]
 
@@ -149,7 +150,7 @@ fn lockstep_runs_are_bit_for_bit_the_runs_alone_on_every_golden_log() {
     paths.sort();
     assert!(paths.len() >= 13, "{paths:?}");
     let mut plant_files = 0;
-    for p in &paths {
+    for (i, p) in paths.iter().enumerate() {
         let mut rec = match Recording::open(p) {
             Ok(r) => r,
             Err(e) => panic!("{}: {e}", p.display()),
@@ -163,7 +164,10 @@ fn lockstep_runs_are_bit_for_bit_the_runs_alone_on_every_golden_log() {
             plant_files += 1;
         }
         let setup = PlantSetup::from_recording(&rec).unwrap();
-        lockstep_equals_alone(&rec, &setup, 4);
+        // 1 to 9 runs: one plant alone, full and partial groups of four AVX2 lanes (the
+        // leftover lanes computed and dropped), one to three groups in turn.
+        let n = [4, 1, 5, 8, 9, 3, 7, 2, 6][i % 9];
+        lockstep_equals_alone(&rec, &setup, n);
     }
     assert!(plant_files >= 2, "the logs recorded on swing-compressible");
 }
