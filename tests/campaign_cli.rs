@@ -6,7 +6,7 @@
 
 mod common;
 
-use common::{excavlog, fails, ok, tree};
+use common::{excavlog, fails, merge, ok, tree};
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -369,22 +369,10 @@ fn incomplete_shards_changed_logs_and_remerges() {
     ok(shard(1, &logs, &s1));
     ok(shard(2, &logs, &s2));
     let merged = d.join("merged");
-    ok(excavlog()
-        .arg("merge")
-        .args([&s1, &s2])
-        .arg("--out")
-        .arg(&merged)
-        .output()
-        .unwrap());
+    ok(merge(&[s1.as_path(), s2.as_path()], &merged));
     let first = tree(&merged);
     // A rerun of the same merge into its own output: nothing changes.
-    ok(excavlog()
-        .arg("merge")
-        .args([&s1, &s2])
-        .arg("--out")
-        .arg(&merged)
-        .output()
-        .unwrap());
+    ok(merge(&[s1.as_path(), s2.as_path()], &merged));
     assert_eq!(tree(&merged), first);
 
     // A shard stopped by a damaged log: its manifest is not complete, merge refuses it.
@@ -405,15 +393,7 @@ fn incomplete_shards_changed_logs_and_remerges() {
     let e = fails(shard(2, &broken, &b2));
     assert!(e.contains(&owned), "{e}");
     let out = d.join("bm");
-    let e = fails(
-        excavlog()
-            .arg("merge")
-            .args([&b1, &b2])
-            .arg("--out")
-            .arg(&out)
-            .output()
-            .unwrap(),
-    );
+    let e = fails(merge(&[b1.as_path(), b2.as_path()], &out));
     assert!(
         e.contains("did not finish") && e.contains("_campaign-2-of-2.json"),
         "{e}"
@@ -434,15 +414,7 @@ fn incomplete_shards_changed_logs_and_remerges() {
     )
     .unwrap();
     let out = d.join("fm");
-    let e = fails(
-        excavlog()
-            .arg("merge")
-            .arg(&forged)
-            .arg("--out")
-            .arg(&out)
-            .output()
-            .unwrap(),
-    );
+    let e = fails(merge(&[forged.as_path()], &out));
     assert!(e.contains("the shard's output is incomplete"), "{e}");
     assert!(!out.exists(), "nothing written");
 

@@ -8,7 +8,7 @@
 
 mod common;
 
-use common::{excavlog, fails};
+use common::{excavlog, fails, merge};
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -119,16 +119,6 @@ fn shard(logs: &Path, results: &Path, spec: &str, env: &[(&str, &str)], extra: &
         c.env(k, v);
     }
     c.output().unwrap()
-}
-
-fn merge(dirs: &[&Path], out: &Path) -> Output {
-    excavlog()
-        .arg("merge")
-        .args(dirs)
-        .arg("--out")
-        .arg(out)
-        .output()
-        .unwrap()
 }
 
 /// The merged reports equal the unsharded ones, but for wall times.

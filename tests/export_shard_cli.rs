@@ -7,10 +7,10 @@
 
 mod common;
 
-use common::{excavlog, fails, ok, sim, tree};
+use common::{excavlog, fails, merge, ok, sim, tree};
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 
 /// `export INPUTS... --parquet OUT EXTRA...`, with no shard variables from the environment.
 fn export(inputs: &[&Path], out: &Path, extra: &[&str]) -> Command {
@@ -30,16 +30,6 @@ fn export(inputs: &[&Path], out: &Path, extra: &[&str]) -> Command {
         c.env_remove(v);
     }
     c
-}
-
-fn merge(dirs: &[&Path], out: &Path) -> Output {
-    excavlog()
-        .arg("merge")
-        .args(dirs)
-        .arg("--out")
-        .arg(out)
-        .output()
-        .unwrap()
 }
 
 const MANIFEST: &str = "_export-1-of-1.json";

@@ -556,6 +556,9 @@ pub fn read_log(object: &ObjectUrl) -> Result<(Vec<u8>, RangedRead), AnalysisErr
     let src = Source::Object(object.clone());
     let (url, size, summary_start, summary, tail) = footer_and_summary(&src)?;
     let bad = |why: String| store_err(&src.to_string(), why);
+    if size > MAX_LOG_BYTES {
+        return Err(too_big(&src.to_string(), size));
+    }
     if summary_start == 0 {
         // No summary to plan by: the file whole.
         let b = url.get_range(0..size)?;
@@ -818,22 +821,9 @@ impl Tree {
 /// A log is read into memory whole: one larger than [`MAX_LOG_BYTES`], or a local path
 /// that is not a regular file (`/dev/zero`, a fifo), is refused before it is read.
 pub fn read_log_bytes(path: &Path) -> Result<Vec<u8>, AnalysisError> {
-    let too_big = |size: u64| AnalysisError::Input {
-        file: path.display().to_string(),
-        why: format!(
-            "{size} bytes: larger than the {} GiB a log may have here",
-            MAX_LOG_BYTES >> 30
-        ),
-    };
+    let too_big = |size| too_big(&path.display().to_string(), size);
     match path.to_str() {
-        Some(s) if is_url(s) => {
-            let u = ObjectUrl::parse(s)?;
-            let (size, _) = head(&u)?;
-            if size > MAX_LOG_BYTES {
-                return Err(too_big(size));
-            }
-            Ok(read_log(&u)?.0)
-        }
+        Some(s) if is_url(s) => Ok(read_log(&ObjectUrl::parse(s)?)?.0),
         _ => {
             use std::io::Read;
             let io = |e| AnalysisError::io(path, "reading the log", e);
@@ -856,6 +846,17 @@ pub fn read_log_bytes(path: &Path) -> Result<Vec<u8>, AnalysisError> {
             Ok(b)
         }
     }
+}
+
+/// A log of `size` bytes is over [`MAX_LOG_BYTES`].
+fn too_big(name: &str, size: u64) -> AnalysisError {
+    store_err(
+        name,
+        format!(
+            "{size} bytes: larger than the {} GiB a log may have here",
+            MAX_LOG_BYTES >> 30
+        ),
+    )
 }
 
 /// The largest log read (16 GiB: about a week of a recorder's log, CAN frames included).

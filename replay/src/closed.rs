@@ -183,28 +183,9 @@ fn run_many(
             .zip(outs.iter_mut())
             .zip(sent.iter_mut())
         {
-            let (p, v) = plant.read_sensors(period);
-            let input = TickInput {
-                p,
-                v,
-                p_d: t.p_d - p0,
-            };
-            let (o, u_sent) = controller::tick_then_override(&mut **ctl, &input, |o| {
-                if t.overridden {
-                    t.u
-                } else {
-                    o.u
-                }
-            });
-            out.push(TickRecord {
-                tick: t.tick,
-                t: t.t,
-                input,
-                out: o,
-                u_sent,
-                plant: *plant.state(),
-            });
-            *u = u_sent;
+            let r = closed_tick(plant, &mut **ctl, t, p0, period);
+            *u = r.u_sent;
+            out.push(r);
         }
         if k < last {
             advance_lockstep(plants, &mut plan, &sent, &substeps, most);
@@ -268,6 +249,33 @@ fn shift_back(out: &mut [TickRecord], ticks: &[pb::Tick], p0: f64) {
     }
 }
 
+/// One tick of a closed loop: the plant's sensors into the controller (positions shifted
+/// by `p0`), the recorded override applied, and what happened as a [`TickRecord`].
+fn closed_tick(
+    plant: &mut Machine,
+    ctl: &mut dyn Controller,
+    t: &pb::Tick,
+    p0: f64,
+    period: f64,
+) -> TickRecord {
+    let (p, v) = plant.read_sensors(period);
+    let input = TickInput {
+        p,
+        v,
+        p_d: t.p_d - p0,
+    };
+    let (o, u_sent) =
+        controller::tick_then_override(ctl, &input, |o| if t.overridden { t.u } else { o.u });
+    TickRecord {
+        tick: t.tick,
+        t: t.t,
+        input,
+        out: o,
+        u_sent,
+        plant: *plant.state(),
+    }
+}
+
 fn run_loop(
     rec: &Recording,
     plant: &mut Machine,
@@ -282,22 +290,9 @@ fn run_loop(
     let mut out = Vec::with_capacity(ticks.len());
     for (k, t) in ticks.iter().enumerate() {
         at.set(t.tick);
-        let (p, v) = plant.read_sensors(period);
-        let input = TickInput {
-            p,
-            v,
-            p_d: t.p_d - p0,
-        };
-        let (o, u_sent) =
-            controller::tick_then_override(ctl, &input, |o| if t.overridden { t.u } else { o.u });
-        out.push(TickRecord {
-            tick: t.tick,
-            t: t.t,
-            input,
-            out: o,
-            u_sent,
-            plant: *plant.state(),
-        });
+        let r = closed_tick(plant, ctl, t, p0, period);
+        let u_sent = r.u_sent;
+        out.push(r);
         if k < last {
             plant.advance(u_sent, period);
         }

@@ -399,41 +399,50 @@ mod tests {
 
 /// Plain-text tables for terminal output (aligned columns, right-aligned numbers).
 pub mod table {
-    /// Formats `rows` under `headers` as an aligned text table.
+    /// Formats `rows` under `headers` as an aligned text table, with a rule of dashes
+    /// under the headers.
     pub fn render(headers: &[&str], rows: &[Vec<String>]) -> String {
-        let mut widths: Vec<usize> = headers.iter().map(|h| h.chars().count()).collect();
-        for r in rows {
-            for (i, c) in r.iter().enumerate() {
-                if i < widths.len() {
-                    widths[i] = widths[i].max(c.chars().count());
-                }
-            }
-        }
+        let mut all: Vec<Vec<String>> = vec![headers.iter().map(|h| h.to_string()).collect()];
+        all.extend(rows.iter().cloned());
+        let rule = widths(&all).iter().map(|w| "-".repeat(*w)).collect();
+        all.insert(1, rule);
+        aligned(&all)
+    }
+
+    /// The width of each column of `rows`: its longest cell, in characters.
+    fn widths(rows: &[Vec<String>]) -> Vec<usize> {
+        let n = rows.iter().map(Vec::len).max().unwrap_or(0);
+        (0..n)
+            .map(|c| {
+                rows.iter()
+                    .filter_map(|r| r.get(c))
+                    .map(|x| x.chars().count())
+                    .max()
+                    .unwrap_or(0)
+            })
+            .collect()
+    }
+
+    /// Formats `rows` (the first is the header, if any) in aligned columns: the first
+    /// column left-aligned, the others right-aligned, two spaces apart.
+    pub fn aligned(rows: &[Vec<String>]) -> String {
+        let widths = widths(rows);
         let mut out = String::new();
-        let line = |cells: &mut dyn Iterator<Item = &str>, out: &mut String| {
-            let mut first = true;
-            for (i, c) in cells.enumerate() {
-                if !first {
-                    out.push_str("  ");
-                }
-                first = false;
-                let w = widths.get(i).copied().unwrap_or(0);
-                let pad = w.saturating_sub(c.chars().count());
-                if i == 0 {
-                    out.push_str(c);
-                    out.push_str(&" ".repeat(pad));
-                } else {
-                    out.push_str(&" ".repeat(pad));
-                    out.push_str(c);
-                }
-            }
-            out.push('\n');
-        };
-        line(&mut headers.iter().copied(), &mut out);
-        let rule: Vec<String> = widths.iter().map(|w| "-".repeat(*w)).collect();
-        line(&mut rule.iter().map(String::as_str), &mut out);
         for r in rows {
-            line(&mut r.iter().map(String::as_str), &mut out);
+            let cells: Vec<String> = r
+                .iter()
+                .zip(&widths)
+                .enumerate()
+                .map(|(i, (c, w))| {
+                    if i == 0 {
+                        format!("{c:<w$}")
+                    } else {
+                        format!("{c:>w$}")
+                    }
+                })
+                .collect();
+            out.push_str(&cells.join("  "));
+            out.push('\n');
         }
         out
     }

@@ -303,24 +303,7 @@ pub fn run_validate(a: ValidateArgs) -> Result<ExitCode> {
         ]);
         rows.push(row);
     }
-    let widths: Vec<usize> = (0..rows[0].len())
-        .map(|c| rows.iter().map(|r| r[c].chars().count()).max().unwrap_or(0))
-        .collect();
-    for r in &rows {
-        let cells: Vec<String> = r
-            .iter()
-            .zip(&widths)
-            .enumerate()
-            .map(|(i, (c, w))| {
-                if i == 0 {
-                    format!("{c:<w$}")
-                } else {
-                    format!("{c:>w$}")
-                }
-            })
-            .collect();
-        writeln!(t, "{}", cells.join("  "))?;
-    }
+    t.push_str(&scores::table::aligned(&rows));
     let f = |x: Option<f64>| x.map_or("-".to_string(), |x| format!("{x:.3}"));
     for x in &v.excluded {
         writeln!(t, "left out of the comparison: {x}")?;

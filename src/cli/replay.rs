@@ -283,27 +283,7 @@ pub fn campaign_summary(
             s.regressions.to_string(),
         ]);
     }
-    let widths: Vec<usize> = (0..rows[0].len())
-        .map(|c| rows.iter().map(|r| r[c].chars().count()).max().unwrap_or(0))
-        .collect();
-    let mut t = String::new();
-    for r in &rows {
-        let cells: Vec<String> = r
-            .iter()
-            .zip(&widths)
-            .enumerate()
-            .map(|(i, (c, w))| {
-                if i == 0 {
-                    format!("{c:<w$}")
-                } else {
-                    format!("{c:>w$}")
-                }
-            })
-            .collect();
-        t.push_str(&cells.join("  "));
-        t.push('\n');
-    }
-    Ok(t)
+    Ok(scores::table::aligned(&rows))
 }
 
 fn run_campaign(a: CampaignArgs) -> Result<ExitCode> {

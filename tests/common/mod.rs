@@ -71,3 +71,14 @@ pub fn tree(dir: &std::path::Path) -> std::collections::BTreeMap<std::path::Path
     }
     out
 }
+
+/// `excavlog merge DIRS... --out OUT`.
+pub fn merge(dirs: &[&std::path::Path], out: &std::path::Path) -> Output {
+    excavlog()
+        .arg("merge")
+        .args(dirs)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap()
+}
